@@ -1,0 +1,234 @@
+"""Crazyflie 2.x ("cf2x") quadrotor: constants, mixer, linear hover model and a nonlinear test plant.
+
+State layout (12): [x y z, vx vy vz, roll pitch yaw, p q r] — world-frame position (m) and velocity
+(m/s), Z-Y-X Euler angles (rad), body angular rates (rad/s).
+Input layout (4): [T, tau_x, tau_y, tau_z] — total thrust (N) and body torques (N m). The linear model
+works in deviation coordinates du = u - u_hover, u_hover = [m g, 0, 0, 0], so gravity drops out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from scipy.linalg import expm
+
+N_STATES = 12
+N_INPUTS = 4
+POS = slice(0, 3)
+VEL = slice(3, 6)
+ANG = slice(6, 9)
+RATE = slice(9, 12)
+
+
+@dataclass(frozen=True)
+class DroneParams:
+    """Physical constants of one quadrotor (defaults: Bitcraze Crazyflie 2.x, X configuration)."""
+
+    mass_kg: float = 0.027
+    arm_m: float = 0.0397
+    ixx_kgm2: float = 1.4e-5
+    iyy_kgm2: float = 1.4e-5
+    izz_kgm2: float = 2.17e-5
+    kf_n_per_rpm2: float = 3.16e-10
+    km_nm_per_rpm2: float = 7.94e-12
+    thrust_to_weight: float = 2.25
+    gravity_mps2: float = 9.8
+    collision_radius_m: float = 0.06
+    collision_height_m: float = 0.025
+
+    @property
+    def weight_n(self) -> float:
+        return self.mass_kg * self.gravity_mps2
+
+    @property
+    def inertia_kgm2(self) -> np.ndarray:
+        return np.diag([self.ixx_kgm2, self.iyy_kgm2, self.izz_kgm2])
+
+    @property
+    def max_rpm(self) -> float:
+        return float(np.sqrt(self.thrust_to_weight * self.weight_n / (4.0 * self.kf_n_per_rpm2)))
+
+    @property
+    def hover_rpm(self) -> float:
+        return float(np.sqrt(self.weight_n / (4.0 * self.kf_n_per_rpm2)))
+
+    @property
+    def max_motor_thrust_n(self) -> float:
+        return self.kf_n_per_rpm2 * self.max_rpm**2
+
+    @property
+    def yaw_per_thrust_m(self) -> float:
+        """Yaw drag torque per newton of thrust of one motor (KM/KF)."""
+        return self.km_nm_per_rpm2 / self.kf_n_per_rpm2
+
+    @property
+    def motor_positions_m(self) -> np.ndarray:
+        """(4, 2) body-frame (x, y) of motors 0..3, the gym-pybullet-drones cf2x layout."""
+        d = self.arm_m / np.sqrt(2.0)
+        return np.array([[d, -d], [-d, -d], [-d, d], [d, d]])
+
+    @property
+    def motor_yaw_signs(self) -> np.ndarray:
+        """Sign of each motor's drag torque about body z: tau_z = KM/KF * (-F0 + F1 - F2 + F3)."""
+        return np.array([-1.0, 1.0, -1.0, 1.0])
+
+    @property
+    def hover_input(self) -> np.ndarray:
+        return np.array([self.weight_n, 0.0, 0.0, 0.0])
+
+
+CF2X = DroneParams()
+
+
+class Mixer:
+    """Linear map between per-motor thrusts F (N) and the wrench u = [T, tau_x, tau_y, tau_z].
+
+    tau = sum_i r_i x (0, 0, F_i) gives tau_x = sum y_i F_i and tau_y = -sum x_i F_i.
+    """
+
+    def __init__(self, params: DroneParams = CF2X):
+        self.params = params
+        xy = params.motor_positions_m
+        self.thrust_to_wrench = np.vstack(
+            [np.ones(4), xy[:, 1], -xy[:, 0], params.yaw_per_thrust_m * params.motor_yaw_signs]
+        )
+        self.wrench_to_thrust = np.linalg.inv(self.thrust_to_wrench)
+
+    def wrench(self, motor_thrust_n: np.ndarray) -> np.ndarray:
+        return self.thrust_to_wrench @ motor_thrust_n
+
+    def motor_thrusts(self, wrench: np.ndarray) -> np.ndarray:
+        return self.wrench_to_thrust @ wrench
+
+    def rpm(self, wrench: np.ndarray) -> np.ndarray:
+        """Motor speeds (rpm) for a wrench, each clipped to [0, MAX_RPM]."""
+        thrust = np.clip(self.motor_thrusts(wrench), 0.0, self.params.max_motor_thrust_n)
+        return np.sqrt(thrust / self.params.kf_n_per_rpm2)
+
+    def wrench_from_rpm(self, rpm: np.ndarray) -> np.ndarray:
+        rpm = np.clip(rpm, 0.0, self.params.max_rpm)
+        return self.wrench(self.params.kf_n_per_rpm2 * rpm**2)
+
+
+def continuous_hover_model(params: DroneParams = CF2X) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the hover linearisation at yaw 0, in deviation input coordinates."""
+    g = params.gravity_mps2
+    a = np.zeros((N_STATES, N_STATES))
+    a[POS, VEL] = np.eye(3)
+    a[3, 7] = g  # vx' = g * pitch
+    a[4, 6] = -g  # vy' = -g * roll
+    a[ANG, RATE] = np.eye(3)
+    b = np.zeros((N_STATES, N_INPUTS))
+    b[5, 0] = 1.0 / params.mass_kg
+    b[9, 1] = 1.0 / params.ixx_kgm2
+    b[10, 2] = 1.0 / params.iyy_kgm2
+    b[11, 3] = 1.0 / params.izz_kgm2
+    return a, b
+
+
+def zero_order_hold(a: np.ndarray, b: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact discretisation of x' = A x + B u with u held constant over dt_s."""
+    n, m = b.shape
+    block = np.zeros((n + m, n + m))
+    block[:n, :n] = a
+    block[:n, n:] = b
+    phi = expm(block * dt_s)
+    return phi[:n, :n], phi[:n, n:]
+
+
+@dataclass(frozen=True)
+class LinearModel:
+    """Discrete hover model x+ = A x + B du at a fixed control period."""
+
+    a: np.ndarray
+    b: np.ndarray
+    dt_s: float
+    params: DroneParams
+
+    @classmethod
+    def hover(cls, dt_s: float, params: DroneParams = CF2X) -> "LinearModel":
+        if not dt_s > 0:
+            raise ValueError(f"dt_s must be positive, got {dt_s}")
+        a_c, b_c = continuous_hover_model(params)
+        a_d, b_d = zero_order_hold(a_c, b_c, dt_s)
+        return cls(a=a_d, b=b_d, dt_s=dt_s, params=params)
+
+    @cached_property
+    def mixer(self) -> Mixer:
+        return Mixer(self.params)
+
+
+def rotation_matrix(euler_rad: np.ndarray) -> np.ndarray:
+    """Body-to-world rotation R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    phi, theta, psi = euler_rad
+    cf, sf = np.cos(phi), np.sin(phi)
+    ct, st = np.cos(theta), np.sin(theta)
+    cp, sp = np.cos(psi), np.sin(psi)
+    return np.array(
+        [
+            [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+            [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+            [-st, ct * sf, ct * cf],
+        ]
+    )
+
+
+def euler_rates(euler_rad: np.ndarray, body_rates: np.ndarray) -> np.ndarray:
+    """Z-Y-X Euler angle derivatives from body angular rates."""
+    phi, theta, _ = euler_rad
+    cf, sf = np.cos(phi), np.sin(phi)
+    ct, tt = np.cos(theta), np.tan(theta)
+    p, q, r = body_rates
+    return np.array([p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct])
+
+
+class NonlinearQuadrotor:
+    """Rigid-body quadrotor integrated with RK4; a test plant for the controllers (no PyBullet).
+
+    Inputs are absolute wrenches; they are realised through the mixer with per-motor saturation, so
+    the plant cannot do what the motors cannot. `mass_kg` may differ from the controller's model, and
+    `force_world_n` adds a constant external force (wind), both to test robustness.
+    """
+
+    def __init__(
+        self,
+        params: DroneParams = CF2X,
+        mass_kg: float | None = None,
+        force_world_n: np.ndarray | None = None,
+        substeps: int = 5,
+    ):
+        self.params = params
+        self.mixer = Mixer(params)
+        self.mass_kg = params.mass_kg if mass_kg is None else mass_kg
+        self.force_world_n = np.zeros(3) if force_world_n is None else np.asarray(force_world_n, float)
+        self.inertia = params.inertia_kgm2
+        self.inertia_inv = np.linalg.inv(self.inertia)
+        self.substeps = substeps
+
+    def saturate(self, wrench: np.ndarray) -> np.ndarray:
+        thrust = np.clip(self.mixer.motor_thrusts(wrench), 0.0, self.params.max_motor_thrust_n)
+        return self.mixer.wrench(thrust)
+
+    def derivative(self, state: np.ndarray, wrench: np.ndarray) -> np.ndarray:
+        euler = state[ANG]
+        omega = state[RATE]
+        rot = rotation_matrix(euler)
+        accel = rot[:, 2] * wrench[0] / self.mass_kg + self.force_world_n / self.mass_kg
+        accel[2] -= self.params.gravity_mps2
+        omega_dot = self.inertia_inv @ (wrench[1:] - np.cross(omega, self.inertia @ omega))
+        return np.concatenate([state[VEL], accel, euler_rates(euler, omega), omega_dot])
+
+    def step(self, state: np.ndarray, wrench: np.ndarray, dt_s: float) -> np.ndarray:
+        """Advance `state` by dt_s holding the (saturated) wrench constant."""
+        u = self.saturate(np.asarray(wrench, float))
+        h = dt_s / self.substeps
+        x = np.asarray(state, float).copy()
+        for _ in range(self.substeps):
+            k1 = self.derivative(x, u)
+            k2 = self.derivative(x + 0.5 * h * k1, u)
+            k3 = self.derivative(x + 0.5 * h * k2, u)
+            k4 = self.derivative(x + h * k3, u)
+            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
