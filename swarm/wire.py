@@ -65,6 +65,8 @@ __all__ = [
     "Control",
     "MESSAGE_TYPES",
     "decode",
+    "raw_pack",
+    "raw_unpack",
 ]
 
 SCHEMA_VERSION = 1
@@ -369,7 +371,7 @@ class Message:
         body: dict[str, Any] = {"v": SCHEMA_VERSION, "type": self.TYPE}
         for name, spec, _required in self._field_specs():
             body[name] = spec.encode(getattr(self, name))
-        return msgpack.packb(body, use_bin_type=True)
+        return raw_pack(body)
 
     @classmethod
     def unpack(cls, payload: bytes):
@@ -406,7 +408,16 @@ class Message:
     __hash__ = None  # type: ignore[assignment]  # holds arrays: not hashable
 
 
-def _decode_map(payload: bytes) -> dict[Any, Any]:
+def raw_pack(obj: Any) -> bytes:
+    """msgpack-encode ``obj`` without any schema (tools and tests, e.g. crafting bad input)."""
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def raw_unpack(payload: bytes) -> Any:
+    """msgpack-decode ``payload`` with the size limits of this schema but no schema checks.
+
+    For tools (e.g. a recorder keeping messages of unknown type); raises WireError.
+    """
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise WireError("decode", f"payload must be bytes, got {type(payload).__name__}")
     if len(payload) > MAX_MESSAGE_BYTES:
@@ -424,6 +435,11 @@ def _decode_map(payload: bytes) -> dict[Any, Any]:
     except (ValueError, TypeError, msgpack.UnpackException) as exc:
         # ValueError covers FormatError, StackError, ExtraData, limit and UTF-8 errors.
         raise WireError("decode", f"{type(exc).__name__}: {exc}") from None
+    return body
+
+
+def _decode_map(payload: bytes) -> dict[Any, Any]:
+    body = raw_unpack(payload)
     if not isinstance(body, dict):
         raise WireError("decode", f"top level is {type(body).__name__}, not a map")
     version = body.get("v")
