@@ -1,0 +1,752 @@
+"""Scenarios: the TOML files that describe one swarm experiment (world, MPC, planner, drones).
+
+`load_scenario` reads a built-in name ("swap4") or a path into frozen dataclasses; every problem is a
+`ScenarioError` whose message is one line naming the source and the offending key path, e.g.
+``scenario swap4.toml: mpc.horizon: must be an integer in [1, 400], got 0``. `to_toml` writes a
+scenario back out; `circle_swap` builds the default N-drone swap; `with_overrides` applies changes
+(clock, duration, drone count, any section field) and re-validates.
+
+Units: metres, seconds, radians. TOML keys are exactly the dataclass field names.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import math
+import os
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+Vec3 = tuple[float, float, float]
+Bounds = tuple[Vec3, Vec3]
+
+CLOCKS = ("lockstep", "realtime")
+CONSTRAINT_MODES = ("soft", "hard", "none")
+PLANNER_ALGORITHMS = ("astar", "rrtstar", "spacetime-astar", "straight")
+OBSTACLE_KINDS = ("box", "sphere", "cylinder")
+OBSTACLE_SIZE_SHAPES = {"box": "[x, y, z] full extents", "sphere": "[radius]", "cylinder": "[radius, height]"}
+OBSTACLE_SIZE_LENGTHS = {"box": 3, "sphere": 1, "cylinder": 2}
+DEFAULT_BOUNDS: Bounds = ((-2.0, -2.0, 0.0), (2.0, 2.0, 2.5))
+NOMINAL_MASS_KG = 0.027
+MAX_DRONE_ID = 999
+START_SPACING_FACTOR = 2.5  # circle_swap: neighbours start >= this many safety radii apart
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be loaded or is invalid. `str()` is one line: source, key path, reason."""
+
+    def __init__(self, source: str, key_path: str, reason: str) -> None:
+        self.source, self.key_path, self.reason = source, key_path, reason
+        parts = [f"scenario {source}"] + ([key_path] if key_path else []) + [reason]
+        super().__init__(" ".join(": ".join(parts).split()))
+
+
+# ---------------------------------------------------------------------------------------------------
+# Dataclasses
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A static obstacle. size: box [x, y, z] full extents; sphere [radius]; cylinder [radius, height]
+    (cylinders stand upright, axis along z, centred on `center`)."""
+
+    kind: str
+    center: Vec3
+    size: tuple[float, ...]
+
+    def contains(self, point_m: Vec3) -> bool:
+        """True if the point is inside the obstacle or on its surface (plain geometry, no inflation)."""
+        dx, dy, dz = (p - c for p, c in zip(point_m, self.center))
+        if self.kind == "box":
+            return all(abs(d) <= s / 2.0 for d, s in zip((dx, dy, dz), self.size))
+        if self.kind == "sphere":
+            return math.sqrt(dx * dx + dy * dy + dz * dz) <= self.size[0]
+        radius_m, height_m = self.size
+        return math.hypot(dx, dy) <= radius_m and abs(dz) <= height_m / 2.0
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The simulated world: step rates, clock mode, run length, flight volume, obstacles, aerodynamics."""
+
+    physics_hz: int = 240
+    control_hz: int = 48
+    clock: str = "lockstep"
+    duration_s: float | None = None
+    bounds: Bounds = DEFAULT_BOUNDS
+    obstacles: tuple[Obstacle, ...] = ()
+    aero: bool = False
+
+    @property
+    def physics_dt_s(self) -> float:
+        return 1.0 / self.physics_hz
+
+    @property
+    def control_dt_s(self) -> float:
+        return 1.0 / self.control_hz
+
+    @property
+    def physics_steps_per_control(self) -> int:
+        return self.physics_hz // self.control_hz
+
+    def contains(self, point_m: Vec3) -> bool:
+        """True if the point lies inside the bounds (faces included)."""
+        lower, upper = self.bounds
+        return all(lo <= p <= hi for p, lo, hi in zip(point_m, lower, upper))
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """Each agent's MPC: horizon (steps), collision-constraint mode and margins, cost weights."""
+
+    horizon: int = 20
+    constraints: str = "soft"
+    safety_radius_m: float = 0.2
+    vertical_scale: float = 1.0
+    slack_weight: float = 5e4
+    max_neighbours: int = 8
+    q_position: float = 150.0
+    q_other: float = 8.0
+    r_input: float = 10.0
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """The global path planner that feeds the MPC its reference."""
+
+    algorithm: str = "straight"
+    resolution_m: float = 0.05
+    max_speed_mps: float = 0.8
+
+
+@dataclass(frozen=True)
+class DroneSpec:
+    """One drone: id, start and goal positions, and optionally the world's true mass (model mismatch)."""
+
+    id: int
+    start: Vec3
+    goal: Vec3
+    mass_kg: float | None = None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete experiment description."""
+
+    name: str
+    description: str = ""
+    world: WorldConfig = WorldConfig()
+    mpc: MpcConfig = MpcConfig()
+    planner: PlannerConfig = PlannerConfig()
+    drones: tuple[DroneSpec, ...] = ()
+
+    @property
+    def drone_ids(self) -> tuple[int, ...]:
+        return tuple(d.id for d in self.drones)
+
+    def drone(self, drone_id: int) -> DroneSpec:
+        """The drone with this id (KeyError if absent)."""
+        for spec in self.drones:
+            if spec.id == drone_id:
+                return spec
+        raise KeyError(drone_id)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Value checking
+# ---------------------------------------------------------------------------------------------------
+
+
+class _Invalid(Exception):
+    """Internal: a bad value at key_path; turned into a ScenarioError once the source is known."""
+
+    def __init__(self, key_path: str, reason: str) -> None:
+        super().__init__(key_path, reason)
+        self.key_path, self.reason = key_path, reason
+
+
+@dataclass(frozen=True)
+class _Range:
+    """A closed (or left-open) numeric interval; hi=None means unbounded above."""
+
+    lo: float
+    hi: float | None = None
+    lo_open: bool = False
+
+    def contains(self, x: float) -> bool:
+        above = x > self.lo if self.lo_open else x >= self.lo
+        return above and (self.hi is None or x <= self.hi)
+
+    def __str__(self) -> str:
+        if self.hi is None:
+            return f"{'>' if self.lo_open else '>='} {_num(self.lo)}"
+        return f"in {'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}]"
+
+
+def _num(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e6 else f"{x:g}"
+
+
+def _show(value: Any, limit: int = 60) -> str:
+    """A value as the user wrote it (TOML-ish), shortened to one line."""
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, str):
+        text = json.dumps(value, ensure_ascii=False)
+    elif isinstance(value, (int, float)):
+        text = repr(value)
+    elif isinstance(value, (list, tuple)):
+        text = "[" + ", ".join(_show(v, limit) for v in value) + "]"
+    elif isinstance(value, Mapping):
+        text = "a table"
+    else:
+        text = f"a {type(value).__name__}"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _finite_float(value: Any) -> float | None:
+    """The value as a float if it is a finite int or float (not a bool), else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:
+        return None
+    return number if math.isfinite(number) else None
+
+
+def _check_int(value: Any, path: str, bounds: _Range) -> int:
+    if not (isinstance(value, int) and not isinstance(value, bool)) or not bounds.contains(value):
+        raise _Invalid(path, f"must be an integer {bounds}, got {_show(value)}")
+    return value
+
+
+def _check_float(value: Any, path: str, bounds: _Range) -> float:
+    number = _finite_float(value)
+    if number is None or not bounds.contains(number):
+        raise _Invalid(path, f"must be a finite number {bounds}, got {_show(value)}")
+    return number
+
+
+def _check_floats(value: Any, path: str, length: int, what: str) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or len(value) != length:
+        count = f"{length} number{'s' if length != 1 else ''}"
+        raise _Invalid(path, f"must be {what} ({count}), got {_show(value)}")
+    numbers = tuple(_finite_float(item) for item in value)
+    for i, (item, number) in enumerate(zip(value, numbers)):
+        if number is None:
+            raise _Invalid(f"{path}[{i}]", f"must be a finite number, got {_show(item)}")
+    return numbers  # type: ignore[return-value]
+
+
+def _check_vec3(value: Any, path: str) -> Vec3:
+    return _check_floats(value, path, 3, "a 3-vector [x, y, z] in metres")  # type: ignore[return-value]
+
+
+def _check_choice(value: Any, path: str, choices: tuple[str, ...], what: str) -> str:
+    if not isinstance(value, str):
+        raise _Invalid(path, f"must be a string, one of {', '.join(choices)}; got {_show(value)}")
+    if value not in choices:
+        raise _Invalid(path, f"unknown {what} {_show(value)} (expected {', '.join(choices)})")
+    return value
+
+
+def _check_bool(value: Any, path: str) -> bool:
+    if not isinstance(value, bool):
+        raise _Invalid(path, f"must be true or false, got {_show(value)}")
+    return value
+
+
+def _check_str(value: Any, path: str, *, single_line: bool = False) -> str:
+    if not isinstance(value, str):
+        raise _Invalid(path, f"must be a string, got {_show(value)}")
+    if single_line and (not value.strip() or any(c in value for c in "\r\n")):
+        raise _Invalid(path, f"must be a non-empty single-line string, got {_show(value)}")
+    return value
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+class _Table:
+    """A TOML table read into dataclass `cls`: rejects unknown keys up front, then hands out checked
+    fields by name; absent fields take the dataclass default (no default: a required key)."""
+
+    def __init__(self, raw: Any, path: str, cls: type) -> None:
+        allowed = _field_names(cls)
+        if not isinstance(raw, Mapping):
+            raise _Invalid(path, f"must be a table, got {_show(raw)}")
+        for key in raw:
+            if key not in allowed:
+                raise _Invalid(path, _unknown_key_reason(str(key), allowed))
+        self.raw, self.path = raw, path
+        self.defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+
+    def key(self, name: str) -> str:
+        return _join(self.path, name)
+
+    def get(self, name: str) -> Any:
+        """The raw value, or the default; None for an optional field that is absent (or None)."""
+        value = self.raw.get(name)
+        if value is not None:
+            return value
+        if self.defaults[name] is dataclasses.MISSING:
+            raise _Invalid(self.key(name), "missing required key")
+        return self.defaults[name]
+
+    def int(self, name: str, bounds: _Range) -> int:
+        return _check_int(self.get(name), self.key(name), bounds)
+
+    def num(self, name: str, bounds: _Range) -> float:
+        return _check_float(self.get(name), self.key(name), bounds)
+
+    def optional_num(self, name: str, bounds: _Range) -> float | None:
+        value = self.get(name)
+        return None if value is None else _check_float(value, self.key(name), bounds)
+
+    def choice(self, name: str, choices: tuple[str, ...], what: str) -> str:
+        return _check_choice(self.get(name), self.key(name), choices, what)
+
+    def vec3(self, name: str) -> Vec3:
+        return _check_vec3(self.get(name), self.key(name))
+
+
+def _unknown_key_reason(key: str, allowed: tuple[str, ...]) -> str:
+    close = difflib.get_close_matches(key, allowed, n=1)
+    hint = f'did you mean "{close[0]}"?' if close else f"expected one of {', '.join(allowed)}"
+    return f"unknown key {json.dumps(key)} ({hint})"
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
+def _array_of_tables(value: Any, path: str) -> list[Any]:
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, Mapping) for v in value):
+        raise _Invalid(path, f"must be an array of tables ([[{path}]]), got {_show(value)}")
+    return list(value)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Parsing: dict -> dataclasses
+# ---------------------------------------------------------------------------------------------------
+
+
+def _parse_obstacle(raw: Any, path: str) -> Obstacle:
+    t = _Table(raw, path, Obstacle)
+    kind = t.choice("kind", OBSTACLE_KINDS, "kind")
+    center = t.vec3("center")
+    shape, length = OBSTACLE_SIZE_SHAPES[kind], OBSTACLE_SIZE_LENGTHS[kind]
+    size = _check_floats(t.get("size"), t.key("size"), length, f"{shape} for a {kind}")
+    for i, s in enumerate(size):
+        if s <= 0.0:
+            raise _Invalid(f"{t.key('size')}[{i}]", f"must be > 0, got {_show(s)}")
+    return Obstacle(kind, center, size)
+
+
+def _parse_bounds(value: Any, path: str) -> Bounds:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise _Invalid(path, f"must be [[xmin, ymin, zmin], [xmax, ymax, zmax]], got {_show(value)}")
+    lower, upper = (_check_vec3(v, f"{path}[{i}]") for i, v in enumerate(value))
+    for axis, lo, hi in zip("xyz", lower, upper):
+        if not lo < hi:
+            raise _Invalid(path, f"lower corner must be below upper corner, got {axis}: {lo!r} >= {hi!r}")
+    return lower, upper
+
+
+def _parse_world(raw: Any) -> WorldConfig:
+    t = _Table(raw, "world", WorldConfig)
+    physics_hz, control_hz = t.int("physics_hz", _Range(48, 2000)), t.int("control_hz", _Range(1, 500))
+    if physics_hz % control_hz:
+        reason = f"must be a multiple of world.control_hz ({control_hz}), got {physics_hz}"
+        raise _Invalid(t.key("physics_hz"), reason)
+    obstacles = _array_of_tables(t.get("obstacles"), t.key("obstacles"))
+    return WorldConfig(
+        physics_hz=physics_hz,
+        control_hz=control_hz,
+        clock=t.choice("clock", CLOCKS, "clock"),
+        duration_s=t.optional_num("duration_s", _Range(0, 86400, lo_open=True)),
+        bounds=_parse_bounds(t.get("bounds"), t.key("bounds")),
+        obstacles=tuple(_parse_obstacle(o, f"{t.key('obstacles')}[{i}]") for i, o in enumerate(obstacles)),
+        aero=_check_bool(t.get("aero"), t.key("aero")),
+    )
+
+
+def _parse_mpc(raw: Any) -> MpcConfig:
+    t = _Table(raw, "mpc", MpcConfig)
+    return MpcConfig(
+        horizon=t.int("horizon", _Range(1, 400)),
+        constraints=t.choice("constraints", CONSTRAINT_MODES, "constraints mode"),
+        safety_radius_m=t.num("safety_radius_m", _Range(0, 5, lo_open=True)),
+        vertical_scale=t.num("vertical_scale", _Range(0, 10, lo_open=True)),
+        slack_weight=t.num("slack_weight", _Range(0, 1e12, lo_open=True)),
+        max_neighbours=t.int("max_neighbours", _Range(0, MAX_DRONE_ID)),
+        q_position=t.num("q_position", _Range(0, 1e9)),
+        q_other=t.num("q_other", _Range(0, 1e9)),
+        r_input=t.num("r_input", _Range(0, 1e9, lo_open=True)),
+    )
+
+
+def _parse_planner(raw: Any) -> PlannerConfig:
+    t = _Table(raw, "planner", PlannerConfig)
+    return PlannerConfig(
+        algorithm=t.choice("algorithm", PLANNER_ALGORITHMS, "algorithm"),
+        resolution_m=t.num("resolution_m", _Range(0.005, 1.0)),
+        max_speed_mps=t.num("max_speed_mps", _Range(0, 20, lo_open=True)),
+    )
+
+
+def _parse_drone(raw: Any, path: str) -> DroneSpec:
+    t = _Table(raw, path, DroneSpec)
+    return DroneSpec(
+        id=t.int("id", _Range(0, MAX_DRONE_ID)),
+        start=t.vec3("start"),
+        goal=t.vec3("goal"),
+        mass_kg=t.optional_num("mass_kg", _Range(0, 10, lo_open=True)),
+    )
+
+
+def _parse_drones(value: Any, allow_no_drones: bool) -> tuple[DroneSpec, ...]:
+    tables = _array_of_tables(value, "drones")
+    if not tables and not allow_no_drones:
+        raise _Invalid("drones", "at least one [[drones]] entry is required")
+    drones = tuple(_parse_drone(raw, f"drones[{i}]") for i, raw in enumerate(tables))
+    first_index: dict[int, int] = {}
+    for i, spec in enumerate(drones):
+        if spec.id in first_index:
+            reason = f"duplicate id {spec.id} (also drones[{first_index[spec.id]}].id)"
+            raise _Invalid(f"drones[{i}].id", reason)
+        first_index[spec.id] = i
+    return drones
+
+
+def _check_placement(world: WorldConfig, drones: tuple[DroneSpec, ...]) -> None:
+    """Every start and goal lies inside the bounds and outside every obstacle."""
+    for i, spec in enumerate(drones):
+        for key, point in (("start", spec.start), ("goal", spec.goal)):
+            path = f"drones[{i}].{key}"
+            if not world.contains(point):
+                raise _Invalid(path, f"{_show(point)} is outside world.bounds {_show(world.bounds)}")
+            for j, obstacle in enumerate(world.obstacles):
+                if obstacle.contains(point):
+                    raise _Invalid(path, f"{_show(point)} is inside world.obstacles[{j}] ({obstacle.kind})")
+
+
+def _default_name(source: str) -> str:
+    return Path(source).stem if source.endswith(".toml") else "unnamed"
+
+
+def _parse_scenario(d: Any, source: str, allow_no_drones: bool) -> Scenario:
+    t = _Table(d, "", Scenario)
+
+    def section(name: str, default: Any) -> Any:
+        return default if d.get(name) is None else d[name]
+
+    world = _parse_world(section("world", {}))
+    drones = _parse_drones(section("drones", []), allow_no_drones)
+    _check_placement(world, drones)
+    return Scenario(
+        name=_check_str(section("name", _default_name(source)), "name", single_line=True),
+        description=_check_str(t.get("description"), "description"),
+        world=world,
+        mpc=_parse_mpc(section("mpc", {})),
+        planner=_parse_planner(section("planner", {})),
+        drones=drones,
+    )
+
+
+def scenario_from_dict(
+    d: Mapping[str, Any], source: str = "<dict>", *, allow_no_drones: bool = False
+) -> Scenario:
+    """Validate a dict shaped like the TOML file and build a Scenario (ScenarioError on any problem)."""
+    try:
+        return _parse_scenario(d, source, allow_no_drones)
+    except _Invalid as err:
+        raise ScenarioError(source, err.key_path, err.reason) from None
+
+
+# ---------------------------------------------------------------------------------------------------
+# Loading files and built-ins
+# ---------------------------------------------------------------------------------------------------
+
+
+def _builtin_files() -> dict[str, Any]:
+    """Built-in scenario name -> package resource."""
+    folder = resources.files(__package__ or "swarm") / "scenarios"
+    if not folder.is_dir():
+        return {}
+    entries = (e for e in folder.iterdir() if e.name.endswith(".toml") and e.is_file())
+    return {e.name[: -len(".toml")]: e for e in sorted(entries, key=lambda e: e.name)}
+
+
+def _scenario_from_bytes(data: bytes, source: str, allow_no_drones: bool) -> Scenario:
+    try:
+        raw = tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise ScenarioError(source, "", f"not UTF-8 text (bad byte at offset {err.start})") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(source, "", f"invalid TOML: {err}") from None
+    return scenario_from_dict(raw, source, allow_no_drones=allow_no_drones)
+
+
+def _looks_like_name(text: str) -> bool:
+    return not text.endswith(".toml") and "/" not in text and os.sep not in text
+
+
+def load_scenario(name_or_path: str | os.PathLike[str], *, allow_no_drones: bool = False) -> Scenario:
+    """Load a built-in by name (no ".toml", e.g. "swap4") or a scenario file by path."""
+    text = os.fspath(name_or_path)
+    builtins = _builtin_files()
+    if _looks_like_name(text) and text in builtins:
+        return _scenario_from_bytes(builtins[text].read_bytes(), f"{text}.toml", allow_no_drones)
+    try:
+        data = Path(text).read_bytes()
+    except FileNotFoundError:
+        extra = ""
+        if _looks_like_name(text):
+            extra = f" and no built-in of that name (built-ins: {', '.join(builtins)})"
+        raise ScenarioError(text, "", f"file not found{extra}") from None
+    except OSError as err:
+        raise ScenarioError(text, "", f"cannot read file: {err.strerror or err}") from None
+    return _scenario_from_bytes(data, text, allow_no_drones)
+
+
+def builtin_scenarios() -> dict[str, str]:
+    """Built-in scenario name -> its one-line description, sorted by name."""
+    return {name: load_scenario(name).description for name in _builtin_files()}
+
+
+def validate_scenario(scenario: Scenario, *, allow_no_drones: bool = False) -> Scenario:
+    """Re-check a hand-built Scenario; returns the normalised, validated copy."""
+    return scenario_from_dict(scenario_to_dict(scenario), scenario.name, allow_no_drones=allow_no_drones)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Writing: dataclasses -> dict -> TOML
+# ---------------------------------------------------------------------------------------------------
+
+
+def _plain(value: Any) -> Any:
+    """Dataclasses -> dicts (None fields dropped), tuples -> lists, recursively."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        pairs = ((f.name, getattr(value, f.name)) for f in dataclasses.fields(value))
+        return {k: _plain(v) for k, v in pairs if v is not None}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
+    """The scenario as plain dicts/lists, shaped like the TOML file (optional None fields omitted)."""
+    return _plain(scenario)
+
+
+def _toml_string(text: str) -> str:
+    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"cannot write non-finite number {value!r}")
+        return repr(value)
+    if isinstance(value, str):
+        return _toml_string(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} as TOML")
+
+
+def _toml_table(header: str, table: Mapping[str, Any]) -> list[str]:
+    return ["", header] + [f"{key} = {_toml_value(value)}" for key, value in table.items()]
+
+
+def to_toml(scenario: Scenario) -> str:
+    """The scenario as TOML text for this schema; `load_scenario` reads it back to an equal Scenario."""
+    d = scenario_to_dict(scenario)
+    world = dict(d["world"])
+    obstacles = world.pop("obstacles")
+    lines = [f"name = {_toml_string(d['name'])}", f"description = {_toml_string(d['description'])}"]
+    lines += _toml_table("[world]", world)
+    for obstacle in obstacles:
+        lines += _toml_table("[[world.obstacles]]", obstacle)
+    lines += _toml_table("[mpc]", d["mpc"]) + _toml_table("[planner]", d["planner"])
+    for drone in d["drones"]:
+        lines += _toml_table("[[drones]]", drone)
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------------
+# Building: circle swaps and overrides
+# ---------------------------------------------------------------------------------------------------
+
+
+def _circle_radius_m(n_drones: int, radius_m: float, safety_radius_m: float) -> float:
+    """The smallest radius >= radius_m at which neighbours sit >= START_SPACING_FACTOR safety radii apart."""
+    if n_drones < 2:
+        return radius_m
+    needed_m = START_SPACING_FACTOR * safety_radius_m / (2.0 * math.sin(math.pi / n_drones))
+    return max(radius_m, needed_m * (1.0 + 1e-9))
+
+
+def _circle_drones(
+    n_drones: int, radius_m: float, height_m: float, center_xy_m: tuple[float, float]
+) -> list[dict[str, Any]]:
+    """Drones equally spaced on a horizontal circle, each flying to the antipodal point."""
+    cx, cy = center_xy_m
+    drones = []
+    for i in range(n_drones):
+        angle_rad = 2.0 * math.pi * i / n_drones
+        dx, dy = radius_m * math.cos(angle_rad), radius_m * math.sin(angle_rad)
+        drones.append({"id": i, "start": [cx + dx, cy + dy, height_m], "goal": [cx - dx, cy - dy, height_m]})
+    return drones
+
+
+def _circle_bounds(radius_m: float, height_m: float, center_xy_m: tuple[float, float]) -> list[list[float]]:
+    """Default bounds, grown in 0.5 m steps to keep >= 1 m of room around the circle."""
+    half_m = max(DEFAULT_BOUNDS[1][0], math.ceil((radius_m + 1.0) * 2.0) / 2.0)
+    top_m = max(DEFAULT_BOUNDS[1][2], math.ceil((height_m + 1.0) * 2.0) / 2.0)
+    cx, cy = center_xy_m
+    return [[cx - half_m, cy - half_m, 0.0], [cx + half_m, cy + half_m, top_m]]
+
+
+def _union_bounds(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
+    return [[min(x, y) for x, y in zip(a[0], b[0])], [max(x, y) for x, y in zip(a[1], b[1])]]
+
+
+def circle_swap(
+    n_drones: int,
+    radius_m: float = 1.0,
+    height_m: float = 1.0,
+    *,
+    safety_radius_m: float = MpcConfig.safety_radius_m,
+    center_xy_m: tuple[float, float] = (0.0, 0.0),
+    **overrides: Any,
+) -> Scenario:
+    """N drones equally spaced on a horizontal circle swapping to the antipodal points.
+
+    The radius grows with N so that neighbours start >= 2.5 safety radii apart; the bounds grow to fit.
+    `overrides` are applied as in `with_overrides` (e.g. clock="realtime", duration_s=20, horizon=30).
+    """
+    src = "circle_swap"
+    try:
+        n = _check_int(n_drones, "n_drones", _Range(1, MAX_DRONE_ID + 1))
+        radius = _check_float(radius_m, "radius_m", _Range(0, 1e3, True))
+        height = _check_float(height_m, "height_m", _Range(0, 1e3, True))
+        safety = _check_float(safety_radius_m, "safety_radius_m", _Range(0, 5, True))
+        center = _check_floats(center_xy_m, "center_xy_m", 2, "an [x, y] point in metres")
+    except _Invalid as err:
+        raise ScenarioError(src, err.key_path, err.reason) from None
+    radius = _circle_radius_m(n, radius, safety)
+    d = {
+        "name": f"circle{n}",
+        "description": f"{n} drones on a {radius:.2f} m circle swap to the antipodal points",
+        "world": {"bounds": _circle_bounds(radius, height, center)},  # type: ignore[arg-type]
+        "mpc": {"safety_radius_m": safety},
+        "drones": _circle_drones(n, radius, height, center),  # type: ignore[arg-type]
+    }
+    _apply_changes(d, overrides, src)
+    return scenario_from_dict(d, src)
+
+
+_OVERRIDE_ALIASES = {"duration": "duration_s", "drone_count": "n_drones", "drones_count": "n_drones"}
+_SECTION_OF_KEY = {
+    **{name: "world" for name in _field_names(WorldConfig)},
+    **{name: "mpc" for name in _field_names(MpcConfig)},
+    **{name: "planner" for name in _field_names(PlannerConfig)},
+}
+_TOP_LEVEL_KEYS = ("name", "description", "drones")
+
+
+def _apply_changes(d: dict[str, Any], changes: Mapping[str, Any], source: str) -> None:
+    """Set each change (a top-level key or any section field, by bare name) in the dict, in place."""
+    for key, value in changes.items():
+        key = _OVERRIDE_ALIASES.get(key, key)
+        if value is None or key == "n_drones":
+            continue
+        if key in _TOP_LEVEL_KEYS:
+            d[key] = _plain(value)
+        elif key in _SECTION_OF_KEY:
+            d.setdefault(_SECTION_OF_KEY[key], {})[key] = _plain(value)
+        else:
+            allowed = (*_TOP_LEVEL_KEYS, "n_drones", *_SECTION_OF_KEY)
+            raise ScenarioError(source, "overrides", _unknown_key_reason(key, allowed))
+
+
+def _resize_drones(d: dict[str, Any], n_drones: Any, source: str) -> None:
+    """Keep the first n drones; to add drones to an obstacle-free world, re-lay them out as a circle swap."""
+    try:
+        n = _check_int(n_drones, "n_drones", _Range(1, MAX_DRONE_ID + 1))
+    except _Invalid as err:
+        raise ScenarioError(source, err.key_path, err.reason) from None
+    drones, world = d.get("drones", []), d.setdefault("world", {})
+    if n <= len(drones):
+        d["drones"] = drones[:n]
+        return
+    if world.get("obstacles"):
+        counts = f"{len(drones)} defined, {n} wanted"
+        reason = f"cannot add drones to a world with obstacles automatically ({counts})"
+        raise ScenarioError(source, "n_drones", reason)
+    lower, upper = world.get("bounds", _plain(DEFAULT_BOUNDS))
+    center = ((lower[0] + upper[0]) / 2.0, (lower[1] + upper[1]) / 2.0)
+    height = sum(s["start"][2] for s in drones) / len(drones) if drones else 1.0
+    safety = d.get("mpc", {}).get("safety_radius_m", MpcConfig.safety_radius_m)
+    radius = _circle_radius_m(n, 1.0, safety)
+    d["drones"] = _circle_drones(n, radius, height, center)
+    world["bounds"] = _union_bounds([list(lower), list(upper)], _circle_bounds(radius, height, center))
+
+
+def with_overrides(scenario: Scenario, **changes: Any) -> Scenario:
+    """A new, re-validated Scenario with changes applied. A value of None leaves that field unchanged.
+
+    Keys: name, description, drones (DroneSpecs or dicts), n_drones (alias drone_count: keep the first
+    N drones, or re-lay out N drones as a circle swap if the world has no obstacles), duration (alias of
+    duration_s), and any field of [world], [mpc] or [planner] by its bare name (clock, horizon, ...).
+    """
+    source = f"{scenario.name} (overrides)"
+    d = scenario_to_dict(scenario)
+    _apply_changes(d, changes, source)
+    n_drones = next((v for k, v in changes.items() if _OVERRIDE_ALIASES.get(k, k) == "n_drones"), None)
+    if n_drones is not None:
+        _resize_drones(d, n_drones, source)
+    return scenario_from_dict(d, source, allow_no_drones=not scenario.drones and n_drones is None)
+
+
+__all__ = [
+    "Bounds",
+    "CLOCKS",
+    "CONSTRAINT_MODES",
+    "DEFAULT_BOUNDS",
+    "DroneSpec",
+    "MpcConfig",
+    "NOMINAL_MASS_KG",
+    "OBSTACLE_KINDS",
+    "Obstacle",
+    "PLANNER_ALGORITHMS",
+    "PlannerConfig",
+    "Scenario",
+    "ScenarioError",
+    "Vec3",
+    "WorldConfig",
+    "builtin_scenarios",
+    "circle_swap",
+    "load_scenario",
+    "scenario_from_dict",
+    "scenario_to_dict",
+    "to_toml",
+    "validate_scenario",
+    "with_overrides",
+]
