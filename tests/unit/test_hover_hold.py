@@ -1,0 +1,99 @@
+"""HoverHold: LQR position hold, on PyBullet and on the model's nonlinear plant."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents.model import CF2X, NonlinearQuadrotor
+from world.hover_hold import HoverHold
+from world.physics import PhysicsWorld
+
+HOLD = np.array([0.5, -0.2, 1.0])
+OFFSET = np.array([0.3, -0.3, 0.3])
+
+
+def settle_time(positions: np.ndarray, target: np.ndarray, dt_s: float, tol_m: float = 0.02) -> float:
+    """First time after which the distance to target stays below tol_m (inf if never)."""
+    err = np.linalg.norm(positions - target, axis=1)
+    outside = np.nonzero(err >= tol_m)[0]
+    if len(outside) == 0:
+        return 0.0
+    if outside[-1] == len(err) - 1:
+        return np.inf
+    return (outside[-1] + 1) * dt_s
+
+
+def test_gain_is_stabilising_and_equilibrium_gives_hover():
+    hold = HoverHold(1 / 48)
+    closed = hold.model.a - hold.model.b @ hold.k
+    assert np.max(np.abs(np.linalg.eigvals(closed))) < 0.999
+    x = np.zeros(12)
+    x[:3] = HOLD
+    np.testing.assert_allclose(hold.rpm(x, HOLD), np.full(4, CF2X.hover_rpm), rtol=1e-9)
+
+
+def test_position_error_is_clipped():
+    hold = HoverHold(1 / 48, max_position_error_m=0.5)
+    far, edge = np.zeros(12), np.zeros(12)
+    far[:3] = HOLD + [10.0, -10.0, 10.0]
+    edge[:3] = HOLD + [0.5, -0.5, 0.5]
+    np.testing.assert_allclose(hold.rpm(far, HOLD), hold.rpm(edge, HOLD))
+    assert np.all(hold.rpm(far, HOLD) <= CF2X.max_rpm)
+
+
+@pytest.mark.parametrize("yaw_rad", [0.0, 2.0])
+@pytest.mark.parametrize("substeps", [1, 5])
+def test_returns_from_offset_in_pybullet(yaw_rad, substeps):
+    hz = 240
+    dt_s = substeps / hz
+    hold = HoverHold(dt_s)
+    n = int(6.0 / dt_s)
+    positions = np.empty((n, 3))
+    max_tilt = 0.0
+    with PhysicsWorld(physics_hz=hz) as world:
+        world.add_drone(0, HOLD + OFFSET, yaw_rad=yaw_rad)
+        for k in range(n):
+            x = world.state_vector(0)
+            positions[k] = x[:3]
+            max_tilt = max(max_tilt, abs(x[6]), abs(x[7]))
+            world.set_rpm(0, hold.rpm(x, HOLD, yaw_rad=yaw_rad))
+            world.step(substeps)
+        final = world.state_vector(0)
+    assert settle_time(positions, HOLD, dt_s) < 5.0
+    assert np.linalg.norm(final[:3] - HOLD) < 5e-3
+    assert abs(final[8] - yaw_rad) < 0.02
+    assert max_tilt < 0.35  # gentle, no lurch
+
+
+def test_returns_from_offset_on_nonlinear_model():
+    dt_s = 1 / 48
+    hold = HoverHold(dt_s)
+    plant = NonlinearQuadrotor(CF2X)
+    x = np.zeros(12)
+    x[:3] = HOLD + OFFSET
+    x[8] = -1.0
+    n = int(6.0 / dt_s)
+    positions = np.empty((n, 3))
+    for k in range(n):
+        positions[k] = x[:3]
+        wrench = hold.mixer.wrench_from_rpm(hold.rpm(x, HOLD))
+        x = plant.step(x, wrench, dt_s)
+    assert settle_time(positions, HOLD, dt_s) < 5.0
+    assert np.linalg.norm(x[:3] - HOLD) < 5e-3
+    assert np.linalg.norm(x[3:6]) < 1e-2
+
+
+def test_far_displacement_stays_gentle():
+    dt_s = 1 / 48
+    hold = HoverHold(dt_s)
+    plant = NonlinearQuadrotor(CF2X)
+    x = np.zeros(12)
+    x[:3] = HOLD + [3.0, 0.0, 0.0]
+    speeds, tilts = [], []
+    for _ in range(int(8.0 / dt_s)):
+        x = plant.step(x, hold.mixer.wrench_from_rpm(hold.rpm(x, HOLD)), dt_s)
+        speeds.append(np.linalg.norm(x[3:6]))
+        tilts.append(abs(x[7]))
+    assert max(speeds) < 1.0 and max(tilts) < 0.3
+    assert np.linalg.norm(x[:3] - HOLD) < 0.02

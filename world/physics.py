@@ -1,0 +1,430 @@
+"""PyBullet rigid-body world for the swarm: the only module in the project that imports pybullet.
+
+Frames: world is z-up, gravity -z. Each drone is a single rigid base link whose frame is the body frame
+of agents.model (x forward, y left, z up, origin at the centre of mass). Motors are driven by rpm; each
+substep applies per-motor thrust KF rpm^2 along body z at the motor position and the rotor drag
+torque KM sum(sign_i rpm_i^2) about body z, i.e. exactly the wrench agents.model.Mixer predicts.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from agents.model import CF2X, DroneParams, N_STATES
+from world import aero as aero_model
+from world.urdf import default_urdf_path
+
+log = logging.getLogger(__name__)
+
+GROUND = -1
+"""Body id reported for the ground plane in contacts()."""
+
+# Bullet reports manifold points that are still a few mm apart (distance > 0); only points at or below
+# this distance count as touching. Distances include Bullet's ~1 mm collision margin per convex shape, so
+# 0 means "within about a millimetre"; penetration is negative.
+CONTACT_TOLERANCE_M = 0.0
+
+OBSTACLE_KINDS = ("box", "sphere", "cylinder")
+
+
+@dataclass(frozen=True)
+class DroneStates:
+    """States of all drones, rows in ascending drone id order.
+
+    ids (n,) int; position (n, 3) m world; quaternion (n, 4) xyzw body->world; euler (n, 3) roll, pitch,
+    yaw Z-Y-X rad; velocity (n, 3) m/s world; body_rates (n, 3) rad/s body frame; t_s sim time.
+    """
+
+    ids: np.ndarray
+    position: np.ndarray
+    quaternion: np.ndarray
+    euler: np.ndarray
+    velocity: np.ndarray
+    body_rates: np.ndarray
+    t_s: float
+
+    def __len__(self) -> int:
+        return int(self.ids.shape[0])
+
+    @property
+    def state12(self) -> np.ndarray:
+        """(n, 12) rows in agents.model layout [pos, vel, euler, body rates]."""
+        return np.hstack([self.position, self.velocity, self.euler, self.body_rates])
+
+    def index(self, drone_id: int) -> int:
+        """Row of `drone_id` (KeyError if absent)."""
+        i = int(np.searchsorted(self.ids, drone_id))
+        if i >= len(self.ids) or self.ids[i] != drone_id:
+            raise KeyError(drone_id)
+        return i
+
+
+def quaternion_to_matrix(quat_xyzw: np.ndarray) -> np.ndarray:
+    """(n, 4) xyzw unit quaternions -> (n, 3, 3) body-to-world rotation matrices."""
+    x, y, z, w = (quat_xyzw[:, k] for k in range(4))
+    rot = np.empty((quat_xyzw.shape[0], 3, 3))
+    rot[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    rot[:, 0, 1] = 2 * (x * y - z * w)
+    rot[:, 0, 2] = 2 * (x * z + y * w)
+    rot[:, 1, 0] = 2 * (x * y + z * w)
+    rot[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    rot[:, 1, 2] = 2 * (y * z - x * w)
+    rot[:, 2, 0] = 2 * (x * z - y * w)
+    rot[:, 2, 1] = 2 * (y * z + x * w)
+    rot[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return rot
+
+
+def quaternion_to_euler(quat_xyzw: np.ndarray) -> np.ndarray:
+    """(n, 4) xyzw -> (n, 3) roll, pitch, yaw with R = Rz(yaw) Ry(pitch) Rx(roll) (as p.getEulerFromQuaternion)."""
+    x, y, z, w = (quat_xyzw[:, k] for k in range(4))
+    euler = np.empty((quat_xyzw.shape[0], 3))
+    euler[:, 0] = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    euler[:, 1] = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    euler[:, 2] = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return euler
+
+
+class PhysicsWorld:
+    """A PyBullet world with quadrotors driven by motor rpm and static obstacles.
+
+    physics_hz: physics rate (one step() substep = 1 / physics_hz s). bounds: optional
+    ((xmin, ymin, zmin), (xmax, ymax, zmax)) arena in m, used by out_of_bounds(). ground: add a z = 0
+    plane. aero: apply ground effect, rotor drag and downwash (world.aero).
+    """
+
+    def __init__(
+        self,
+        physics_hz: float = 240,
+        params: DroneParams = CF2X,
+        bounds=None,
+        ground: bool = True,
+        aero: bool = False,
+        aero_params: aero_model.AeroParams = aero_model.DEFAULT_AERO,
+    ):
+        if not physics_hz > 0:
+            raise ValueError(f"physics_hz must be positive, got {physics_hz}")
+        self.physics_hz = float(physics_hz)
+        self.dt_s = 1.0 / self.physics_hz
+        self.params = params
+        self.aero = bool(aero)
+        self.aero_params = aero_params
+        self.bounds = None if bounds is None else np.asarray(bounds, float).reshape(2, 3)
+        self.t_s = 0.0
+        self.physics_step = 0
+
+        # Own client: never the implicit default, so several worlds can live in one process.
+        self._cid = p.connect(p.DIRECT)
+        if self._cid < 0:
+            raise RuntimeError("pybullet.connect(DIRECT) failed")
+        p.resetSimulation(physicsClientId=self._cid)
+        p.setGravity(0.0, 0.0, -params.gravity_mps2, physicsClientId=self._cid)
+        p.setPhysicsEngineParameter(fixedTimeStep=self.dt_s, numSubSteps=0, physicsClientId=self._cid)
+        self._urdf = str(default_urdf_path(params))
+
+        self._ground_body: int | None = None
+        if ground:
+            shape = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=self._cid)
+            self._ground_body = p.createMultiBody(
+                baseMass=0.0, baseCollisionShapeIndex=shape, physicsClientId=self._cid
+            )
+        self._obstacles: dict[int, str] = {}
+
+        self._body_of: dict[int, int] = {}  # drone id -> pybullet body
+        self._drone_of: dict[int, int] = {}  # pybullet body -> drone id
+        self._rpm_of: dict[int, np.ndarray] = {}
+        # Sorted views, rebuilt on add/remove.
+        self._ids = np.zeros(0, dtype=int)
+        self._bodies: list[int] = []
+        self._rpm = np.zeros((0, 4))
+
+        xy = params.motor_positions_m
+        self._motor_pos = [[float(x), float(y), 0.0] for x, y in xy]
+        self._motor_xy = xy
+        self._yaw_signs = params.motor_yaw_signs
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        """Disconnect the PyBullet client (idempotent)."""
+        if self._cid is not None and self._cid >= 0:
+            try:
+                p.disconnect(physicsClientId=self._cid)
+            except p.error:
+                log.debug("pybullet client %s already disconnected", self._cid)
+            self._cid = -1
+
+    def __enter__(self) -> "PhysicsWorld":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def client_id(self) -> int:
+        return self._cid
+
+    # ------------------------------------------------------------------ bodies
+    def add_obstacle(self, kind: str, center, size) -> int:
+        """Static collision body; box size = full extents (3,), sphere [radius], cylinder [radius, height] (z-axis)."""
+        size = np.atleast_1d(np.asarray(size, float))
+        center = [float(c) for c in np.asarray(center, float).reshape(3)]
+        if kind == "box":
+            shape = p.createCollisionShape(
+                p.GEOM_BOX, halfExtents=(size.reshape(3) / 2.0).tolist(), physicsClientId=self._cid
+            )
+        elif kind == "sphere":
+            shape = p.createCollisionShape(p.GEOM_SPHERE, radius=float(size[0]), physicsClientId=self._cid)
+        elif kind == "cylinder":
+            shape = p.createCollisionShape(
+                p.GEOM_CYLINDER, radius=float(size[0]), height=float(size[1]), physicsClientId=self._cid
+            )
+        else:
+            raise ValueError(f"unknown obstacle kind {kind!r}, expected one of {OBSTACLE_KINDS}")
+        body = p.createMultiBody(
+            baseMass=0.0, baseCollisionShapeIndex=shape, basePosition=center, physicsClientId=self._cid
+        )
+        self._obstacles[body] = kind
+        return body
+
+    def add_drone(self, drone_id: int, position, yaw_rad: float = 0.0, mass_kg: float | None = None) -> None:
+        """Spawn drone `drone_id` at rest at world `position` (m) with heading yaw_rad; motors off.
+
+        mass_kg overrides the physical mass (the controller still assumes params.mass_kg); the inertia
+        is scaled by the same ratio, as for a uniformly denser body.
+        """
+        drone_id = int(drone_id)
+        if drone_id in self._body_of:
+            raise ValueError(f"drone {drone_id} already exists")
+        quat = p.getQuaternionFromEuler([0.0, 0.0, float(yaw_rad)])
+        body = p.loadURDF(
+            self._urdf,
+            basePosition=[float(c) for c in np.asarray(position, float).reshape(3)],
+            baseOrientation=quat,
+            flags=p.URDF_USE_INERTIA_FROM_FILE,
+            physicsClientId=self._cid,
+        )
+        # Drag is modelled explicitly (world.aero); Bullet's default damping would add hidden drag.
+        p.changeDynamics(
+            body,
+            -1,
+            linearDamping=0.0,
+            angularDamping=0.0,
+            activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING,
+            physicsClientId=self._cid,
+        )
+        if mass_kg is not None:
+            ratio = float(mass_kg) / self.params.mass_kg
+            # Both in one call: a mass change alone makes Bullet recompute inertia from the collision shape.
+            p.changeDynamics(
+                body,
+                -1,
+                mass=float(mass_kg),
+                localInertiaDiagonal=(np.diag(self.params.inertia_kgm2) * ratio).tolist(),
+                physicsClientId=self._cid,
+            )
+        self._body_of[drone_id] = body
+        self._drone_of[body] = drone_id
+        self._rpm_of[drone_id] = np.zeros(4)
+        self._rebuild()
+
+    def remove_drone(self, drone_id: int) -> None:
+        """Delete drone `drone_id` from the world (KeyError if absent)."""
+        body = self._body_of.pop(int(drone_id))
+        del self._drone_of[body]
+        del self._rpm_of[int(drone_id)]
+        p.removeBody(body, physicsClientId=self._cid)
+        self._rebuild()
+
+    def _rebuild(self) -> None:
+        self._ids = np.array(sorted(self._body_of), dtype=int)
+        self._bodies = [self._body_of[i] for i in self._ids]
+        self._rpm = np.array([self._rpm_of[i] for i in self._ids]).reshape(-1, 4)
+        # Keep per-drone rpm rows as views into the sorted array so set_rpm writes one place.
+        for row, i in enumerate(self._ids):
+            self._rpm_of[int(i)] = self._rpm[row]
+
+    @property
+    def drone_ids(self) -> list[int]:
+        """Drone ids in ascending order."""
+        return [int(i) for i in self._ids]
+
+    @property
+    def obstacle_ids(self) -> list[int]:
+        return sorted(self._obstacles)
+
+    def mass_properties(self, drone_id: int) -> tuple[float, np.ndarray]:
+        """(mass kg, (3,) principal inertia kg m^2) of a drone as PyBullet simulates it."""
+        info = p.getDynamicsInfo(self._body_of[int(drone_id)], -1, physicsClientId=self._cid)
+        return float(info[0]), np.array(info[2], float)
+
+    def body_id(self, drone_id: int) -> int:
+        """PyBullet body of a drone (for tests and tooling)."""
+        return self._body_of[int(drone_id)]
+
+    # ------------------------------------------------------------------ actuation
+    def set_rpm(self, drone_id: int, rpm) -> None:
+        """Command motor speeds (4,) rpm, clipped to [0, params.max_rpm]; held until changed."""
+        np.clip(np.asarray(rpm, float).reshape(4), 0.0, self.params.max_rpm, out=self._rpm_of[int(drone_id)])
+
+    def rpm(self, drone_id: int) -> np.ndarray:
+        """Copy of the commanded (clipped) rpm (4,)."""
+        return self._rpm_of[int(drone_id)].copy()
+
+    def step(self, n_substeps: int = 1) -> None:
+        """Advance n_substeps physics steps, applying motor (and aero) forces before each one."""
+        cid = self._cid
+        kf = self.params.kf_n_per_rpm2
+        rpm2 = self._rpm**2
+        thrust = kf * rpm2  # (n, 4) N
+        yaw_torque = (self.params.km_nm_per_rpm2 * (rpm2 @ self._yaw_signs)).tolist()
+        thrust_lists = thrust.tolist()
+        apply_force = p.applyExternalForce
+        apply_torque = p.applyExternalTorque
+        link_frame = p.LINK_FRAME
+        for _ in range(int(n_substeps)):
+            # PyBullet clears external forces after every stepSimulation, so re-apply each substep.
+            if self.aero and self._bodies:
+                motor_thrust, extra_force, positions = self._aero_terms(thrust)
+                motor_lists = motor_thrust.tolist()
+                for k, body in enumerate(self._bodies):
+                    f = extra_force[k]
+                    apply_force(body, -1, f, positions[k], p.WORLD_FRAME, physicsClientId=cid)
+                    self._apply_motors(body, motor_lists[k], yaw_torque[k])
+            else:
+                for body, motor, tau_z in zip(self._bodies, thrust_lists, yaw_torque):
+                    for pos, f in zip(self._motor_pos, motor):
+                        apply_force(body, -1, [0.0, 0.0, f], pos, link_frame, physicsClientId=cid)
+                    apply_torque(body, -1, [0.0, 0.0, tau_z], link_frame, physicsClientId=cid)
+            p.stepSimulation(physicsClientId=cid)
+            self.physics_step += 1
+        # Recomputed from the count so a long run does not accumulate float error.
+        self.t_s = self.physics_step * self.dt_s
+
+    def _apply_motors(self, body: int, motor_thrust: list[float], tau_z: float) -> None:
+        cid = self._cid
+        for pos, f in zip(self._motor_pos, motor_thrust):
+            p.applyExternalForce(body, -1, [0.0, 0.0, f], pos, p.LINK_FRAME, physicsClientId=cid)
+        p.applyExternalTorque(body, -1, [0.0, 0.0, tau_z], p.LINK_FRAME, physicsClientId=cid)
+
+    def _aero_terms(self, thrust: np.ndarray):
+        """Per-motor thrust incl. ground effect (n, 4), extra world force (n, 3) as lists, positions."""
+        pos, quat, vel, _ = self._raw()
+        rot = quaternion_to_matrix(quat)
+        a = self.aero_params
+        motor_thrust = thrust
+        if self._ground_body is not None:
+            # Height of each rotor above the ground plane: z + (R [x_i, y_i, 0])_z.
+            prop_z = pos[:, 2:3] + np.einsum("nk,mk->nm", rot[:, 2, :2], self._motor_xy)
+            upright = rot[:, 2, 2] > 0.0
+            motor_thrust = thrust + aero_model.ground_effect_thrust_n(thrust, prop_z, upright, a)
+        vel_body = np.einsum("nji,nj->ni", rot, vel)
+        drag_world = np.einsum("nij,nj->ni", rot, aero_model.drag_force_body_n(self._rpm, vel_body, a))
+        downwash = aero_model.downwash_force_world_n(pos, thrust.sum(axis=1), self.params.weight_n, a)
+        return motor_thrust, (drag_world + downwash).tolist(), pos.tolist()
+
+    # ------------------------------------------------------------------ state
+    def _raw(self):
+        """(pos, quat, vel, omega_world) arrays (n, 3/4/3/3) for the sorted drones."""
+        cid = self._cid
+        n = len(self._bodies)
+        raw = np.empty((n, 13))
+        get_pose = p.getBasePositionAndOrientation
+        get_vel = p.getBaseVelocity
+        for k, body in enumerate(self._bodies):
+            pos, quat = get_pose(body, physicsClientId=cid)
+            vel, omega = get_vel(body, physicsClientId=cid)
+            raw[k, 0:3] = pos
+            raw[k, 3:7] = quat
+            raw[k, 7:10] = vel
+            raw[k, 10:13] = omega
+        return raw[:, 0:3], raw[:, 3:7], raw[:, 7:10], raw[:, 10:13]
+
+    def states(self) -> DroneStates:
+        """All drone states (fresh arrays each call, safe to keep)."""
+        pos, quat, vel, omega_world = self._raw()
+        rot = quaternion_to_matrix(quat)
+        # getBaseVelocity gives world-frame angular velocity; the model wants body rates R^T w.
+        body_rates = np.einsum("nji,nj->ni", rot, omega_world)
+        return DroneStates(
+            ids=self._ids.copy(),
+            position=pos,
+            quaternion=quat,
+            euler=quaternion_to_euler(quat),
+            velocity=vel,
+            body_rates=body_rates,
+            t_s=self.t_s,
+        )
+
+    def state_vector(self, drone_id: int) -> np.ndarray:
+        """(12,) state of one drone in agents.model layout [pos, vel, euler, body rates]."""
+        cid = self._cid
+        body = self._body_of[int(drone_id)]
+        pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+        vel, omega = p.getBaseVelocity(body, physicsClientId=cid)
+        q = np.array([quat])
+        rot = quaternion_to_matrix(q)[0]
+        x = np.empty(N_STATES)
+        x[0:3] = pos
+        x[3:6] = vel
+        x[6:9] = quaternion_to_euler(q)[0]
+        x[9:12] = rot.T @ np.asarray(omega)
+        return x
+
+    def reset_drone(self, drone_id: int, position, yaw_rad: float = 0.0, velocity=(0.0, 0.0, 0.0)) -> None:
+        """Teleport a drone (level, heading yaw_rad) with the given world velocity and no rotation."""
+        body = self._body_of[int(drone_id)]
+        quat = p.getQuaternionFromEuler([0.0, 0.0, float(yaw_rad)])
+        p.resetBasePositionAndOrientation(
+            body, [float(c) for c in np.asarray(position, float).reshape(3)], quat, physicsClientId=self._cid
+        )
+        p.resetBaseVelocity(
+            body, [float(v) for v in np.asarray(velocity, float).reshape(3)], [0.0, 0.0, 0.0],
+            physicsClientId=self._cid,
+        )
+
+    # ------------------------------------------------------------------ queries
+    def contacts(self) -> list[tuple[str, int, int]]:
+        """Touching pairs after the last step, sorted and unique.
+
+        ("drone-drone", a, b) drone ids a < b; ("drone-obstacle", drone id, obstacle body id);
+        ("drone-ground", drone id, GROUND).
+        """
+        found: set[tuple[str, int, int]] = set()
+        drone_of = self._drone_of
+        for pt in p.getContactPoints(physicsClientId=self._cid):
+            if pt[8] > CONTACT_TOLERANCE_M:
+                continue
+            a, b = pt[1], pt[2]
+            da, db = drone_of.get(a), drone_of.get(b)
+            if da is None and db is None:
+                continue
+            if da is not None and db is not None:
+                found.add(("drone-drone", min(da, db), max(da, db)))
+                continue
+            drone, other = (da, b) if da is not None else (db, a)
+            if other == self._ground_body:
+                found.add(("drone-ground", drone, GROUND))
+            elif other in self._obstacles:
+                found.add(("drone-obstacle", drone, other))
+        return sorted(found)
+
+    def min_separation(self) -> float:
+        """Smallest centre-to-centre distance between any two drones (m); inf with fewer than two."""
+        if len(self._bodies) < 2:
+            return float("inf")
+        pos = self._raw()[0]
+        d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
+        d[np.diag_indices_from(d)] = np.inf
+        return float(d.min())
+
+    def out_of_bounds(self) -> list[int]:
+        """Ids of drones whose centre is outside `bounds` (empty if no bounds)."""
+        if self.bounds is None or not self._bodies:
+            return []
+        pos = self._raw()[0]
+        outside = np.any((pos < self.bounds[0]) | (pos > self.bounds[1]), axis=1)
+        return [int(i) for i in self._ids[outside]]
