@@ -1,0 +1,165 @@
+"""Separating planes between an ego drone and its neighbours over the prediction horizon.
+
+For predicted stage k and neighbour i the ego drone must satisfy  a_kᵀ p_k >= b_k, where a_k = S n_k,
+S = diag(1, 1, 1/vertical_scale) maps world positions into a space where the safety region is a ball
+of radius r, and n_k is a unit normal in that space pointing from the neighbour towards the ego drone,
+turned by a small fixed angle about +z. Both drones turn the same way (a right-hand traffic rule), so a
+head-on pair slides past instead of deadlocking.
+
+A *cooperative* neighbour (one that shares a fresh plan and applies the same rule) takes half of the
+margin: the plane passes r/2 from the midpoint of the two predicted positions (buffered Voronoi cell).
+Any other neighbour gets the whole margin r from its predicted position. Either way the margin grows
+by v_max * age of the neighbour's data, since it may have moved that far unseen.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class NeighbourTrack:
+    """What the ego drone knows of one neighbour.
+
+    position_m / velocity_mps: last measured state (world frame), taken at `state_tick`.
+    plan_positions_m: (H+1, 3) its latest predicted positions, stage 0 at `plan_tick`, or None.
+    """
+
+    drone_id: int
+    position_m: np.ndarray
+    velocity_mps: np.ndarray
+    state_tick: int
+    plan_positions_m: np.ndarray | None = None
+    plan_tick: int = -1
+    plan_fresh_ticks: int = 3  # a plan older than this is not used (neighbour treated as uncooperative)
+
+    def predicted_positions(self, tick_now: int, n_stages: int, dt_s: float, out: np.ndarray) -> bool:
+        """Fill out (n_stages+1, 3) with positions at ticks tick_now..tick_now+n_stages.
+
+        Returns True when they came from the neighbour's own fresh plan (it is cooperative).
+        """
+        plan = self.plan_positions_m
+        age_ticks = tick_now - self.plan_tick
+        if plan is not None and 0 <= age_ticks <= self.plan_fresh_ticks and len(plan) >= 2:
+            last = len(plan) - 1
+            idx = age_ticks + np.arange(n_stages + 1)
+            inside = np.minimum(idx, last)
+            out[:] = plan[inside]
+            beyond = idx - inside
+            if beyond[-1] > 0:  # past the plan's end: continue at its final velocity
+                tail_velocity = plan[last] - plan[last - 1]
+                out += beyond[:, None] * tail_velocity[None, :]
+            return True
+        lead_s = (tick_now - self.state_tick + np.arange(n_stages + 1)) * dt_s
+        out[:] = self.position_m[None, :] + lead_s[:, None] * self.velocity_mps[None, :]
+        return False
+
+
+@dataclass(frozen=True)
+class PlaneSettings:
+    safety_radius_m: float = 0.2
+    vertical_scale: float = 1.0
+    max_speed_mps: float = 2.0
+    traffic_angle_rad: float = 0.15  # turn of the normals about +z that breaks head-on symmetry
+    interaction_range_m: float = 3.0  # neighbours farther than this (now) are ignored
+    expected_lag_ticks: int = 1  # data this old is normal on the bus; shifting the plan accounts for it
+
+
+@dataclass
+class PlaneSet:
+    """Planes for stages 1..N and K neighbour slots (unused slots have active False).
+
+    normals_scaled: (N, K, 3) unit normals in scaled space; anchors_scaled: (N, K, 3) point the plane is
+    measured from; margins_m: (N, K); offsets: b = nᵀ anchor + margin, so the constraint in world
+    coordinates is (S n)ᵀ p >= b.
+    """
+
+    normals_scaled: np.ndarray
+    anchors_scaled: np.ndarray
+    margins_m: np.ndarray
+    active: np.ndarray
+    neighbour_ids: np.ndarray  # (K,) id in each slot, -1 if empty
+    scale: np.ndarray = field(default_factory=lambda: np.ones(3))
+
+    @classmethod
+    def empty(cls, n_stages: int, n_slots: int, scale: np.ndarray) -> "PlaneSet":
+        normals = np.zeros((n_stages, n_slots, 3))
+        normals[..., 0] = 1.0
+        return cls(
+            normals_scaled=normals,
+            anchors_scaled=np.zeros((n_stages, n_slots, 3)),
+            margins_m=np.zeros((n_stages, n_slots)),
+            active=np.zeros((n_stages, n_slots), bool),
+            neighbour_ids=np.full(n_slots, -1),
+            scale=scale,
+        )
+
+    def offsets(self, normals_scaled: np.ndarray) -> np.ndarray:
+        """(N, K) offsets b for the given normals (which may be older ones still in the QP)."""
+        return np.einsum("nkd,nkd->nk", normals_scaled, self.anchors_scaled) + self.margins_m
+
+    def world_coefficients(self, normals_scaled: np.ndarray) -> np.ndarray:
+        """(N, K, 3) row coefficients a = S n acting on world positions."""
+        return normals_scaled * self.scale
+
+
+class PlaneBuilder:
+    """Builds a PlaneSet each control step; allocation happens once here, not per step."""
+
+    def __init__(self, n_stages: int, n_slots: int, dt_s: float, settings: PlaneSettings = PlaneSettings()):
+        self.n_stages = n_stages
+        self.n_slots = n_slots
+        self.dt_s = dt_s
+        self.settings = settings
+        self.scale = np.array([1.0, 1.0, 1.0 / settings.vertical_scale])
+        c, s = np.cos(settings.traffic_angle_rad), np.sin(settings.traffic_angle_rad)
+        self._turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        self._neighbour_path = np.zeros((n_stages + 1, 3))
+
+    def build(
+        self,
+        ego_id: int,
+        ego_predicted_m: np.ndarray,
+        tick_now: int,
+        neighbours: list[NeighbourTrack],
+    ) -> PlaneSet:
+        """ego_predicted_m: (N+1, 3) the ego drone's own best guess of its positions (e.g. last plan shifted)."""
+        st = self.settings
+        planes = PlaneSet.empty(self.n_stages, self.n_slots, self.scale)
+        if not neighbours:
+            return planes
+        ego_now = ego_predicted_m[0]
+        distances = np.array([np.linalg.norm(nb.position_m - ego_now) for nb in neighbours])
+        order = np.argsort(distances)
+        slot = 0
+        for idx in order:
+            if slot >= self.n_slots or distances[idx] > st.interaction_range_m:
+                break
+            nb = neighbours[idx]
+            cooperative = nb.predicted_positions(tick_now, self.n_stages, self.dt_s, self._neighbour_path)
+            stages = self._neighbour_path[1:] * self.scale
+            ego = ego_predicted_m[1:] * self.scale
+            diff = ego - stages
+            norm = np.linalg.norm(diff, axis=1)
+            degenerate = norm < 1e-6
+            if np.any(degenerate):  # coincident predictions: split by id so the two pick opposite sides
+                diff[degenerate] = [1.0 if ego_id > nb.drone_id else -1.0, 0.0, 0.0]
+                norm[degenerate] = 1.0
+            normals = (diff / norm[:, None]) @ self._turn.T
+            age_ticks = tick_now - (nb.plan_tick if cooperative else nb.state_tick)
+            age_s = max(0, age_ticks - st.expected_lag_ticks) * self.dt_s
+            if cooperative:
+                anchors = 0.5 * (ego + stages)
+                margin = 0.5 * st.safety_radius_m
+            else:
+                anchors = stages
+                margin = st.safety_radius_m
+            planes.normals_scaled[:, slot] = normals
+            planes.anchors_scaled[:, slot] = anchors
+            planes.margins_m[:, slot] = margin + st.max_speed_mps * age_s
+            planes.active[:, slot] = True
+            planes.neighbour_ids[slot] = nb.drone_id
+            slot += 1
+        return planes
