@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-from agents.model import CF2X, DroneParams, N_STATES
+from agents.model import CF2X, DroneParams
 from world import aero as aero_model
 from world.urdf import default_urdf_path
 
@@ -29,6 +29,12 @@ GROUND = -1
 CONTACT_TOLERANCE_M = 0.0
 
 OBSTACLE_KINDS = ("box", "sphere", "cylinder")
+
+# Column layout of PhysicsWorld._raw().
+_POS, _QUAT, _VEL, _OMEGA, _EULER, _ROT = (
+    slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13), slice(13, 16), slice(16, 25)
+)
+_RAW_WIDTH = 25
 
 
 @dataclass(frozen=True)
@@ -61,32 +67,6 @@ class DroneStates:
         if i >= len(self.ids) or self.ids[i] != drone_id:
             raise KeyError(drone_id)
         return i
-
-
-def quaternion_to_matrix(quat_xyzw: np.ndarray) -> np.ndarray:
-    """(n, 4) xyzw unit quaternions -> (n, 3, 3) body-to-world rotation matrices."""
-    x, y, z, w = (quat_xyzw[:, k] for k in range(4))
-    rot = np.empty((quat_xyzw.shape[0], 3, 3))
-    rot[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    rot[:, 0, 1] = 2 * (x * y - z * w)
-    rot[:, 0, 2] = 2 * (x * z + y * w)
-    rot[:, 1, 0] = 2 * (x * y + z * w)
-    rot[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    rot[:, 1, 2] = 2 * (y * z - x * w)
-    rot[:, 2, 0] = 2 * (x * z - y * w)
-    rot[:, 2, 1] = 2 * (y * z + x * w)
-    rot[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return rot
-
-
-def quaternion_to_euler(quat_xyzw: np.ndarray) -> np.ndarray:
-    """(n, 4) xyzw -> (n, 3) roll, pitch, yaw with R = Rz(yaw) Ry(pitch) Rx(roll) (as p.getEulerFromQuaternion)."""
-    x, y, z, w = (quat_xyzw[:, k] for k in range(4))
-    euler = np.empty((quat_xyzw.shape[0], 3))
-    euler[:, 0] = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    euler[:, 1] = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    euler[:, 2] = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return euler
 
 
 class PhysicsWorld:
@@ -267,8 +247,13 @@ class PhysicsWorld:
 
     # ------------------------------------------------------------------ actuation
     def set_rpm(self, drone_id: int, rpm) -> None:
-        """Command motor speeds (4,) rpm, clipped to [0, params.max_rpm]; held until changed."""
-        np.clip(np.asarray(rpm, float).reshape(4), 0.0, self.params.max_rpm, out=self._rpm_of[int(drone_id)])
+        """Command motor speeds (4,) rpm, clipped to [0, params.max_rpm]; held until changed. NaN -> 0."""
+        rpm = np.asarray(rpm, float).reshape(4)
+        if not np.all(np.isfinite(rpm)):
+            # A NaN force would poison the whole Bullet world, not just this drone.
+            log.warning("drone %s: non-finite rpm %s, motors set to 0", drone_id, rpm)
+            rpm = np.nan_to_num(rpm, nan=0.0, posinf=self.params.max_rpm, neginf=0.0)
+        np.clip(rpm, 0.0, self.params.max_rpm, out=self._rpm_of[int(drone_id)])
 
     def rpm(self, drone_id: int) -> np.ndarray:
         """Copy of the commanded (clipped) rpm (4,)."""
@@ -289,31 +274,23 @@ class PhysicsWorld:
             # PyBullet clears external forces after every stepSimulation, so re-apply each substep.
             if self.aero and self._bodies:
                 motor_thrust, extra_force, positions = self._aero_terms(thrust)
-                motor_lists = motor_thrust.tolist()
-                for k, body in enumerate(self._bodies):
-                    f = extra_force[k]
-                    apply_force(body, -1, f, positions[k], p.WORLD_FRAME, physicsClientId=cid)
-                    self._apply_motors(body, motor_lists[k], yaw_torque[k])
-            else:
-                for body, motor, tau_z in zip(self._bodies, thrust_lists, yaw_torque):
-                    for pos, f in zip(self._motor_pos, motor):
-                        apply_force(body, -1, [0.0, 0.0, f], pos, link_frame, physicsClientId=cid)
-                    apply_torque(body, -1, [0.0, 0.0, tau_z], link_frame, physicsClientId=cid)
+                thrust_lists = motor_thrust.tolist()
+                for body, f, pos in zip(self._bodies, extra_force, positions):
+                    apply_force(body, -1, f, pos, p.WORLD_FRAME, physicsClientId=cid)
+            for body, motor, tau_z in zip(self._bodies, thrust_lists, yaw_torque):
+                for pos, f in zip(self._motor_pos, motor):
+                    apply_force(body, -1, [0.0, 0.0, f], pos, link_frame, physicsClientId=cid)
+                apply_torque(body, -1, [0.0, 0.0, tau_z], link_frame, physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
             self.physics_step += 1
         # Recomputed from the count so a long run does not accumulate float error.
         self.t_s = self.physics_step * self.dt_s
 
-    def _apply_motors(self, body: int, motor_thrust: list[float], tau_z: float) -> None:
-        cid = self._cid
-        for pos, f in zip(self._motor_pos, motor_thrust):
-            p.applyExternalForce(body, -1, [0.0, 0.0, f], pos, p.LINK_FRAME, physicsClientId=cid)
-        p.applyExternalTorque(body, -1, [0.0, 0.0, tau_z], p.LINK_FRAME, physicsClientId=cid)
-
     def _aero_terms(self, thrust: np.ndarray):
         """Per-motor thrust incl. ground effect (n, 4), extra world force (n, 3) as lists, positions."""
-        pos, quat, vel, _ = self._raw()
-        rot = quaternion_to_matrix(quat)
+        raw = self._raw()
+        pos, vel = raw[:, _POS], raw[:, _VEL]
+        rot = raw[:, _ROT].reshape(-1, 3, 3)
         a = self.aero_params
         motor_thrust = thrust
         if self._ground_body is not None:
@@ -327,34 +304,36 @@ class PhysicsWorld:
         return motor_thrust, (drag_world + downwash).tolist(), pos.tolist()
 
     # ------------------------------------------------------------------ state
-    def _raw(self):
-        """(pos, quat, vel, omega_world) arrays (n, 3/4/3/3) for the sorted drones."""
+    def _raw(self) -> np.ndarray:
+        """(n, 25) rows [pos 3, quat 4, vel 3, omega_world 3, euler 3, R row-major 9] for the sorted drones.
+
+        One tuple per drone and a single array conversion: PyBullet's C helpers for Euler angles and
+        the rotation matrix are cheaper than numpy on such small arrays.
+        """
         cid = self._cid
-        n = len(self._bodies)
-        raw = np.empty((n, 13))
         get_pose = p.getBasePositionAndOrientation
         get_vel = p.getBaseVelocity
-        for k, body in enumerate(self._bodies):
+        to_euler = p.getEulerFromQuaternion
+        to_matrix = p.getMatrixFromQuaternion
+        rows = []
+        for body in self._bodies:
             pos, quat = get_pose(body, physicsClientId=cid)
             vel, omega = get_vel(body, physicsClientId=cid)
-            raw[k, 0:3] = pos
-            raw[k, 3:7] = quat
-            raw[k, 7:10] = vel
-            raw[k, 10:13] = omega
-        return raw[:, 0:3], raw[:, 3:7], raw[:, 7:10], raw[:, 10:13]
+            rows.append(pos + quat + vel + omega + to_euler(quat) + to_matrix(quat))
+        return np.array(rows, dtype=float).reshape(-1, _RAW_WIDTH)
 
     def states(self) -> DroneStates:
         """All drone states (fresh arrays each call, safe to keep)."""
-        pos, quat, vel, omega_world = self._raw()
-        rot = quaternion_to_matrix(quat)
+        raw = self._raw()
+        rot = raw[:, _ROT].reshape(-1, 3, 3)
         # getBaseVelocity gives world-frame angular velocity; the model wants body rates R^T w.
-        body_rates = np.einsum("nji,nj->ni", rot, omega_world)
+        body_rates = np.matmul(raw[:, None, _OMEGA], rot)[:, 0, :]
         return DroneStates(
             ids=self._ids.copy(),
-            position=pos,
-            quaternion=quat,
-            euler=quaternion_to_euler(quat),
-            velocity=vel,
+            position=raw[:, _POS],
+            quaternion=raw[:, _QUAT],
+            euler=raw[:, _EULER],
+            velocity=raw[:, _VEL],
             body_rates=body_rates,
             t_s=self.t_s,
         )
@@ -364,15 +343,14 @@ class PhysicsWorld:
         cid = self._cid
         body = self._body_of[int(drone_id)]
         pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
-        vel, omega = p.getBaseVelocity(body, physicsClientId=cid)
-        q = np.array([quat])
-        rot = quaternion_to_matrix(q)[0]
-        x = np.empty(N_STATES)
-        x[0:3] = pos
-        x[3:6] = vel
-        x[6:9] = quaternion_to_euler(q)[0]
-        x[9:12] = rot.T @ np.asarray(omega)
-        return x
+        vel, (wx, wy, wz) = p.getBaseVelocity(body, physicsClientId=cid)
+        m = p.getMatrixFromQuaternion(quat)  # R row-major; body rates = R^T w
+        rates = (
+            m[0] * wx + m[3] * wy + m[6] * wz,
+            m[1] * wx + m[4] * wy + m[7] * wz,
+            m[2] * wx + m[5] * wy + m[8] * wz,
+        )
+        return np.array(pos + vel + p.getEulerFromQuaternion(quat) + rates, dtype=float)
 
     def reset_drone(self, drone_id: int, position, yaw_rad: float = 0.0, velocity=(0.0, 0.0, 0.0)) -> None:
         """Teleport a drone (level, heading yaw_rad) with the given world velocity and no rotation."""
@@ -416,7 +394,7 @@ class PhysicsWorld:
         """Smallest centre-to-centre distance between any two drones (m); inf with fewer than two."""
         if len(self._bodies) < 2:
             return float("inf")
-        pos = self._raw()[0]
+        pos = self._raw()[:, _POS]
         d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
         d[np.diag_indices_from(d)] = np.inf
         return float(d.min())
@@ -425,6 +403,6 @@ class PhysicsWorld:
         """Ids of drones whose centre is outside `bounds` (empty if no bounds)."""
         if self.bounds is None or not self._bodies:
             return []
-        pos = self._raw()[0]
+        pos = self._raw()[:, _POS]
         outside = np.any((pos < self.bounds[0]) | (pos > self.bounds[1]), axis=1)
         return [int(i) for i in self._ids[outside]]

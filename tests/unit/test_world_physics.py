@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from agents.model import CF2X, Mixer, rotation_matrix
 from world import aero
-from world.physics import GROUND, PhysicsWorld, quaternion_to_euler, quaternion_to_matrix
+from world.physics import GROUND, PhysicsWorld
 from world.urdf import SHIPPED_URDF, default_urdf_path, urdf_text, write_cf2x_urdf
 
 HZ = 240
@@ -68,6 +69,10 @@ def test_rpm_is_clipped(world):
     world.add_drone(0, [0, 0, 1])
     world.set_rpm(0, [-100.0, 0.0, 1e9, CF2X.hover_rpm])
     np.testing.assert_allclose(world.rpm(0), [0.0, 0.0, CF2X.max_rpm, CF2X.hover_rpm])
+    world.set_rpm(0, [np.nan, CF2X.hover_rpm, CF2X.hover_rpm, CF2X.hover_rpm])
+    np.testing.assert_allclose(world.rpm(0), [0.0, CF2X.hover_rpm, CF2X.hover_rpm, CF2X.hover_rpm])
+    world.step(10)
+    assert np.all(np.isfinite(world.state_vector(0)))
 
 
 @pytest.mark.parametrize("axis", [0, 1, 2])
@@ -168,14 +173,34 @@ def test_states_empty_world(world):
     assert world.min_separation() == np.inf and world.contacts() == []
 
 
-def test_quaternion_helpers_match_model_rotation():
-    rng = np.random.default_rng(0)
-    q = rng.normal(size=(50, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    euler = quaternion_to_euler(q)
-    rot = quaternion_to_matrix(q)
-    for k in range(len(q)):
-        np.testing.assert_allclose(rotation_matrix(euler[k]), rot[k], atol=1e-9)
+def _quat_to_matrix(q):
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def test_euler_quaternion_body_rates_consistent_for_tumbling_drone(world):
+    world.add_drone(0, [0, 0, 5.0], yaw_rad=0.4)
+    world.set_rpm(0, Mixer(CF2X).rpm(CF2X.hover_input + [0.0, 3e-4, -2e-4, 1e-4]))
+    prev = None
+    for _ in range(60):
+        world.step(1)
+        s = world.states()
+        euler, quat = s.euler[0], s.quaternion[0]
+        rot = _quat_to_matrix(quat)
+        np.testing.assert_allclose(rotation_matrix(euler), rot, atol=1e-9)
+        if prev is not None:
+            # The attitude increment over one step, seen in the body frame, is body_rates * dt (Bullet is
+            # semi-implicit Euler: it rotates with the new angular velocity).
+            increment = Rotation.from_matrix(prev.T @ rot).as_rotvec() * HZ
+            np.testing.assert_allclose(increment, s.body_rates[0], rtol=1e-3, atol=1e-4)
+        prev = rot
+    assert abs(s.euler[0, 0]) > 0.3 and abs(s.euler[0, 1]) > 0.2  # really tumbled
 
 
 # ---------------------------------------------------------------- contacts and queries
