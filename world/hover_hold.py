@@ -54,8 +54,8 @@ class HoverHold:
         # World -> heading frame (rotate by -yaw): roll/pitch in Z-Y-X Euler already live in this frame.
         to_heading = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
         dx = np.empty(N_STATES)
-        pos_err = np.clip(x[POS] - np.asarray(hold_position, float), -self.max_position_error_m,
-                          self.max_position_error_m)
+        limit = self.max_position_error_m
+        pos_err = np.clip(x[POS] - np.asarray(hold_position, float), -limit, limit)
         dx[POS] = to_heading @ pos_err
         dx[VEL] = to_heading @ x[VEL]
         dx[ANG] = x[ANG]
