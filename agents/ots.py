@@ -1,6 +1,6 @@
 """Optimal target selection (paper eq. 21): the steady state (x_s, du_s) whose output is closest to y_ref.
 
-    min  (C x - y)ᵀ W (C x - y) + eps (|x|² + |du|²)
+    min  (C x - y)ᵀ W (C x - y) + eps (|x_free|² + |du|²)   (x_free: the part of x that C does not see)
     s.t. (I - A) x - B du = d          (steady state; d: estimated constant disturbance per step)
          x_lo <= x <= x_hi,  u_lo <= M du <= u_hi
 
@@ -41,7 +41,9 @@ class TargetSelector:
 
         hess = np.zeros((n + m, n + m))
         hess[:n, :n] = output_weight * self.c.T @ self.c
-        hess += regularisation * np.eye(n + m)
+        # regularise only what the outputs leave free (yaw, inputs), so outputs are not biased
+        hess[:n, :n] += regularisation * (np.eye(n) - np.linalg.pinv(self.c) @ self.c)
+        hess[n:, n:] += regularisation * np.eye(m)
         eq = np.hstack([np.eye(n) - model.a, -model.b])  # (12, 16)
         # KKT: [H Eᵀ; E 0] [z; λ] = [Cᵀ W y; d]
         kkt = np.block([[hess, eq.T], [eq, np.zeros((n, n))]])

@@ -1,0 +1,162 @@
+import numpy as np
+import pytest
+
+from agents.model import CF2X, POS, VEL, LinearModel, NonlinearQuadrotor
+from agents.mpc import Mpc, MpcSettings, OutputMpc, RegularMpc, steady_reference
+from agents.planes import PlaneBuilder, NeighbourTrack
+from agents.reference import polyline_reference
+
+DT = 1 / 48
+
+
+def hover_state(position):
+    x = np.zeros(12)
+    x[POS] = position
+    return x
+
+
+def fly_regular(start, target, seconds, settings=MpcSettings(max_neighbours=0), terminal_set=None):
+    model = LinearModel.hover(DT)
+    ctl = RegularMpc(model, np.asarray(target, float), settings, terminal_set)
+    plant = NonlinearQuadrotor()
+    x = hover_state(start)
+    traj, results = [x], []
+    for _ in range(int(seconds / DT)):
+        r = ctl.step(x)
+        results.append(r)
+        x = plant.step(x, r.wrench, DT)
+        traj.append(x)
+    return np.array(traj), results, ctl
+
+
+def test_regular_mpc_reaches_a_target_one_metre_away_in_every_axis_and_settles():
+    start, target = np.array([0.0, 0.0, 1.0]), np.array([1.0, 1.0, 2.0])
+    traj, results, _ = fly_regular(start, target, 6.0)
+    assert all(r.ok for r in results)
+    last_second = traj[-48:]
+    assert np.max(np.linalg.norm(last_second[:, POS] - target, axis=1)) < 0.02
+    assert np.max(np.linalg.norm(last_second[:, VEL], axis=1)) < 0.02
+    # the limits hold along the way: |v| <= 2 m/s per axis, |angles| <= 0.5 rad
+    assert np.max(np.abs(traj[:, VEL])) <= 2.0 + 0.05
+    assert np.max(np.abs(traj[:, 6:9])) <= 0.5 + 0.02
+
+
+def test_predicted_inputs_respect_every_motor_limit():
+    _, results, ctl = fly_regular([0, 0, 1], [1.5, -1.5, 2.5], 1.0)
+    mixer = ctl.mpc.model.mixer
+    for r in results[:20]:
+        thrusts = (CF2X.hover_input + r.inputs) @ mixer.wrench_to_thrust.T
+        tol = 0.01 * CF2X.weight_n  # the solver's tolerance (eps_rel 1e-3 of the row norms)
+        assert thrusts.min() >= -tol and thrusts.max() <= CF2X.max_motor_thrust_n + tol
+        total = CF2X.hover_input[0] + r.inputs[:, 0]
+        assert total.min() >= 0.5 * CF2X.weight_n - tol and total.max() <= 1.5 * CF2X.weight_n + tol
+        assert total.max() > 1.4 * CF2X.weight_n  # the climb really pushes against the bound
+
+
+def test_output_mpc_tracks_a_moving_reference_on_the_nonlinear_plant():
+    model = LinearModel.hover(DT)
+    settings = MpcSettings(max_neighbours=0)
+    ctl = OutputMpc(model, settings)
+    t = np.arange(0, 12, DT)
+    # a horizontal circle of radius 0.6 m at 0.5 m/s, climbing slowly
+    omega = 0.5 / 0.6
+    path = np.c_[0.6 * np.cos(omega * t), 0.6 * np.sin(omega * t), 1.0 + 0.02 * t]
+    vel = np.c_[-0.5 * np.sin(omega * t), 0.5 * np.cos(omega * t), np.full_like(t, 0.02)]
+    plant = NonlinearQuadrotor()
+    x = hover_state(path[0])
+    n = settings.horizon
+    errors = []
+    for k in range(len(t) - n - 1):
+        r = ctl.step(x, path[k : k + n + 1], vel[k : k + n + 1])
+        assert r.ok
+        x = plant.step(x, r.wrench, DT)
+        errors.append(np.linalg.norm(x[POS] - path[k + 1]))
+    errors = np.array(errors)
+    assert errors[96:].max() < 0.05  # after the first two seconds
+    assert np.sqrt(np.mean(errors[96:] ** 2)) < 0.03
+
+
+def test_output_mpc_without_feed_forward_still_follows_a_polyline():
+    model = LinearModel.hover(DT)
+    ctl = OutputMpc(model, MpcSettings(max_neighbours=0))
+    ref = polyline_reference(np.array([[0, 0, 1.0], [1.0, 0, 1.0], [1.0, 1.0, 1.5]]), 0.5, 1.0, DT)
+    plant = NonlinearQuadrotor()
+    x = hover_state(ref.positions_m[0])
+    n = ctl.mpc.n
+    for k in range(len(ref.positions_m) + 96):
+        idx = np.minimum(k + np.arange(n + 1), len(ref.positions_m) - 1)
+        x = plant.step(x, ctl.step(x, ref.positions_m[idx]).wrench, DT)
+    assert np.linalg.norm(x[POS] - ref.goal_m) < 0.02
+
+
+def test_non_finite_state_gives_a_finite_bounded_hold_command():
+    model = LinearModel.hover(DT)
+    ctl = RegularMpc(model, np.array([0, 0, 1.0]), MpcSettings(max_neighbours=0))
+    x = hover_state([0, 0, 1.0])
+    x[3] = np.nan
+    r = ctl.step(x)
+    assert not r.ok and r.fallback == "hold"
+    assert np.all(np.isfinite(r.wrench))
+    thrusts = model.mixer.motor_thrusts(r.wrench)
+    assert thrusts.min() >= -1e-12 and thrusts.max() <= CF2X.max_motor_thrust_n + 1e-12
+    assert ctl.mpc.counters.fallbacks == 1
+
+
+def infeasible_hard_planes(ctl: Mpc, x0):
+    """A neighbour sitting on the ego drone with hard planes: no plan can keep 0.2 m at stage 1."""
+    builder = PlaneBuilder(ctl.n, ctl.k_slots, DT)
+    nb = NeighbourTrack(1, x0[POS] + [0.01, 0, 0], np.zeros(3), state_tick=0)
+    return builder.build(0, ctl.ego_guess(x0), 0, [nb])
+
+
+def test_infeasible_hard_problem_reports_a_status_and_falls_back_to_the_shifted_plan_then_hold():
+    model = LinearModel.hover(DT)
+    ctl = Mpc(model, MpcSettings(constraints="hard", max_neighbours=2))
+    x0 = hover_state([0, 0, 1.0])
+    ref = steady_reference(ctl.n, np.array([0.5, 0, 1.0]))
+    good = ctl.solve(x0, ref)
+    assert good.ok
+    kinds = []
+    for _ in range(ctl.n + 2):
+        r = ctl.solve(x0, ref, planes=infeasible_hard_planes(ctl, x0))
+        assert not r.ok and "infeasible" in r.status
+        assert np.all(np.isfinite(r.wrench))
+        thrusts = model.mixer.motor_thrusts(r.wrench)
+        assert thrusts.min() >= -1e-9 and thrusts.max() <= CF2X.max_motor_thrust_n + 1e-9
+        kinds.append(r.fallback)
+    assert kinds[0] == "shifted" and kinds[-1] == "hold"
+    assert ctl.counters.failures == ctl.n + 2
+    # and it recovers once the neighbour is gone
+    assert ctl.solve(x0, ref).ok
+
+
+def test_soft_planes_make_the_same_situation_solvable():
+    model = LinearModel.hover(DT)
+    ctl = Mpc(model, MpcSettings(constraints="soft", max_neighbours=2))
+    x0 = hover_state([0, 0, 1.0])
+    r = ctl.solve(x0, steady_reference(ctl.n, x0[POS]), planes=infeasible_hard_planes(ctl, x0))
+    assert r.ok
+    assert r.slack.max() > 0.05  # the violation is carried by the slack variables
+
+
+def test_settings_are_validated():
+    with pytest.raises(ValueError):
+        MpcSettings(horizon=0)
+    with pytest.raises(ValueError):
+        MpcSettings(constraints="sometimes")
+
+
+def test_normals_are_only_rewritten_when_they_turn():
+    model = LinearModel.hover(DT)
+    ctl = Mpc(model, MpcSettings(max_neighbours=1))
+    builder = PlaneBuilder(ctl.n, 1, DT)
+    x0 = hover_state([0, 0, 1.0])
+    ref = steady_reference(ctl.n, x0[POS])
+    nb = NeighbourTrack(1, np.array([1.0, 0, 1.0]), np.zeros(3), state_tick=0)
+    assert ctl.solve(x0, ref, planes=builder.build(0, ctl.ego_guess(x0), 0, [nb])).refactored
+    nb.position_m = np.array([1.01, 0.0, 1.0])  # moved straight away: same normals
+    nb.state_tick = 1
+    assert not ctl.solve(x0, ref, planes=builder.build(0, ctl.ego_guess(x0), 1, [nb])).refactored
+    nb.position_m = np.array([0.7, 0.7, 1.0])  # moved round by 45 degrees
+    nb.state_tick = 2
+    assert ctl.solve(x0, ref, planes=builder.build(0, ctl.ego_guess(x0), 2, [nb])).refactored

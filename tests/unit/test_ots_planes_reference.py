@@ -1,0 +1,134 @@
+import numpy as np
+import pytest
+
+from agents.model import POS, VEL, ANG, LinearModel
+from agents.mpc import MpcSettings, OutputMpc
+from agents.planes import NeighbourTrack, PlaneBuilder, PlaneSettings
+from agents.reference import ReferenceTracker, polyline_reference
+
+DT = 1 / 48
+
+
+@pytest.fixture(scope="module")
+def output_mpc():
+    settings = MpcSettings(max_neighbours=0, position_lower_m=(-2, -2, 0.1), position_upper_m=(2, 2, 2.5))
+    return OutputMpc(LinearModel.hover(DT), settings)
+
+
+def test_ots_gives_the_steady_hover_for_a_reachable_reference(output_mpc):
+    ots = output_mpc.ots
+    x_s, du_s = ots.select(np.array([[0.3, -0.4, 1.2]]))
+    model = output_mpc.mpc.model
+    np.testing.assert_allclose(x_s[0, POS], [0.3, -0.4, 1.2], atol=1e-9)
+    np.testing.assert_allclose(x_s[0, 3:], 0.0, atol=1e-9)
+    np.testing.assert_allclose(model.a @ x_s[0] + model.b @ du_s[0], x_s[0], atol=1e-9)  # a true steady state
+    assert ots.qp_solves == 0  # no bound was active: the affine map answered
+
+
+def test_ots_solves_the_qp_for_an_unreachable_reference(output_mpc):
+    ots = output_mpc.ots
+    x_s, _ = ots.select(np.array([[3.0, 0.0, -1.0]]))
+    assert ots.qp_solves >= 1
+    np.testing.assert_allclose(x_s[0, POS], [2.0, 0.0, 0.1], atol=1e-4)  # the nearest admissible output
+
+
+def test_ots_compensates_a_constant_disturbance(output_mpc):
+    model = output_mpc.mpc.model
+    d = np.zeros(12)
+    d[5] = -0.02 * DT  # a downward push on vz each step
+    x_s, du_s = output_mpc.ots.select(np.array([[0.0, 0.0, 1.0]]), d)
+    np.testing.assert_allclose(model.a @ x_s[0] + model.b @ du_s[0] + d, x_s[0], atol=1e-9)
+    assert du_s[0, 0] > 0  # more thrust
+    np.testing.assert_allclose(x_s[0, POS], [0, 0, 1.0], atol=1e-6)
+
+
+def test_neighbour_plan_is_shifted_to_the_current_tick_and_extended_at_its_final_velocity():
+    plan = np.c_[np.arange(6) * 0.1, np.zeros(6), np.ones(6)]
+    nb = NeighbourTrack(1, plan[0], np.zeros(3), state_tick=10, plan_positions_m=plan, plan_tick=10)
+    out = np.zeros((6, 3))
+    assert nb.predicted_positions(12, 5, DT, out)
+    np.testing.assert_allclose(out[:, 0], [0.2, 0.3, 0.4, 0.5, 0.6, 0.7])
+    assert not nb.predicted_positions(20, 5, DT, out)  # too old: constant velocity from the state instead
+    nb.velocity_mps = np.array([0.0, 1.0, 0.0])
+    nb.predicted_positions(20, 5, DT, out)
+    np.testing.assert_allclose(out[0], plan[0] + [0, 10 * DT, 0])
+
+
+def test_cooperative_planes_split_the_margin_and_keep_the_pair_apart():
+    st = PlaneSettings(safety_radius_m=0.2, traffic_angle_rad=0.0)
+    builder = PlaneBuilder(5, 2, DT, st)
+    ego = np.tile([0.0, 0.0, 1.0], (6, 1))
+    other = np.tile([1.0, 0.0, 1.0], (6, 1))
+    nb = NeighbourTrack(1, other[0], np.zeros(3), 0, plan_positions_m=other, plan_tick=0)
+    planes = builder.build(0, ego, 0, [nb])
+    assert planes.active[:, 0].all() and not planes.active[:, 1].any()
+    a = planes.world_coefficients(planes.normals_scaled)[:, 0]
+    b = planes.offsets(planes.normals_scaled)[:, 0]
+    np.testing.assert_allclose(a, np.tile([-1.0, 0, 0], (5, 1)), atol=1e-12)
+    np.testing.assert_allclose(b, -0.4)  # x <= 0.5 - 0.1: half the margin from the midpoint
+    # the neighbour's own plane is the mirror image: together they keep 0.2 m
+    mirror = builder.build(1, other, 0, [NeighbourTrack(0, ego[0], np.zeros(3), 0, ego, 0)])
+    b_other = mirror.offsets(mirror.normals_scaled)[0, 0]
+    assert (-b[0]) + 0.2 <= b_other + 1e-12
+
+
+def test_uncooperative_neighbour_gets_the_whole_margin_grown_with_the_age_of_its_data():
+    st = PlaneSettings(safety_radius_m=0.2, traffic_angle_rad=0.0, max_speed_mps=2.0, expected_lag_ticks=1)
+    builder = PlaneBuilder(3, 1, DT, st)
+    ego = np.tile([0.0, 0.0, 1.0], (4, 1))
+    fresh = builder.build(0, ego, 5, [NeighbourTrack(1, np.array([1.0, 0, 1]), np.zeros(3), state_tick=5)])
+    np.testing.assert_allclose(fresh.margins_m, 0.2)
+    stale = builder.build(0, ego, 17, [NeighbourTrack(1, np.array([1.0, 0, 1]), np.zeros(3), state_tick=5)])
+    np.testing.assert_allclose(stale.margins_m, 0.2 + 2.0 * 11 * DT)
+
+
+def test_traffic_rule_turns_both_drones_of_a_head_on_pair_to_their_right():
+    builder = PlaneBuilder(3, 1, DT, PlaneSettings(traffic_angle_rad=0.2))
+    a = np.tile([-1.0, 0.0, 1.0], (4, 1))  # flying +x
+    b = np.tile([1.0, 0.0, 1.0], (4, 1))  # flying -x
+    na = builder.build(0, a, 0, [NeighbourTrack(1, b[0], np.zeros(3), 0)]).normals_scaled[0, 0]
+    nb = builder.build(1, b, 0, [NeighbourTrack(0, a[0], np.zeros(3), 0)]).normals_scaled[0, 0]
+    assert na[1] < 0 and nb[1] > 0  # right of +x is -y, right of -x is +y
+    np.testing.assert_allclose(na, -nb, atol=1e-12)  # parallel planes: consistent separation
+
+
+def test_vertical_scale_stretches_the_safety_region_along_z():
+    builder = PlaneBuilder(1, 1, DT, PlaneSettings(vertical_scale=2.0, traffic_angle_rad=0.0))
+    ego = np.tile([0.0, 0.0, 1.0], (2, 1))
+    nb = NeighbourTrack(1, np.array([0.0, 0.0, 1.2]), np.zeros(3), 0)
+    planes = builder.build(0, ego, 0, [nb])
+    a = planes.world_coefficients(planes.normals_scaled)[0, 0]
+    b = planes.offsets(planes.normals_scaled)[0, 0]
+    # directly below: the ego drone must stay 0.2 * 2 = 0.4 m under the neighbour
+    assert a @ [0, 0, 0.8] >= b - 1e-12 and a @ [0, 0, 0.81] < b
+
+
+def test_far_neighbours_are_ignored_and_the_nearest_fill_the_slots():
+    builder = PlaneBuilder(2, 2, DT, PlaneSettings(interaction_range_m=2.0))
+    ego = np.tile([0.0, 0.0, 1.0], (3, 1))
+    nbs = [NeighbourTrack(i, np.array([d, 0, 1.0]), np.zeros(3), 0) for i, d in [(1, 1.5), (2, 0.5), (3, 5.0), (4, 1.0)]]
+    planes = builder.build(0, ego, 0, nbs)
+    assert list(planes.neighbour_ids) == [2, 4]
+
+
+def test_reference_respects_speed_and_acceleration_and_ends_at_rest_on_the_goal():
+    pts = np.array([[0, 0, 1.0], [2.0, 0, 1.0], [2.0, 1.0, 2.0]])
+    ref = polyline_reference(pts, 0.8, 1.0, DT)
+    speed = np.linalg.norm(ref.velocities_mps, axis=1)
+    assert speed.max() <= 0.8 + 1e-9
+    assert np.abs(np.diff(speed)).max() / DT <= 1.0 + 1e-6
+    np.testing.assert_allclose(ref.positions_m[-1], pts[-1])
+    assert speed[-1] == 0
+    step = np.linalg.norm(np.diff(ref.positions_m, axis=0), axis=1)
+    assert step.max() <= 0.8 * DT + 1e-9
+    with pytest.raises(ValueError):
+        polyline_reference(np.array([[0, 0, np.nan]]), 1, 1, DT)
+
+
+def test_tracker_holds_the_reference_back_while_the_drone_lags():
+    ref = polyline_reference(np.array([[0, 0, 1.0], [2.0, 0, 1.0]]), 1.0, 1.0, DT)
+    tracker = ReferenceTracker(ref, max_lag_m=0.3)
+    for _ in range(200):
+        pos, _ = tracker.window(np.array([0.0, 0, 1.0]), 10)  # a drone that does not move
+    assert np.linalg.norm(pos[0] - [0, 0, 1]) < 0.3 + 1.0 * DT + 1e-9  # at most one step past the lag
+    assert not tracker.finished
