@@ -1,0 +1,768 @@
+"""Rerun recording of a swarm run: the only module of the project that imports rerun for writing.
+
+Entity tree (all coordinates in metres; world frame right-handed, z up):
+
+    world                              ViewCoordinates RIGHT_HAND_Z_UP (static)
+    world/bounds                       Boxes3D wireframe of the flight volume (static)
+    world/obstacles                    Boxes3D + Ellipsoids3D + Cylinders3D (static)
+    world/goals                        Points3D, one labelled point per drone
+    world/paths/<id>                   LineStrips3D + Points3D of the planned global path
+    world/drones/<id>                  Transform3D = drone pose (body -> world), plus a static
+                                       Boxes3D body expressed in the body frame
+    world/drones/<id>/trail            LineStrips3D, last `trail_length` positions (world frame)
+    world/drones/<id>/plan             LineStrips3D, MPC predicted positions (world frame)
+    world/drones/<id>/planes           Mesh3D, one quad per separating plane (world frame)
+    plots/solve_ms/<id>                Scalars, MPC solve time [ms]
+    plots/min_separation               Scalars, smallest pairwise distance [m]
+    events                             TextLog (+ AnyValues `kind`)
+
+Timelines: `tick` (sequence, control ticks) and `sim_time` (duration, seconds). Rerun's automatic
+`log_time` timeline is switched off so the recording holds exactly these two and is deterministic.
+
+Frames design (why the plan does not fly along with the drone):
+    In rerun a Transform3D on `world/drones/<id>` moves every descendant entity with it, so the
+    plan, trail and planes -- whose data are world-frame positions -- would be displaced by the
+    drone pose a second time. Compensating by expressing them in the body frame would be wrong
+    too: the trail is logged only every few ticks while the pose changes every tick, so it would
+    wobble.
+    Instead the pose stays a plain entity-path Transform3D on `world/drones/<id>` (what a reader
+    expects to find there) and each world-frame child gets a static `CoordinateFrame("tf#/world")`
+    (rerun's transform frames, marked experimental in 0.41; `tf#/<path>` names the implicit frame
+    of an entity path, see rerun's CoordinateFrame / TransformFrameId docs). The
+    child is then placed in the frame of `world`, not in the drone's frame, so the viewer draws
+    plan/trail/planes where they are while the body box (logged on `world/drones/<id>` itself, in
+    body coordinates) follows the pose. The stored values are therefore world coordinates exactly
+    as they were logged.
+
+Sinks: the recording goes to an .rrd file and/or a live viewer over gRPC. Both at once use
+`RecordingStream.set_sinks(FileSink, GrpcSink)`, which rerun 0.41 supports (a "tee").
+
+Cost: one row per entity touched (per drone for per-drone entities, never per point), and per-tick
+rows are buffered and sent as columns every `batch_ticks` ticks (see Recording). Styling
+components (colours, radii, names, frames) are logged once, statically, when an entity is first
+seen, so per-tick rows carry only the changing data.
+
+Not thread-safe: use one Recording from one thread (rerun's time cursor is thread-local, and the
+trail ring buffers and first-seen bookkeeping here are unguarded).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Self
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+log = logging.getLogger(__name__)
+
+TICK_TIMELINE = "tick"
+SIM_TIME_TIMELINE = "sim_time"
+WORLD_ENTITY = "world"
+# Implicit transform frame of the `world` entity; children that carry world-frame data declare it.
+WORLD_FRAME_ID = "tf#/world"
+
+DEFAULT_TRAIL_LENGTH = 200
+DEFAULT_TRAIL_EVERY_TICKS = 4
+DEFAULT_BODY_HALF_SIZE_M = (0.05, 0.05, 0.015)  # ~cf2x: 92 mm motor to motor, flat body
+DEFAULT_FLUSH_TIMEOUT_S = 10.0
+DEFAULT_BATCH_TICKS = 25  # 0.5 s at a 50 Hz control rate; ~one rerun batcher chunk worth of rows
+
+# Distinct, colour-blind-friendly-ish palette (Okabe-Ito + extras); drone id picks a colour.
+_PALETTE_RGB = np.array(
+    [
+        [230, 159, 0],
+        [86, 180, 233],
+        [0, 158, 115],
+        [240, 228, 66],
+        [0, 114, 178],
+        [213, 94, 0],
+        [204, 121, 167],
+        [120, 120, 120],
+        [170, 68, 153],
+        [68, 170, 153],
+        [153, 153, 51],
+        [136, 34, 85],
+    ],
+    dtype=np.uint8,
+)
+_OBSTACLE_RGBA = (150, 150, 160, 160)
+_BOUNDS_RGBA = (200, 200, 200, 255)
+_PLANE_ALPHA = 70
+_LEVELS = {"TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL"}
+_LEVEL_ALIASES = {"WARNING": "WARN", "FATAL": "CRITICAL"}
+_BOX_KINDS = {"box", "cuboid", "aabb"}
+_SPHERE_KINDS = {"sphere", "ellipsoid", "ball"}
+_CYLINDER_KINDS = {"cylinder", "column", "pillar"}
+
+
+def drone_color_rgba(drone_id: int, alpha: int = 255) -> tuple[int, int, int, int]:
+    """RGBA colour used for everything belonging to `drone_id` (body, trail, plan, plots)."""
+    r, g, b = _PALETTE_RGB[int(drone_id) % len(_PALETTE_RGB)]
+    return int(r), int(g), int(b), int(alpha)
+
+
+def drone_entity(drone_id: int) -> str:
+    """Entity path of a drone's pose, e.g. `world/drones/3`."""
+    return f"world/drones/{int(drone_id)}"
+
+
+def plane_quads(
+    plane_points_m: np.ndarray, plane_normals: np.ndarray, half_size_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Square quads, two triangles each, one per plane.
+
+    plane_points_m: (M, 3) quad centres, world frame. plane_normals: (M, 3), any non-zero length
+    (normalised here); rows with a zero normal are dropped. Returns vertex positions (4K, 3)
+    float32, triangle indices (2K, 3) uint32 and per-vertex unit normals (4K, 3) float32, K <= M.
+    Quad k spans centre_k +- half_size_m along two unit vectors orthogonal to normal_k.
+    """
+    points = np.asarray(plane_points_m, dtype=np.float64).reshape(-1, 3)
+    normals = np.asarray(plane_normals, dtype=np.float64).reshape(-1, 3)
+    if points.shape != normals.shape:
+        raise ValueError(f"plane_points {points.shape} and plane_normals {normals.shape} differ")
+    lengths = np.linalg.norm(normals, axis=1)
+    keep = lengths > 1e-12
+    points, normals = points[keep], normals[keep] / lengths[keep, None]
+    n_planes = len(points)
+    nx, ny, nz = normals.T
+    # In-plane axis u = n x helper, helper = z (or x if the normal is nearly vertical); written
+    # out because np.cross costs more than the whole quad build for a handful of planes.
+    nearly_vertical_normal = np.abs(nz) > 0.9
+    u = np.where(
+        nearly_vertical_normal[:, None],
+        np.stack([np.zeros_like(nx), nz, -ny], axis=1),  # n x e_x
+        np.stack([ny, -nx, np.zeros_like(nx)], axis=1),  # n x e_z
+    )
+    u /= np.sqrt(np.einsum("ij,ij->i", u, u))[:, None]
+    ux, uy, uz = u.T
+    v = np.stack([ny * uz - nz * uy, nz * ux - nx * uz, nx * uy - ny * ux], axis=1)  # n x u
+    u *= half_size_m
+    v *= half_size_m
+    corners = np.stack(
+        [points - u - v, points + u - v, points + u + v, points - u + v], axis=1
+    )  # (K, 4, 3)
+    base = (4 * np.arange(n_planes, dtype=np.uint32))[:, None]
+    triangles = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], axis=1).reshape(-1, 3)
+    vertex_normals = np.repeat(normals, 4, axis=0)
+    return (
+        corners.reshape(-1, 3).astype(np.float32),
+        triangles.astype(np.uint32),
+        vertex_normals.astype(np.float32),
+    )
+
+
+@dataclass
+class _Trail:
+    """Ring buffer of the last `capacity` world-frame positions of one drone."""
+
+    positions_m: np.ndarray  # (capacity, 3) float32
+    head: int = 0  # index the next position is written to
+    count: int = 0
+
+    def push(self, position_m: np.ndarray) -> None:
+        self.positions_m[self.head] = position_m
+        self.head = (self.head + 1) % len(self.positions_m)
+        self.count = min(self.count + 1, len(self.positions_m))
+
+    def ordered(self) -> np.ndarray:
+        """(count, 3) positions, oldest first."""
+        if self.count < len(self.positions_m):
+            return self.positions_m[: self.count]
+        return np.concatenate((self.positions_m[self.head :], self.positions_m[: self.head]))
+
+
+@dataclass
+class _PendingRows:
+    """Per-tick rows of one entity waiting to be sent as columns (see Recording.batch_ticks).
+
+    fields maps an archetype field to one value per row: an ndarray of that row's instances
+    (k_i, ...) for regular components, or a list of ragged instances (line strips).
+    """
+
+    archetype: type
+    ticks: list[int]
+    sim_times_s: list[float]
+    fields: dict[str, list[np.ndarray | list[np.ndarray]]]
+
+    def columns(self) -> list[rr.ComponentColumn]:
+        columns: list[rr.ComponentColumn] = []
+        for name, rows in self.fields.items():
+            lengths = [len(row) for row in rows]
+            if isinstance(rows[0], list):
+                flat: np.ndarray | list[np.ndarray] = [item for row in rows for item in row]
+            else:
+                flat = np.concatenate(rows)
+            # Partition per field: e.g. a mesh row has 4M vertices but 2M triangles.
+            columns.extend(self.archetype.columns(**{name: flat}).partition(lengths))
+        return columns
+
+
+class Recording:
+    """A rerun recording of one swarm run, written to an .rrd file and/or streamed to a viewer.
+
+    path: .rrd file to write (parent directories are created), or None for viewer only.
+    recording_id: rerun recording id; processes logging with the same id merge into one recording.
+    viewer_url: gRPC proxy of a running viewer, e.g. "rerun+http://127.0.0.1:9876/proxy", or None.
+    With a viewer_url that nobody listens on, the constructor blocks ~5 s (rerun waits for the
+    connection when it swaps in the sinks) and the data still goes to the file.
+    trail_length: positions kept per drone for its trail; trail_every_ticks: the trail is logged on
+    ticks that are multiples of this (it is long, so logging it every tick would dominate the file).
+    body_half_size_m: half extents of the box drawn for each drone, body frame.
+    send_default_blueprint: send `default_blueprint()` as the layout right away.
+    batch_ticks: per-tick data (poses, trails, plans, planes, scalars) is buffered and sent with one
+    `send_columns` per entity every `batch_ticks` ticks. rerun's per-call overhead (~60-100 us per
+    `log`) dominates these small rows, so this halves the cost per tick; each send_columns is one
+    chunk in the file, so batches much smaller than rerun's own batcher (~0.2 s of rows) make the
+    file bigger. The viewer lags by up to batch_ticks ticks; 1 = log immediately (lowest latency).
+    flush() and close() send whatever is pending.
+    """
+
+    def __init__(
+        self,
+        path: Path | str | None,
+        recording_id: str,
+        application_id: str = "swarm",
+        viewer_url: str | None = None,
+        *,
+        trail_length: int = DEFAULT_TRAIL_LENGTH,
+        trail_every_ticks: int = DEFAULT_TRAIL_EVERY_TICKS,
+        body_half_size_m: Sequence[float] = DEFAULT_BODY_HALF_SIZE_M,
+        send_default_blueprint: bool = True,
+        batch_ticks: int = DEFAULT_BATCH_TICKS,
+        flush_timeout_s: float = DEFAULT_FLUSH_TIMEOUT_S,
+    ) -> None:
+        if path is None and viewer_url is None:
+            # A stream with no sink buffers everything in memory forever.
+            raise ValueError("Recording needs a file path, a viewer_url, or both")
+        if trail_length < 2 or trail_every_ticks < 1 or batch_ticks < 1:
+            raise ValueError("need trail_length >= 2, trail_every_ticks >= 1, batch_ticks >= 1")
+        self.path = Path(path) if path is not None else None
+        self.recording_id = recording_id
+        self.application_id = application_id
+        self.viewer_url = viewer_url
+        self.trail_length = int(trail_length)
+        self.trail_every_ticks = int(trail_every_ticks)
+        self.body_half_size_m = np.asarray(body_half_size_m, dtype=np.float32).reshape(3)
+        self.flush_timeout_s = float(flush_timeout_s)
+        self.batch_ticks = int(batch_ticks)
+
+        # Own stream, never the global one: several recordings (or tests) may live in one process.
+        self._stream = rr.RecordingStream(
+            application_id, recording_id=recording_id, make_default=False, make_thread_default=False
+        )
+        self._stream.set_log_time_enabled(False)
+        sinks: list[rr.FileSink | rr.GrpcSink] = []
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(self.path))
+        if viewer_url is not None:
+            sinks.append(rr.GrpcSink(viewer_url))
+        self._stream.set_sinks(*sinks)
+
+        self._closed = False
+        self._time_cursor: tuple[int, float] | None = None
+        self._trails: dict[int, _Trail] = {}
+        self._styled_drones: set[int] = set()
+        self._styled_plans: set[int] = set()
+        self._styled_solve_plots: set[int] = set()
+        self._styled_min_separation = False
+        self._pending: dict[str, _PendingRows] = {}
+        self._pending_first_tick: int | None = None
+
+        self._stream.log(WORLD_ENTITY, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        if send_default_blueprint:
+            self.send_blueprint()
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc_val: BaseException | None,
+        exc_tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def flush(self) -> None:
+        """Send buffered rows and block until they reached the sinks (at most flush_timeout_s).
+
+        An unreachable viewer makes rerun's flush time out; that is logged, not raised, since the
+        file sink keeps working.
+        """
+        self._check_open()
+        self._send_pending()
+        self._flush_stream()
+
+    def _flush_stream(self) -> None:
+        try:
+            self._stream.flush(timeout_sec=self.flush_timeout_s)
+        except RuntimeError as error:  # rerun raises RuntimeError("Flush timed out ...")
+            log.warning("rerun flush did not complete: %s", error)
+
+    def close(self) -> None:
+        """Send buffered rows, flush and close all sinks: the .rrd is complete (footer) on return.
+
+        Must be called (or use the context manager): rows buffered for batching are otherwise lost
+        and the file lacks its footer. Idempotent. With an unreachable viewer this takes up to
+        flush_timeout_s plus rerun's ~5 s gRPC shutdown grace; the file is finalised regardless.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._send_pending()
+            self._flush_stream()
+        finally:
+            # disconnect() drops every sink; dropping the FileSink writes the footer and closes it.
+            self._stream.disconnect()
+        log.debug("closed recording %s (%s)", self.recording_id, self.path)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("Recording is closed")
+
+    def _set_time(self, tick: int, sim_time_s: float) -> None:
+        cursor = (int(tick), float(sim_time_s))
+        if cursor == self._time_cursor:
+            return  # several log_* calls per control tick share one cursor update
+        self._stream.set_time(TICK_TIMELINE, sequence=cursor[0])
+        self._stream.set_time(SIM_TIME_TIMELINE, duration=cursor[1])
+        self._time_cursor = cursor
+
+    def _set_time_or_static(self, tick: int | None, sim_time_s: float | None) -> bool:
+        """Set the time cursor if a time is given; return True when the data should be static."""
+        self._check_open()
+        if tick is None and sim_time_s is None:
+            return True
+        if tick is None or sim_time_s is None:
+            raise ValueError("give both tick and sim_time_s, or neither (static)")
+        self._set_time(tick, sim_time_s)
+        return False
+
+    def _emit(
+        self, entity: str, archetype: type, tick: int, sim_time_s: float, **fields: object
+    ) -> None:
+        """One per-tick row of `archetype` fields on `entity`: logged now, or buffered.
+
+        Field values are ndarrays of the row's instances, or lists of ragged instances (strips).
+        """
+        if self.batch_ticks <= 1:
+            self._set_time(tick, sim_time_s)
+            self._stream.log(entity, archetype.from_fields(**fields))
+            return
+        pending = self._pending.get(entity)
+        if (
+            pending is None
+            or pending.archetype is not archetype
+            or pending.fields.keys() != fields.keys()
+        ):
+            self._send_entity(entity)  # rows of another archetype/field set cannot share columns
+            pending = _PendingRows(archetype, [], [], {name: [] for name in fields})
+            self._pending[entity] = pending
+        pending.ticks.append(int(tick))
+        pending.sim_times_s.append(float(sim_time_s))
+        for name, value in fields.items():
+            # Copy: callers (and the trail ring buffer) reuse their arrays before we send.
+            if isinstance(value, list):
+                pending.fields[name].append([np.array(item, copy=True) for item in value])
+            else:
+                pending.fields[name].append(np.array(value, copy=True))
+        if self._pending_first_tick is None:
+            self._pending_first_tick = int(tick)
+
+    def _maybe_send_pending(self, tick: int) -> None:
+        """Send the buffered rows once `tick` is batch_ticks away from the first buffered one.
+
+        abs(): a message for an older tick arriving late does not cut a batch short, but a jump
+        back (a restarted run) still sends.
+        """
+        first = self._pending_first_tick
+        if first is not None and abs(int(tick) - first) >= self.batch_ticks:
+            self._send_pending()
+
+    def _send_entity(self, entity: str) -> None:
+        pending = self._pending.pop(entity, None)
+        if pending is None or not pending.ticks:
+            return
+        self._stream.send_columns(
+            entity,
+            indexes=[
+                rr.TimeColumn(TICK_TIMELINE, sequence=np.asarray(pending.ticks, dtype=np.int64)),
+                rr.TimeColumn(
+                    SIM_TIME_TIMELINE, duration=np.asarray(pending.sim_times_s, dtype=np.float64)
+                ),
+            ],
+            columns=pending.columns(),
+        )
+
+    def _send_pending(self) -> None:
+        for entity in list(self._pending):
+            self._send_entity(entity)
+        self._pending_first_tick = None
+
+    # ------------------------------------------------------------------ blueprint
+
+    @staticmethod
+    def default_blueprint() -> rrb.Blueprint:
+        """3-D world view on the left; solve times, min separation and events on the right."""
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Spatial3DView(origin=WORLD_ENTITY, name="world"),
+                rrb.Vertical(
+                    rrb.TimeSeriesView(origin="plots/solve_ms", name="MPC solve time [ms]"),
+                    rrb.TimeSeriesView(origin="plots/min_separation", name="min separation [m]"),
+                    rrb.TextLogView(origin="events", name="events"),
+                ),
+                column_shares=[3, 2],
+            ),
+            rrb.TimePanel(timeline=SIM_TIME_TIMELINE),
+            collapse_panels=False,
+        )
+
+    def send_blueprint(self, blueprint: rrb.Blueprint | None = None) -> None:
+        """Send `blueprint` (default: `default_blueprint()`) and make it the active layout."""
+        self._check_open()
+        self._stream.send_blueprint(
+            blueprint if blueprint is not None else self.default_blueprint(),
+            make_active=True,
+            make_default=True,
+        )
+
+    # ------------------------------------------------------------------ static world
+
+    def log_static_world(
+        self,
+        bounds: np.ndarray | Sequence[Sequence[float]] | None,
+        obstacles: Iterable[tuple[str, Sequence[float], float | Sequence[float]]],
+    ) -> None:
+        """Flight volume and obstacles, static (valid at all times).
+
+        bounds: (2, 3) [min_xyz, max_xyz] in metres, world frame, or None -> `world/bounds`.
+        obstacles: (kind, center_m (3,), size_m) with size_m the FULL extents of the obstacle's
+        axis-aligned bounding box (3,) or one number for all three axes:
+            box/cuboid: edge lengths (x, y, z);
+            sphere/ellipsoid: diameters (x, y, z);
+            cylinder: (diameter, diameter, height), axis along world z (diameter = max(x, y)).
+        Unknown kinds are drawn as boxes (with a warning). One log call -> `world/obstacles`.
+        """
+        self._check_open()
+        if bounds is not None:
+            lo_hi = np.asarray(bounds, dtype=np.float32).reshape(2, 3)
+            self._stream.log(
+                "world/bounds",
+                rr.Boxes3D(
+                    mins=lo_hi[:1],
+                    sizes=lo_hi[1:] - lo_hi[:1],
+                    colors=[_BOUNDS_RGBA],
+                    fill_mode=rr.components.FillMode.MajorWireframe,
+                ),
+                static=True,
+            )
+        groups: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {
+            "box": ([], []),
+            "sphere": ([], []),
+            "cylinder": ([], []),
+        }
+        for kind, center_m, size_m in obstacles:
+            center = np.asarray(center_m, dtype=np.float32).reshape(3)
+            size = np.broadcast_to(np.asarray(size_m, dtype=np.float32), (3,))
+            key = str(kind).lower()
+            if key in _SPHERE_KINDS:
+                key = "sphere"
+            elif key in _CYLINDER_KINDS:
+                key = "cylinder"
+            else:
+                if key not in _BOX_KINDS:
+                    log.warning("unknown obstacle kind %r, drawn as a box", kind)
+                key = "box"
+            groups[key][0].append(center)
+            groups[key][1].append(size)
+
+        archetypes: list[rr.AsComponents] = []
+        box_centers, box_sizes = groups["box"]
+        if box_centers:
+            archetypes.append(
+                rr.Boxes3D(
+                    centers=np.stack(box_centers),
+                    half_sizes=np.stack(box_sizes) / 2,
+                    colors=[_OBSTACLE_RGBA],
+                    fill_mode=rr.components.FillMode.Solid,
+                )
+            )
+        sphere_centers, sphere_sizes = groups["sphere"]
+        if sphere_centers:
+            archetypes.append(
+                rr.Ellipsoids3D(
+                    centers=np.stack(sphere_centers),
+                    half_sizes=np.stack(sphere_sizes) / 2,
+                    colors=[_OBSTACLE_RGBA],
+                    fill_mode=rr.components.FillMode.Solid,
+                )
+            )
+        cylinder_centers, cylinder_sizes = groups["cylinder"]
+        if cylinder_centers:
+            sizes = np.stack(cylinder_sizes)
+            archetypes.append(
+                rr.Cylinders3D(
+                    centers=np.stack(cylinder_centers),
+                    radii=np.maximum(sizes[:, 0], sizes[:, 1]) / 2,
+                    lengths=sizes[:, 2],
+                    colors=[_OBSTACLE_RGBA],
+                    fill_mode=rr.components.FillMode.Solid,
+                )
+            )
+        if archetypes:
+            self._stream.log("world/obstacles", *archetypes, static=True)
+
+    def log_goals(
+        self,
+        ids: Sequence[int] | np.ndarray,
+        goals: np.ndarray,
+        *,
+        tick: int | None = None,
+        sim_time_s: float | None = None,
+    ) -> None:
+        """Goal positions `goals`, (n, 3) metres, world frame, labelled by id -> `world/goals`.
+
+        Static unless tick and sim_time_s are given (goals that change during the run). Use one
+        mode per run: in rerun static data of a component shadows all its temporal data.
+        """
+        static = self._set_time_or_static(tick, sim_time_s)
+        id_list = [int(i) for i in np.asarray(ids).reshape(-1)]
+        positions = np.asarray(goals, dtype=np.float32).reshape(len(id_list), 3)
+        self._stream.log(
+            "world/goals",
+            rr.Points3D(
+                positions,
+                radii=0.04,
+                colors=[drone_color_rgba(i) for i in id_list],
+                labels=[f"goal {i}" for i in id_list],
+                show_labels=False,  # 16 labels clutter the view; shown on hover
+            ),
+            static=static,
+        )
+
+    def log_path(
+        self,
+        drone_id: int,
+        waypoints: np.ndarray,
+        *,
+        tick: int | None = None,
+        sim_time_s: float | None = None,
+    ) -> None:
+        """Planned global path of one drone: waypoints (W, 3) metres, world frame, in flight
+        order -> `world/paths/<id>` (a line through them plus the points).
+
+        Static unless tick and sim_time_s are given (a path re-planned during the run; same
+        static-shadows-temporal caveat as log_goals).
+        """
+        static = self._set_time_or_static(tick, sim_time_s)
+        points = np.asarray(waypoints, dtype=np.float32).reshape(-1, 3)
+        color = drone_color_rgba(drone_id, alpha=140)
+        self._stream.log(
+            f"world/paths/{int(drone_id)}",
+            rr.LineStrips3D([points], radii=0.006, colors=[color]),
+            rr.Points3D(points, radii=0.015, colors=[color]),
+            static=static,
+        )
+
+    # ------------------------------------------------------------------ per tick
+
+    def _style_drone(self, drone_id: int) -> None:
+        """Static, once per drone: body box (body frame) and the trail's frame and style."""
+        entity = drone_entity(drone_id)
+        color = drone_color_rgba(drone_id)
+        self._stream.log(
+            entity,
+            rr.Boxes3D(
+                half_sizes=[self.body_half_size_m],
+                colors=[color],
+                fill_mode=rr.components.FillMode.Solid,
+                labels=[str(drone_id)],
+            ),
+            static=True,
+        )
+        # See module docstring: the trail holds world-frame data and must not follow the pose.
+        self._stream.log(
+            f"{entity}/trail",
+            rr.CoordinateFrame(WORLD_FRAME_ID),
+            rr.LineStrips3D.from_fields(radii=0.004, colors=[drone_color_rgba(drone_id, 180)]),
+            static=True,
+        )
+        self._styled_drones.add(drone_id)
+
+    def log_states(
+        self,
+        tick: int,
+        sim_time_s: float,
+        ids: Sequence[int] | np.ndarray,
+        position_m: np.ndarray,
+        quaternion_xyzw: np.ndarray,
+    ) -> None:
+        """Poses of n drones at one tick.
+
+        ids: (n,) drone ids. position_m: (n, 3) body origin in the world frame [m].
+        quaternion_xyzw: (n, 4) rotation body -> world, scalar last (rerun's convention too).
+        Logs Transform3D on `world/drones/<id>` every call; appends to the trail ring buffers and
+        logs `world/drones/<id>/trail` on ticks that are multiples of trail_every_ticks.
+        """
+        self._check_open()
+        self._maybe_send_pending(tick)
+        id_list = [int(i) for i in np.asarray(ids).reshape(-1)]
+        n = len(id_list)
+        positions = np.asarray(position_m, dtype=np.float32).reshape(n, 3)
+        quaternions = np.asarray(quaternion_xyzw, dtype=np.float32).reshape(n, 4)
+        log_trail = int(tick) % self.trail_every_ticks == 0
+        for k, drone_id in enumerate(id_list):
+            if drone_id not in self._styled_drones:
+                self._style_drone(drone_id)
+            entity = drone_entity(drone_id)
+            self._emit(
+                entity,
+                rr.Transform3D,
+                tick,
+                sim_time_s,
+                translation=positions[k : k + 1],
+                quaternion=quaternions[k : k + 1],
+            )
+            trail = self._trails.get(drone_id)
+            if trail is None:
+                trail = _Trail(np.zeros((self.trail_length, 3), dtype=np.float32))
+                self._trails[drone_id] = trail
+            trail.push(positions[k])
+            if log_trail and trail.count >= 2:
+                self._emit(
+                    f"{entity}/trail", rr.LineStrips3D, tick, sim_time_s, strips=[trail.ordered()]
+                )
+
+    def log_plan(
+        self,
+        tick: int,
+        sim_time_s: float,
+        drone_id: int,
+        positions_m: np.ndarray,
+        plane_points: np.ndarray,
+        plane_normals: np.ndarray,
+        plane_half_size_m: float = 0.15,
+    ) -> None:
+        """One drone's MPC prediction and separating planes at one tick (world frame).
+
+        positions_m: (N+1, 3) predicted positions, stage 0 first -> `world/drones/<id>/plan`.
+        plane_points: (M, 3) a point on each plane [m]; plane_normals: (M, 3) plane normals (any
+        length). All M planes go into one Mesh3D of 2M triangles -> `world/drones/<id>/planes`;
+        M = 0 logs an empty mesh so stale planes do not linger.
+        """
+        self._check_open()
+        self._maybe_send_pending(tick)
+        drone_id = int(drone_id)
+        if drone_id not in self._styled_drones:
+            self._style_drone(drone_id)
+        entity = drone_entity(drone_id)
+        if drone_id not in self._styled_plans:
+            # World-frame data under the posed drone entity: see module docstring.
+            self._stream.log(
+                f"{entity}/plan",
+                rr.CoordinateFrame(WORLD_FRAME_ID),
+                rr.LineStrips3D.from_fields(radii=0.006, colors=[drone_color_rgba(drone_id)]),
+                static=True,
+            )
+            self._stream.log(
+                f"{entity}/planes",
+                rr.CoordinateFrame(WORLD_FRAME_ID),
+                rr.Mesh3D.from_fields(
+                    albedo_factor=drone_color_rgba(drone_id, _PLANE_ALPHA),
+                    face_rendering=rr.components.MeshFaceRendering.DoubleSided,
+                ),
+                static=True,
+            )
+            self._styled_plans.add(drone_id)
+        plan = np.asarray(positions_m, dtype=np.float32).reshape(-1, 3)
+        self._emit(f"{entity}/plan", rr.LineStrips3D, tick, sim_time_s, strips=[plan])
+        # All three mesh components every row, even when empty: latest-at is per component, so a
+        # stale triangle list would otherwise index past an emptied vertex list.
+        # No vertex normals: the planes are translucent and unlit is fine; they would add half again
+        # to the mesh, which already dominates the file.
+        vertices, triangles, _ = plane_quads(plane_points, plane_normals, plane_half_size_m)
+        self._emit(
+            f"{entity}/planes",
+            rr.Mesh3D,
+            tick,
+            sim_time_s,
+            vertex_positions=vertices,
+            triangle_indices=triangles,
+        )
+
+    def log_scalars(
+        self,
+        tick: int,
+        sim_time_s: float,
+        solve_ms: Mapping[int, float],
+        min_separation_m: float | None,
+    ) -> None:
+        """MPC solve times per drone [ms] -> `plots/solve_ms/<id>`; the smallest pairwise
+        distance between drone centres [m] -> `plots/min_separation` (skipped if None/non-finite,
+        e.g. with fewer than two drones)."""
+        self._check_open()
+        self._maybe_send_pending(tick)
+        for drone_id, ms in solve_ms.items():
+            drone_id = int(drone_id)
+            entity = f"plots/solve_ms/{drone_id}"
+            if drone_id not in self._styled_solve_plots:
+                self._stream.log(
+                    entity,
+                    rr.SeriesLines(
+                        names=[f"drone {drone_id}"], colors=[drone_color_rgba(drone_id)]
+                    ),
+                    static=True,
+                )
+                self._styled_solve_plots.add(drone_id)
+            scalars = np.array([ms], dtype=np.float64)
+            self._emit(entity, rr.Scalars, tick, sim_time_s, scalars=scalars)
+        if min_separation_m is not None and np.isfinite(min_separation_m):
+            if not self._styled_min_separation:
+                self._stream.log(
+                    "plots/min_separation",
+                    rr.SeriesLines(names=["min separation"], colors=[(220, 50, 50, 255)]),
+                    static=True,
+                )
+                self._styled_min_separation = True
+            self._emit(
+                "plots/min_separation",
+                rr.Scalars,
+                tick,
+                sim_time_s,
+                scalars=np.array([min_separation_m], dtype=np.float64),
+            )
+
+    def log_event(
+        self, tick: int, sim_time_s: float, kind: str, text: str, level: str = "INFO"
+    ) -> None:
+        """A discrete event (collision, goal reached, solver failure...) -> `events` TextLog.
+
+        level: TRACE/DEBUG/INFO/WARN(ING)/ERROR/CRITICAL; the kind is kept both in the text and as
+        a separate `kind` component for filtering.
+        """
+        self._check_open()
+        self._set_time(tick, sim_time_s)
+        level_name = _LEVEL_ALIASES.get(level.upper(), level.upper())
+        if level_name not in _LEVELS:
+            log.warning("unknown log level %r, using INFO", level)
+            level_name = "INFO"
+        self._stream.log(
+            "events",
+            rr.TextLog(f"[{kind}] {text}", level=level_name),
+            rr.AnyValues(kind=str(kind)),
+        )

@@ -1,0 +1,277 @@
+"""swarm.recording / swarm.recording_read: write a short synthetic recording, read it back.
+
+No sockets: file sink only. The cost test measures (does not assert) log_states + log_plan per
+control tick for 16 drones and prints it (run pytest with -s to see it).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm import recording_read
+from swarm.recording import DEFAULT_BATCH_TICKS, Recording, plane_quads
+
+N_DRONES = 4
+N_TICKS = 50
+DT_S = 0.02
+HORIZON = 10  # plan has HORIZON + 1 positions
+TRAIL_EVERY = 4
+OBSTACLES = [
+    ("box", (1.0, 1.0, 1.0), (0.4, 0.6, 2.0)),
+    ("sphere", (-1.0, 0.5, 1.2), 0.5),
+    ("cylinder", (0.0, -1.5, 1.0), (0.3, 0.3, 2.0)),
+    ("box", (2.0, -2.0, 0.5), 1.0),
+]
+
+
+def _positions(tick: int) -> np.ndarray:
+    """(N_DRONES, 3) deterministic, distinct per drone and tick."""
+    ids = np.arange(N_DRONES, dtype=np.float64)
+    angle = 0.05 * tick + ids * np.pi / 2
+    return np.stack([np.cos(angle), np.sin(angle), 1.0 + 0.01 * tick + 0.1 * ids], axis=1)
+
+
+def _quaternions(tick: int) -> np.ndarray:
+    """(N_DRONES, 4) xyzw, yaw rotation by 0.01 * tick + 0.1 * id."""
+    yaw = 0.01 * tick + 0.1 * np.arange(N_DRONES)
+    return np.stack(
+        [np.zeros(N_DRONES), np.zeros(N_DRONES), np.sin(yaw / 2), np.cos(yaw / 2)], axis=1
+    )
+
+
+def _plan(tick: int, drone_id: int) -> np.ndarray:
+    start = _positions(tick)[drone_id]
+    return start + np.outer(np.arange(HORIZON + 1), [0.01, 0.02 * (drone_id + 1), 0.0])
+
+
+def _planes(tick: int, drone_id: int) -> tuple[np.ndarray, np.ndarray]:
+    """One plane per other drone, between the two; tick 0 has none (exercises the empty mesh)."""
+    if tick == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    positions = _positions(tick)
+    others = [i for i in range(N_DRONES) if i != drone_id]
+    points = (positions[others] + positions[drone_id]) / 2
+    normals = positions[drone_id] - positions[others]
+    return points, normals
+
+
+def _write(path: Path, batch_ticks: int) -> None:
+    with Recording(
+        path,
+        recording_id=f"test-{batch_ticks}",
+        trail_every_ticks=TRAIL_EVERY,
+        batch_ticks=batch_ticks,
+    ) as rec:
+        rec.log_static_world(np.array([[-3.0, -3.0, 0.0], [3.0, 3.0, 3.0]]), OBSTACLES)
+        rec.log_goals(np.arange(N_DRONES), _positions(1000))
+        for drone_id in range(N_DRONES):
+            waypoints = [_positions(0)[drone_id], [0.0, 0.0, 1.5], _positions(1000)[drone_id]]
+            rec.log_path(drone_id, np.array(waypoints))
+        ids = np.arange(N_DRONES)
+        for tick in range(N_TICKS):
+            sim_time_s = tick * DT_S
+            rec.log_states(tick, sim_time_s, ids, _positions(tick), _quaternions(tick))
+            for drone_id in range(N_DRONES):
+                points, normals = _planes(tick, drone_id)
+                rec.log_plan(tick, sim_time_s, drone_id, _plan(tick, drone_id), points, normals)
+            solve_ms = {i: 1.0 + 0.1 * i + 0.001 * tick for i in range(N_DRONES)}
+            rec.log_scalars(tick, sim_time_s, solve_ms, 0.5 + 0.01 * tick)
+            if tick % 10 == 0:
+                rec.log_event(tick, sim_time_s, "checkpoint", f"tick {tick}", level="INFO")
+        last = N_TICKS - 1
+        rec.log_event(last, last * DT_S, "collision", "drones 0 and 1", level="warning")
+
+
+@pytest.fixture(scope="module", params=[1, DEFAULT_BATCH_TICKS], ids=["immediate", "batched"])
+def rrd(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("rec") / f"swarm_{request.param}.rrd"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _write(path, request.param)
+    # rerun reports API misuse as warnings (outside strict mode) and drops the data.
+    rerun_warnings = [
+        w for w in caught if "rerun" in w.filename or "Rerun" in type(w.message).__name__
+    ]
+    assert not rerun_warnings, [str(w.message) for w in rerun_warnings]
+    return path
+
+
+def test_rrd_verify_passes(rrd: Path) -> None:
+    ok, output = recording_read.verify(rrd)
+    assert ok, output
+
+
+def test_required_entity_paths_and_timelines(rrd: Path) -> None:
+    paths = recording_read.entity_paths(rrd)
+    required = {"world/obstacles", "world/goals", "plots/min_separation", "events"}
+    for i in range(N_DRONES):
+        required |= {
+            f"world/drones/{i}",
+            f"world/drones/{i}/trail",
+            f"world/drones/{i}/plan",
+            f"world/drones/{i}/planes",
+            f"plots/solve_ms/{i}",
+            f"world/paths/{i}",
+        }
+    assert required <= paths, sorted(required - paths)
+    assert recording_read.timelines(rrd) == {"tick", "sim_time"}  # log_time is switched off
+
+    # The paths hold the intended kinds of data, not just styling.
+    columns = recording_read.component_columns(rrd)
+    expected_columns = {
+        "world/obstacles:Boxes3D:half_sizes",
+        "world/obstacles:Ellipsoids3D:half_sizes",
+        "world/obstacles:Cylinders3D:lengths",
+        "world/goals:Points3D:positions",
+        "world/goals:Points3D:labels",
+        "plots/min_separation:Scalars:scalars",
+        "events:TextLog:text",
+    }
+    for i in range(N_DRONES):
+        expected_columns |= {
+            f"world/drones/{i}:Transform3D:translation",
+            f"world/drones/{i}:Transform3D:quaternion",
+            f"world/drones/{i}/trail:LineStrips3D:strips",
+            f"world/drones/{i}/plan:LineStrips3D:strips",
+            f"world/drones/{i}/planes:Mesh3D:vertex_positions",
+            f"world/drones/{i}/planes:Mesh3D:triangle_indices",
+            f"plots/solve_ms/{i}:Scalars:scalars",
+        }
+    assert expected_columns <= columns, sorted(expected_columns - columns)
+
+
+def test_pose_read_back_matches_logged(rrd: Path) -> None:
+    drone_id, tick = 2, 17
+    entity = f"world/drones/{drone_id}"
+    translation = recording_read.latest_at(rrd, entity, "Transform3D:translation", tick)
+    quaternion = recording_read.latest_at(rrd, entity, "Transform3D:quaternion", tick)
+    np.testing.assert_allclose(translation.reshape(3), _positions(tick)[drone_id], atol=1e-6)
+    np.testing.assert_allclose(quaternion.reshape(4), _quaternions(tick)[drone_id], atol=1e-6)
+
+    rows = recording_read.read_component(rrd, "world/drones/0", "Transform3D:translation")
+    assert [t for t, _ in rows] == list(range(N_TICKS))
+    by_sim_time = recording_read.read_component(
+        rrd, "world/drones/0", "Transform3D:translation", timeline="sim_time"
+    )
+    np.testing.assert_allclose([t for t, _ in by_sim_time], np.arange(N_TICKS) * DT_S, atol=1e-9)
+
+
+def test_world_frame_children_are_declared(rrd: Path) -> None:
+    for child in ("trail", "plan", "planes"):
+        entity = f"world/drones/1/{child}"
+        frame = recording_read.latest_at(rrd, entity, "CoordinateFrame:frame", 0)
+        assert frame is not None and list(frame) == ["tf#/world"]
+
+
+def test_trail_plan_planes_content(rrd: Path) -> None:
+    drone_id = 3
+    drone = f"world/drones/{drone_id}"
+    trail_rows = recording_read.read_component(rrd, f"{drone}/trail", "LineStrips3D:strips")
+    trail_ticks = [t for t, _ in trail_rows if t is not None]
+    assert trail_ticks == list(range(TRAIL_EVERY, N_TICKS, TRAIL_EVERY))
+    last_tick, last_trail = trail_rows[-1]
+    expected_trail = np.array([_positions(t)[drone_id] for t in range(last_tick + 1)])
+    np.testing.assert_allclose(last_trail.reshape(-1, 3), expected_trail, atol=1e-6)
+
+    plan = recording_read.latest_at(rrd, f"{drone}/plan", "LineStrips3D:strips", 30)
+    np.testing.assert_allclose(plan.reshape(-1, 3), _plan(30, drone_id), atol=1e-6)
+
+    vertices = recording_read.latest_at(rrd, f"{drone}/planes", "Mesh3D:vertex_positions", 30)
+    triangles = recording_read.latest_at(rrd, f"{drone}/planes", "Mesh3D:triangle_indices", 30)
+    n_planes = N_DRONES - 1
+    assert vertices.shape == (4 * n_planes, 3) and triangles.shape == (2 * n_planes, 3)
+    points, _ = _planes(30, drone_id)
+    np.testing.assert_allclose(vertices.reshape(n_planes, 4, 3).mean(axis=1), points, atol=1e-5)
+    empty = recording_read.latest_at(rrd, f"{drone}/planes", "Mesh3D:vertex_positions", 0)
+    assert empty.size == 0
+
+
+def test_scalars_and_events(rrd: Path) -> None:
+    solve = recording_read.read_component(rrd, "plots/solve_ms/1", "Scalars:scalars")
+    assert len(solve) == N_TICKS
+    np.testing.assert_allclose(dict(solve)[20], [1.1 + 0.02])
+    separation = recording_read.read_component(rrd, "plots/min_separation", "Scalars:scalars")
+    np.testing.assert_allclose(dict(separation)[49], [0.99])
+    texts = [str(v[0]) for _, v in recording_read.read_component(rrd, "events", "TextLog:text")]
+    assert texts[0] == "[checkpoint] tick 0"
+    assert texts[-1] == "[collision] drones 0 and 1"
+    levels = [str(v[0]) for _, v in recording_read.read_component(rrd, "events", "TextLog:level")]
+    assert levels[-1] == "WARN"
+
+
+def test_trail_ring_buffer_wraps(tmp_path: Path) -> None:
+    path = tmp_path / "wrap.rrd"
+    with Recording(path, "wrap", trail_length=5, trail_every_ticks=1, batch_ticks=3) as rec:
+        for tick in range(12):
+            rec.log_states(tick, tick * DT_S, [7], [[tick, 0.0, 0.0]], [[0.0, 0.0, 0.0, 1.0]])
+    trail = recording_read.latest_at(path, "world/drones/7/trail", "LineStrips3D:strips", 11)
+    np.testing.assert_allclose(trail.reshape(-1, 3)[:, 0], [7, 8, 9, 10, 11])
+    early = recording_read.latest_at(path, "world/drones/7/trail", "LineStrips3D:strips", 2)
+    np.testing.assert_allclose(early.reshape(-1, 3)[:, 0], [0, 1, 2])
+
+
+def test_lifecycle(tmp_path: Path) -> None:
+    with pytest.raises(ValueError):
+        Recording(None, "nothing")
+    rec = Recording(tmp_path / "life.rrd", "life")
+    rec.log_states(0, 0.0, [0], [[0.0, 0.0, 1.0]], [[0.0, 0.0, 0.0, 1.0]])
+    rec.flush()
+    rec.close()
+    rec.close()  # idempotent
+    assert rec.closed
+    with pytest.raises(RuntimeError):
+        rec.log_event(1, 0.02, "late", "after close")
+    ok, output = recording_read.verify(tmp_path / "life.rrd")
+    assert ok, output
+
+
+def test_plane_quads_geometry() -> None:
+    points = np.array([[0.0, 0.0, 1.0], [1.0, 2.0, 3.0], [5.0, 5.0, 5.0]])
+    normals = np.array([[0.0, 0.0, 2.0], [1.0, 1.0, 0.0], [0.0, 0.0, 0.0]])  # last one is dropped
+    vertices, triangles, vertex_normals = plane_quads(points, normals, half_size_m=0.25)
+    assert vertices.shape == (8, 3) and triangles.shape == (4, 3) and vertex_normals.shape == (8, 3)
+    assert triangles.max() == 7
+    quads = vertices.reshape(2, 4, 3)
+    unit = normals[:2] / np.linalg.norm(normals[:2], axis=1, keepdims=True)
+    np.testing.assert_allclose(quads.mean(axis=1), points[:2], atol=1e-6)
+    offsets_along_normal = np.einsum("kvj,kj->kv", quads - points[:2, None], unit)
+    np.testing.assert_allclose(offsets_along_normal, 0.0, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(quads[:, 1] - quads[:, 0], axis=1), 0.5, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(quads[:, 3] - quads[:, 0], axis=1), 0.5, atol=1e-6)
+
+
+@pytest.mark.parametrize("batch_ticks", [1, DEFAULT_BATCH_TICKS])
+def test_cost_per_tick_16_drones(tmp_path: Path, batch_ticks: int) -> None:
+    """Measured, not asserted: log_states + 16 x log_plan per control tick."""
+    n_drones, n_ticks, horizon, n_planes = 16, 150, 20, 15
+    rng = np.random.default_rng(0)
+    positions = rng.uniform(-3, 3, (n_ticks, n_drones, 3))
+    quaternions = np.tile([0.0, 0.0, 0.0, 1.0], (n_drones, 1))
+    plans = rng.uniform(-3, 3, (n_ticks, n_drones, horizon + 1, 3))
+    plane_points = rng.uniform(-3, 3, (n_drones, n_planes, 3))
+    plane_normals = rng.normal(size=(n_drones, n_planes, 3))
+    path = tmp_path / f"cost_{batch_ticks}.rrd"
+    durations_s = []
+    with Recording(path, "cost", batch_ticks=batch_ticks) as rec:
+        ids = np.arange(n_drones)
+        for tick in range(n_ticks):
+            start = time.perf_counter()
+            rec.log_states(tick, tick * DT_S, ids, positions[tick], quaternions)
+            for i in range(n_drones):
+                rec.log_plan(
+                    tick, tick * DT_S, i, plans[tick, i], plane_points[i], plane_normals[i]
+                )
+            durations_s.append(time.perf_counter() - start)
+    ms = np.array(durations_s[10:]) * 1e3  # skip first-seen styling
+    print(
+        f"\n[recording cost] 16 drones, batch_ticks={batch_ticks}: log_states+log_plan per tick "
+        f"mean {ms.mean():.2f} ms, median {np.median(ms):.2f} ms, "
+        f"p95 {np.percentile(ms, 95):.2f} ms, max {ms.max():.2f} ms; "
+        f"file {path.stat().st_size / 1e6:.2f} MB for {n_ticks} ticks"
+    )
+    assert path.stat().st_size > 0
