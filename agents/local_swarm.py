@@ -46,7 +46,7 @@ def fly(
 ) -> LocalRun:
     """Fly every drone from its start to its goal; returns trajectories and solver statistics.
 
-    on_step(tick, drone_index, pilot, step) is called after each solve (for benchmarks).
+    on_step(tick, drone_index, pilot, step, state) is called after each solve (for benchmarks).
     """
     n = len(starts_m)
     plant = plant or NonlinearQuadrotor()
@@ -81,7 +81,7 @@ def fly(
             run.statuses[step.result.status] = run.statuses.get(step.result.status, 0) + 1
             run.failures += not step.result.ok
             if on_step is not None:
-                on_step(tick, i, pilot, step)
+                on_step(tick, i, pilot, step, states[i].copy())
         for i, step in enumerate(outs):
             plans[i] = (tick, step.result.states[:, POS].copy())
             states[i] = plant.step(states[i], step.result.wrench, config.dt_s)

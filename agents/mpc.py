@@ -48,14 +48,20 @@ class MpcSettings:
     max_neighbours: int = 8
     slack_weight: float = 5e4
     slack_linear_weight: float = 5e3
-    normal_refresh_rad: float = 0.05
+    normal_refresh_rad: float = 0.1
     # Measured on head-on swaps: with eps_rel 1e-4 the close encounters took up to 2000 ADMM
     # iterations; eps_rel 1e-3 with rho 1 keeps them under ~200 with no loss of separation.
     eps_abs: float = 1e-4
     eps_rel: float = 1e-3
     rho: float = 1.0
     check_termination: int = 10
-    max_iter: int = 1000
+    adaptive_rho_interval: int = 25
+    # A real-time budget: the hardest close encounters stop here as "solved inaccurate" with primal
+    # residuals of a few mm (measured <= 6e-3), which the next step corrects; it bounds the p99 time.
+    # Only a solve that is still far off (a cold start, a big jump of the target) continues, warm
+    # started where it stopped, up to max_iter_extended.
+    max_iter: int = 100
+    max_iter_extended: int = 2000
 
     def __post_init__(self):
         if self.horizon < 1:
@@ -254,6 +260,7 @@ class Mpc:
             max_iter=s.max_iter,
             rho=s.rho,
             check_termination=s.check_termination,
+            adaptive_rho_interval=s.adaptive_rho_interval,
             polishing=False,
             warm_starting=True,
             verbose=False,
@@ -332,6 +339,12 @@ class Mpc:
         res = self.solver.solve(raise_error=False)
         status = str(res.info.status)
         iterations = int(res.info.iter)
+        if status == "maximum iterations reached":
+            self.solver.update_settings(max_iter=self.settings.max_iter_extended)
+            res = self.solver.solve(raise_error=False)
+            self.solver.update_settings(max_iter=self.settings.max_iter)
+            status = str(res.info.status)
+            iterations += int(res.info.iter)
         self.counters.solves += 1
         self.counters.by_status[status] = self.counters.by_status.get(status, 0) + 1
         z = res.x
