@@ -28,14 +28,26 @@ zenoh-python runs every user callback on a Python thread owned by the subscriber
   ``queue.Queue``);
 * a slow callback delays only its own deliveries, but its backlog grows: keep
   callbacks short (decode, store the latest value, signal an event);
-* a callback must not block on a query to a queryable whose handler needs the
-  same callback thread.
+* do not call :meth:`Bus.query` from a callback: it stalls that subscription's
+  deliveries for up to the query timeout.
 
 :class:`Bus` methods themselves are thread-safe. Exceptions raised by user
 callbacks are caught, counted (:attr:`Bus.callback_errors`) and logged with a
 traceback the first time each (key expression, exception type) pair occurs; they
 never reach zenoh and never stop later deliveries. After :meth:`Bus.close` starts,
 pending deliveries are discarded instead of running user code.
+
+Delivery
+--------
+* Declarations propagate asynchronously. A sample put before a remote subscriber's
+  declaration has reached the publisher's side is lost; ``Publisher.has_subscribers``
+  becoming True is a hint, not a guarantee that the route is complete. When the
+  first samples matter, publish until the receiver acknowledges (or use a query).
+* Publishers drop by default when zenoh's transmit queue is full (a burst of a few
+  hundred kB under CPU load is enough). That suits periodic state; pass
+  ``block_when_congested=True`` for streams that must not lose samples.
+* Peers: while gossip sets up the direct link between two new peers, a few samples
+  can be lost. Clients of one router do not have this switchover.
 """
 
 from __future__ import annotations

@@ -37,6 +37,7 @@ __all__ = [
     "events",
     "control",
     "alive",
+    "alive_role",
     "alive_all",
     "everything",
     "parse_alive",
@@ -144,6 +145,11 @@ def alive(run_id: str, role: str, drone_id: int | None = None) -> str:
     if drone_id is not None:
         key += f"/{validate_drone_id(drone_id)}"
     return key
+
+
+def alive_role(run_id: str, role: str) -> str:
+    """``swarm/<run>/alive/<role>/*``: matches the tokens of every id of ``role``."""
+    return f"{run_prefix(run_id)}/alive/{validate_role(role)}/*"
 
 
 def alive_all(run_id: str) -> str:

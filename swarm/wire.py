@@ -91,6 +91,7 @@ MAX_PLANES = MAX_HORIZON * 16
 MAX_REFERENCE_POINTS = 4096
 MAX_WAYPOINTS = 4096
 MAX_TEXT_CHARS = 4096
+MAX_SCENARIO_CHARS = 256 * 1024
 _MAX_NAME_CHARS = 64  # short tags: status, algorithm, clock, run id, ...
 _MAX_INT32 = 2**31 - 1
 _MAX_INT64 = 2**63 - 1
@@ -430,7 +431,9 @@ def raw_unpack(payload: bytes) -> Any:
             max_ext_len=0,  # no extension types in this schema
             max_array_len=64,  # only shapes are lists
             max_map_len=64,
-            max_str_len=4 * MAX_TEXT_CHARS,
+            # Per-field string limits are enforced by the schema (in characters);
+            # here only the payload bound applies.
+            max_str_len=MAX_MESSAGE_BYTES,
         )
     except (ValueError, TypeError, msgpack.UnpackException) as exc:
         # ValueError covers FormatError, StackError, ExtraData, limit and UTF-8 errors.
@@ -592,6 +595,7 @@ class JoinReply(Message):
     control_hz: float = _wire(_Float(nonneg=True))
     clock: str = _wire(_Str())  # clock mode of the world, e.g. "lockstep" or "realtime"
     tick: int = _wire(_TICK)  # world tick at the time of the reply
+    scenario_toml: str = _wire(_Str(MAX_SCENARIO_CHARS), default="")  # the run's resolved scenario
 
 
 @dataclass(frozen=True, eq=False)

@@ -170,8 +170,12 @@ def test_pub_sub_delivers_in_order(open_bus, run_id, mode):
     world, agent = open_bus(mode, "world"), open_bus(mode, "agent")
     inbox = Inbox()
     agent.subscribe(keys.states(run_id), inbox)
-    pub = world.publisher(keys.states(run_id))
-    assert world.publisher(keys.states(run_id)) is pub  # declared once, reused
+    # A 200-message burst (0.5 MB in a few ms) can overflow zenoh's transmit queue
+    # under CPU load; with the default DROP policy a run of samples is then lost.
+    # BLOCK makes the burst lossless, which is what this test checks.
+    pub = world.publisher(keys.states(run_id), block_when_congested=True)
+    assert world.publisher(keys.states(run_id), block_when_congested=True) is pub  # reused
+    assert world.publisher(keys.states(run_id)) is not pub  # other options: other publisher
     if mode == "peer":
         # Peers exchange data over direct links that gossip sets up after open;
         # samples sent while the route changes over can be lost.
@@ -344,13 +348,19 @@ def test_liveliness_token_seen_and_lost_on_close(open_bus, run_id):
     assert keys.parse_alive(key1) == ("agent", 1)
 
     # A watcher declared later is told about existing tokens (history).
-    late = Inbox()
-    open_bus(name="late").watch_alive(keys.alive(run_id, "agent", 1), late)
+    late, agents_only = Inbox(), Inbox()
+    late_bus = open_bus(name="late")
+    late_bus.watch_alive(keys.alive(run_id, "agent", 1), late)
+    late_bus.watch_alive(keys.alive_role(run_id, "agent"), agents_only)
     late.wait_for(lambda xs: (key1, True) in xs, 5.0, "history of token 1")
+    agents_only.wait_for(lambda xs: (key1, True) in xs, 5.0, "history of agent tokens")
+    assert late_bus.alive_keys(keys.alive_role(run_id, "agent")) == [key1]
 
     token1.close()  # explicit undeclare while the session lives on
     changes.wait_for(lambda xs: (key1, False) in xs, 5.0, "token 1 undeclared")
     assert (key2, False) not in changes.items
+    agents_only.wait_for(lambda xs: (key1, False) in xs, 5.0, "token 1 gone for role watch")
+    assert all(key == key1 for key, _ in agents_only.items)  # planner token never matched
 
     agent.close()  # closing the session drops its remaining tokens
     changes.wait_for(lambda xs: (key2, False) in xs, 5.0, "token 2 lost with its session")

@@ -20,6 +20,7 @@ def test_layout():
     assert keys.alive(run, "world") == "swarm/r-1_A/alive/world"
     assert keys.alive(run, "agent", 3) == "swarm/r-1_A/alive/agent/3"
     assert keys.alive_all(run) == "swarm/r-1_A/alive/**"
+    assert keys.alive_role(run, "agent") == "swarm/r-1_A/alive/agent/*"
     assert keys.everything(run) == "swarm/r-1_A/**"
     assert keys.run_prefix(run) == "swarm/r-1_A"
 

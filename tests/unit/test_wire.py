@@ -237,6 +237,16 @@ def test_construction_cross_field_checks():
     assert info.value.kind == "too_large"
 
 
+def test_long_multibyte_strings_round_trip():
+    text = "é✓" * (wire.MAX_TEXT_CHARS // 2)  # 4096 chars, 10 kB of UTF-8
+    event = wire.Event(sim_time_s=0.0, tick=0, kind="note", drone_id=-1, text=text)
+    assert wire.decode(event.pack()).text == text
+    scenario = "[swarm]\n" + "# ✓ comment\n" * 20_000  # ~300 kB: far above MAX_TEXT_CHARS
+    reply = wire.JoinReply(ok=True, reason="", run_id="r", physics_hz=240.0, control_hz=48.0,
+                           clock="lockstep", tick=0, scenario_toml=scenario[:wire.MAX_SCENARIO_CHARS])
+    assert wire.decode(reply.pack()) == reply
+
+
 def test_limits_are_accepted_at_the_edge():
     assert make_states(wire.MAX_DRONES).n_drones == wire.MAX_DRONES
     plan = make_plan(horizon=wire.MAX_HORIZON, planes=wire.MAX_PLANES, reference=10)
