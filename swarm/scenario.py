@@ -496,6 +496,11 @@ def _scenario_from_bytes(data: bytes, source: str, allow_no_drones: bool) -> Sce
     return scenario_from_dict(raw, source, allow_no_drones=allow_no_drones)
 
 
+def scenario_from_toml_text(text: str, source: str = "<text>", *, allow_no_drones: bool = True) -> Scenario:
+    """Parse scenario TOML handed over as text (e.g. by the world to a joining agent)."""
+    return _scenario_from_bytes(text.encode("utf-8"), source, allow_no_drones)
+
+
 def _looks_like_name(text: str) -> bool:
     return not text.endswith(".toml") and "/" not in text and os.sep not in text
 

@@ -82,6 +82,7 @@ ERROR_KINDS = (
     "nonfinite",  # NaN or inf in a float field
     "too_large",  # dimension or string beyond the limits below
     "range",  # value outside its allowed range (negative id, unknown mode, duplicate id, ...)
+    "forged",  # well formed, but on the key of another drone (raised by receivers, not by unpack)
 )
 
 MAX_MESSAGE_BYTES = 4 * 1024 * 1024  # largest legit message (a 6400-plane Plan) is ~0.4 MB

@@ -1,0 +1,5 @@
+import sys
+
+from agents.node import main
+
+sys.exit(main())

@@ -1,0 +1,302 @@
+"""The agent process of one drone: states in, output MPC, motor commands and plan out.
+
+`python -m agents --connect ENDPOINT --run RUN --id ID --start X,Y,Z --goal X,Y,Z`. It joins through
+the world's join queryable (which also hands it the run's scenario), asks the planner for a path,
+then answers every state tick with a motor command for that tick and its plan.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agents.model import POS
+from agents.mpc import MpcSettings
+from agents.pilot import Pilot, PilotConfig
+from agents.planes import NeighbourTrack, PlaneSettings
+from swarm import keys, wire
+from swarm.bus import Bus, BusConfig
+from swarm.runtime import OncePerKind, RunDir, parse_vec3, setup_logging, stop_on_signals
+from swarm.scenario import Scenario, scenario_from_toml_text
+
+log = logging.getLogger("agent")
+
+WORLD_LOST_S = 0.5  # no states for this long: the world is gone, stop commanding
+PLAN_WAIT_S = 0.05  # lockstep: how long to wait for the neighbours' plans of the previous tick
+
+
+def pilot_config(scenario: Scenario) -> PilotConfig:
+    m = scenario.mpc
+    q = (m.q_position,) * 3 + (m.q_other,) * 9
+    mpc = MpcSettings(horizon=m.horizon, constraints=m.constraints, max_neighbours=m.max_neighbours,
+                      slack_weight=m.slack_weight, slack_linear_weight=0.1 * m.slack_weight,
+                      q_diag=q, r_diag=(m.r_input,) * 4)
+    planes = PlaneSettings(safety_radius_m=m.safety_radius_m, vertical_scale=m.vertical_scale)
+    return PilotConfig(dt_s=scenario.world.control_dt_s, mpc=mpc, planes=planes,
+                       cruise_speed_mps=scenario.planner.max_speed_mps)
+
+
+class AgentNode:
+    def __init__(self, bus: Bus, run_id: str, drone_id: int, start_m, goal_m):
+        self.bus = bus
+        self.run_id = run_id
+        self.drone_id = drone_id
+        self.start_m = np.asarray(start_m, float)
+        self.goal_m = np.asarray(goal_m, float)
+        self.stop = threading.Event()
+        self.exit_reason = ""
+        self.rejected = OncePerKind(log, "message")
+        self._lock = threading.Lock()
+        self._new_states = threading.Condition(self._lock)
+        self._latest: wire.DroneStates | None = None
+        self._plans: dict[int, wire.Plan] = {}
+        self._plans_changed = threading.Condition(self._lock)
+        self._seq = 0
+        self.timing_s = [0.0, 0.0, 0.0, 0]  # waiting for plans, pilot step, publishing, ticks
+        self.token = bus.token(keys.alive(run_id, "agent", drone_id))
+        self._cmd_pub = bus.publisher(keys.command(run_id, drone_id))
+        self._plan_pub = bus.publisher(keys.plan(run_id, drone_id))
+        self._events_pub = bus.publisher(keys.events(run_id))
+        bus.subscribe(keys.states(run_id), self._on_states)
+        bus.subscribe(keys.all_plans(run_id), self._on_plan)
+        bus.subscribe(keys.control(run_id), self._on_control)
+        self.scenario: Scenario | None = None
+        self.pilot: Pilot | None = None
+        self.clock = "lockstep"
+
+    # ---- bus callbacks -------------------------------------------------------------------------
+
+    def _on_states(self, _key: str, payload: bytes) -> None:
+        try:
+            msg = wire.DroneStates.unpack(payload)
+        except wire.WireError as err:
+            self.rejected(err.kind, str(err))
+            return
+        with self._lock:
+            if self._latest is None or msg.tick > self._latest.tick:
+                self._latest = msg
+                self._new_states.notify_all()
+
+    def _on_plan(self, key: str, payload: bytes) -> None:
+        try:
+            plan = wire.Plan.unpack(payload)
+            if keys.parse_agent_key(key) != plan.drone_id:
+                raise wire.WireError("forged", f"plan of drone {plan.drone_id} on another drone's key")
+        except wire.WireError as err:
+            self.rejected(err.kind, str(err))
+            return
+        except ValueError as err:
+            self.rejected("key", str(err))
+            return
+        if plan.drone_id == self.drone_id:
+            return
+        with self._lock:
+            old = self._plans.get(plan.drone_id)
+            if old is None or plan.tick >= old.tick:
+                self._plans[plan.drone_id] = plan
+                self._plans_changed.notify_all()
+
+    def _on_control(self, _key: str, payload: bytes) -> None:
+        try:
+            msg = wire.Control.unpack(payload)
+        except wire.WireError as err:
+            self.rejected(err.kind, str(err))
+            return
+        if msg.command == "shutdown":
+            self.exit_reason = "shutdown"
+            self.stop.set()
+            with self._lock:
+                self._new_states.notify_all()
+
+    # ---- start-up ------------------------------------------------------------------------------
+
+    def join(self, timeout_s: float = 30.0) -> None:
+        """Ask the world to spawn this drone; raises RuntimeError with the world's reason if refused."""
+        req = wire.JoinRequest(drone_id=self.drone_id, start_m=self.start_m, goal_m=self.goal_m, pid=os.getpid(),
+                               host=socket.gethostname())
+        deadline = time.monotonic() + timeout_s
+        while not self.stop.is_set():
+            try:
+                reply = wire.JoinReply.unpack(self.bus.query_one(keys.join(self.run_id), req.pack(), timeout_s=1.0))
+                break
+            except TimeoutError:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"no world answered on {keys.join(self.run_id)} within {timeout_s:.0f} s") from None
+        else:
+            raise RuntimeError("stopped before joining")
+        if not reply.ok:
+            raise RuntimeError(f"the world refused drone {self.drone_id}: {reply.reason}")
+        self.scenario = scenario_from_toml_text(reply.scenario_toml, source=f"run {self.run_id}")
+        self.clock = reply.clock
+        self.pilot = Pilot(self.drone_id, self.start_m, self.goal_m, pilot_config(self.scenario))
+        self.request_path()
+
+    def request_path(self) -> None:
+        """Ask the planner for a path; keep the straight line when it cannot help."""
+        req = wire.PathRequest(drone_id=self.drone_id, start_m=self.start_m, goal_m=self.goal_m,
+                               algorithm=self.scenario.planner.algorithm,
+                               max_speed_mps=self.scenario.planner.max_speed_mps, request_id=self._seq)
+        try:
+            reply = wire.PathReply.unpack(self.bus.query_one(keys.planner(self.run_id), req.pack(), timeout_s=5.0))
+        except (TimeoutError, wire.WireError) as err:
+            log.warning("no path from the planner (%s); flying the straight line", err)
+            return
+        if reply.status != "ok" or len(reply.waypoints_m) < 1:
+            log.warning("planner answered %s; flying the straight line", reply.status)
+            return
+        waypoints = np.vstack([self.start_m, reply.waypoints_m]) if np.linalg.norm(reply.waypoints_m[0] - self.start_m) > 1e-6 else reply.waypoints_m
+        self.pilot.set_path(waypoints)
+        log.info("path from the planner: %d waypoints in %.1f ms (%s)", len(waypoints), reply.planning_ms, reply.algorithm)
+
+    # ---- the loop --------------------------------------------------------------------------------
+
+    def _next_states(self, after_tick: int) -> wire.DroneStates | None:
+        deadline = time.monotonic() + WORLD_LOST_S
+        with self._lock:
+            while not self.stop.is_set():
+                if self._latest is not None and self._latest.tick > after_tick:
+                    return self._latest
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._new_states.wait(timeout=remaining)
+        return None
+
+    def _neighbours(self, states: wire.DroneStates, previous_flown: set[int]) -> list[NeighbourTrack]:
+        """Tracks of the other drones; in lockstep, first wait briefly for their plans of the previous tick."""
+        tick = states.tick
+        with self._lock:
+            if self.clock == "lockstep" and previous_flown:
+                deadline = time.monotonic() + PLAN_WAIT_S
+                while True:
+                    missing = [i for i in previous_flown if i not in self._plans or self._plans[i].tick < tick - 1]
+                    remaining = deadline - time.monotonic()
+                    if not missing or remaining <= 0:
+                        break
+                    self._plans_changed.wait(timeout=remaining)
+            plans = dict(self._plans)
+        tracks = []
+        for row, other in enumerate(states.ids):
+            other = int(other)
+            if other == self.drone_id:
+                continue
+            plan = plans.get(other)
+            cooperative = plan is not None and states.mode[row] == int(wire.DroneMode.FLOWN)
+            tracks.append(NeighbourTrack(
+                drone_id=other, position_m=states.position_m[row], velocity_mps=states.velocity_mps[row],
+                state_tick=tick, plan_positions_m=plan.positions_m if cooperative else None,
+                plan_tick=plan.tick if cooperative else -1))
+        return tracks
+
+    def run(self) -> int:
+        last_tick = -1
+        previous_flown: set[int] = set()
+        had_states = False
+        while not self.stop.is_set():
+            states = self._next_states(last_tick)
+            if states is None:
+                if self.stop.is_set():
+                    break
+                if had_states:
+                    self.exit_reason = "world lost"
+                    log.error("no states from the world for %.1f s: stopping", WORLD_LOST_S)
+                    return 3
+                continue
+            had_states = True
+            last_tick = states.tick
+            flown_now = {int(i) for i, m in zip(states.ids, states.mode) if m == int(wire.DroneMode.FLOWN)}
+            if self.drone_id not in states:
+                previous_flown = flown_now - {self.drone_id}
+                continue
+            x0 = states.state_vector(self.drone_id)
+            t0 = time.perf_counter()
+            neighbours = self._neighbours(states, previous_flown - {self.drone_id})
+            t1 = time.perf_counter()
+            step = self.pilot.step(states.tick, x0, neighbours)
+            t2 = time.perf_counter()
+            self._publish(states, step)
+            t3 = time.perf_counter()
+            self.timing_s[0] += t1 - t0
+            self.timing_s[1] += t2 - t1
+            self.timing_s[2] += t3 - t2
+            self.timing_s[3] += 1
+            previous_flown = flown_now - {self.drone_id}
+        return 0
+
+    def _publish(self, states: wire.DroneStates, step) -> None:
+        result = step.result
+        stage, slot, coef, offsets = self.pilot.controller.mpc.plane_rows(step.planes)
+        norms = np.linalg.norm(coef, axis=1) if len(coef) else np.zeros(0)
+        norms = np.where(norms > 0, norms, 1.0)
+        status = result.status if result.ok else f"{result.fallback}:{result.status}"
+        plan = wire.Plan(
+            drone_id=self.drone_id, tick=states.tick, sim_time_s=states.sim_time_s, dt_s=self.pilot.config.dt_s,
+            positions_m=result.states[:, POS], velocities_mps=result.states[:, 3:6],
+            # the wire convention is normal . p <= offset + slack; ours is a . p >= b - slack
+            plane_normals=-coef / norms[:, None], plane_offsets=-offsets / norms,
+            plane_stage=stage.astype(np.int32), plane_neighbour=step.planes.neighbour_ids[slot].astype(np.int32),
+            slack_m=result.slack[stage - 1, slot] if len(stage) else np.zeros(0),
+            solve_ms=result.solve_ms, qp_iterations=result.iterations, status=status[:64],
+            goal_m=self.pilot.goal_m, reference_m=step.reference_m)
+        self._plan_pub.put(plan.pack())
+        self._seq += 1
+        self._cmd_pub.put(wire.MotorCommand(drone_id=self.drone_id, tick=states.tick, rpm=step.rpm, seq=self._seq).pack())
+
+    def leave(self) -> None:
+        ev = wire.Event(sim_time_s=0.0, tick=0, kind="leave", drone_id=self.drone_id,
+                        text=f"agent of drone {self.drone_id} leaves ({self.exit_reason or 'stopped'})")
+        self._events_pub.put(ev.pack())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="swarm agent", description="run one drone's agent in the foreground")
+    parser.add_argument("--connect", required=True, help="Zenoh endpoint of the run, e.g. tcp/127.0.0.1:7447")
+    parser.add_argument("--run", required=True, help="run id")
+    parser.add_argument("--id", type=int, required=True)
+    parser.add_argument("--start", type=parse_vec3, required=True)
+    parser.add_argument("--goal", type=parse_vec3, required=True)
+    parser.add_argument("--run-dir", default=None, help="register in this run directory (for swarm ls/kill)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging(f"agent-{args.id}")
+    if args.run_dir:
+        RunDir(Path(args.run_dir)).register("agent", args.id)
+    try:
+        bus = Bus(BusConfig.client(args.connect), name=f"agent-{args.id}")
+    except Exception as err:  # zenoh raises its own error type for an unreachable endpoint
+        log.error("cannot reach the run at %s: %s", args.connect, err)
+        return 2
+    with bus:
+        node = AgentNode(bus, args.run, args.id, args.start, args.goal)
+        stop_on_signals(node.stop)
+        try:
+            node.join()
+        except RuntimeError as err:
+            log.error("%s", err)
+            print(f"swarm agent: {err}", file=sys.stderr)
+            return 2
+        log.info("drone %d joined run %s (%s clock)", args.id, args.run, node.clock)
+        code = node.run()
+        if code == 0 and node.exit_reason != "shutdown":
+            node.leave()  # a graceful leave (TERM/INT): the world removes the body
+        wait_s, step_s, pub_s, ticks = node.timing_s
+        if ticks:
+            log.info("per tick: %.3f ms waiting for plans, %.3f ms pilot step, %.3f ms publishing (%d ticks)",
+                     1e3 * wait_s / ticks, 1e3 * step_s / ticks, 1e3 * pub_s / ticks, ticks)
+        log.info("agent %d exits: %s", args.id, node.exit_reason or "stopped")
+        return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

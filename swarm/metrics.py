@@ -1,0 +1,138 @@
+"""Run metrics from the world's ground truth and the agents' plans (pure numpy, no transport).
+
+Definitions (also in the README):
+- a drone has reached its goal when it is within `goal_tolerance_m` (0.1 m) of it and slower than
+  `speed_tolerance_mps` (0.1 m/s); `time_to_goal_s` is the first sim time that happened, and
+  `reached_goal` says whether it still holds at the end of the run;
+- `min_separation_m`: smallest centre-to-centre distance of any pair at any tick;
+- tracking error: distance between a drone and the reference point its MPC tracked at that tick;
+- path length: the distance each drone flew.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+GOAL_TOLERANCE_M = 0.1
+SPEED_TOLERANCE_MPS = 0.1
+
+
+@dataclass
+class DroneTrack:
+    goal_m: np.ndarray | None = None
+    last_position_m: np.ndarray | None = None
+    path_length_m: float = 0.0
+    at_goal: bool = False
+    time_to_goal_s: float | None = None
+    tracking_sq_sum: float = 0.0
+    tracking_max_m: float = 0.0
+    tracking_samples: int = 0
+    slack_max_m: float = 0.0
+    plans: int = 0
+    failures: int = 0
+    fallbacks: int = 0
+    mode: int = 0
+
+
+def percentiles_ms(samples: list[float]) -> dict:
+    if not samples:
+        return {"p50": None, "p99": None, "max": None}
+    a = np.asarray(samples)
+    return {"p50": round(float(np.percentile(a, 50)), 4), "p99": round(float(np.percentile(a, 99)), 4),
+            "max": round(float(a.max()), 4)}
+
+
+@dataclass
+class RunMetrics:
+    goal_tolerance_m: float = GOAL_TOLERANCE_M
+    speed_tolerance_mps: float = SPEED_TOLERANCE_MPS
+    drones: dict[int, DroneTrack] = field(default_factory=dict)
+    min_separation_m: float = float("inf")
+    min_separation_pair: tuple[int, int] | None = None
+    separation_series: list[tuple[float, float]] = field(default_factory=list)
+    solve_ms: list[float] = field(default_factory=list)
+    last_tick: int = -1
+    sim_time_s: float = 0.0
+
+    def track(self, drone_id: int) -> DroneTrack:
+        if drone_id not in self.drones:
+            self.drones[drone_id] = DroneTrack()
+        return self.drones[drone_id]
+
+    def set_goal(self, drone_id: int, goal_m) -> None:
+        self.track(drone_id).goal_m = np.asarray(goal_m, float)
+
+    def add_states(self, tick: int, sim_time_s: float, ids, positions_m: np.ndarray, velocities_mps: np.ndarray,
+                   modes=None) -> None:
+        """One world tick: ids (n,), positions and velocities (n, 3), world frame."""
+        if tick <= self.last_tick:
+            return
+        self.last_tick = tick
+        self.sim_time_s = sim_time_s
+        speeds = np.linalg.norm(velocities_mps, axis=1)
+        for row, drone_id in enumerate(ids):
+            tr = self.track(int(drone_id))
+            pos = positions_m[row]
+            if tr.last_position_m is not None:
+                tr.path_length_m += float(np.linalg.norm(pos - tr.last_position_m))
+            tr.last_position_m = pos.copy()
+            if modes is not None:
+                tr.mode = int(modes[row])
+            if tr.goal_m is not None:
+                tr.at_goal = bool(np.linalg.norm(pos - tr.goal_m) <= self.goal_tolerance_m
+                                  and speeds[row] < self.speed_tolerance_mps)
+                if tr.at_goal and tr.time_to_goal_s is None:
+                    tr.time_to_goal_s = round(float(sim_time_s), 4)
+        n = len(ids)
+        if n >= 2:
+            d = np.linalg.norm(positions_m[:, None, :] - positions_m[None, :, :], axis=-1)
+            iu = np.triu_indices(n, 1)
+            k = int(np.argmin(d[iu]))
+            closest = float(d[iu][k])
+            self.separation_series.append((sim_time_s, closest))
+            if closest < self.min_separation_m:
+                self.min_separation_m = closest
+                self.min_separation_pair = (int(ids[iu[0][k]]), int(ids[iu[1][k]]))
+
+    def add_plan(self, drone_id: int, solve_ms: float, ok: bool, fallback: bool, goal_m=None,
+                 tracking_error_m: float | None = None, slack_max_m: float = 0.0) -> None:
+        tr = self.track(drone_id)
+        tr.plans += 1
+        tr.failures += not ok
+        tr.fallbacks += fallback
+        tr.slack_max_m = max(tr.slack_max_m, slack_max_m)
+        if goal_m is not None:
+            tr.goal_m = np.asarray(goal_m, float)
+        if tracking_error_m is not None:
+            tr.tracking_sq_sum += tracking_error_m**2
+            tr.tracking_max_m = max(tr.tracking_max_m, tracking_error_m)
+            tr.tracking_samples += 1
+        self.solve_ms.append(solve_ms)
+
+    def all_at_goal(self, ids=None) -> bool:
+        ids = self.drones.keys() if ids is None else ids
+        tracks = [self.drones.get(i) for i in ids]
+        return bool(tracks) and all(t is not None and t.goal_m is not None and t.at_goal for t in tracks)
+
+    def summary(self) -> dict:
+        key = lambda i: str(i)  # noqa: E731  (JSON keys are strings)
+        ids = sorted(self.drones)
+        tr = self.drones
+        return {
+            "min_separation_m": None if not np.isfinite(self.min_separation_m) else round(self.min_separation_m, 4),
+            "min_separation_pair": list(self.min_separation_pair) if self.min_separation_pair else None,
+            "reached_goal": {key(i): tr[i].at_goal for i in ids},
+            "time_to_goal_s": {key(i): tr[i].time_to_goal_s for i in ids},
+            "path_length_m": {key(i): round(tr[i].path_length_m, 3) for i in ids},
+            "tracking_error_m": {key(i): {
+                "rms": round(float(np.sqrt(tr[i].tracking_sq_sum / tr[i].tracking_samples)), 4)
+                if tr[i].tracking_samples else None,
+                "max": round(tr[i].tracking_max_m, 4) if tr[i].tracking_samples else None} for i in ids},
+            "slack_max_m": {key(i): round(tr[i].slack_max_m, 4) for i in ids},
+            "solve_ms": percentiles_ms(self.solve_ms),
+            "qp_failures": int(sum(t.failures for t in tr.values())),
+            "fallbacks": int(sum(t.fallbacks for t in tr.values())),
+            "plans": int(sum(t.plans for t in tr.values())),
+        }

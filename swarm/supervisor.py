@@ -1,0 +1,410 @@
+"""`swarm up`: spawns the world, recorder, planner and one agent per drone; watches; stops; summarises.
+
+Children run in their own process groups with their output in logs/<name>.log. Readiness comes from
+liveliness tokens, never from sleeps. Metrics come from the world's states (ground truth), the
+agents' plans and the world's events.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from swarm import keys, wire
+from swarm.bus import Bus, BusConfig, free_tcp_endpoint
+from swarm.metrics import RunMetrics
+from swarm.runtime import RunDir, process_name, write_json_atomic
+from swarm.scenario import Scenario, to_toml
+
+log = logging.getLogger("supervisor")
+
+GRACE_S = 5.0
+UNTIL_DONE_SETTLE_S = 0.25  # all drones must stay at their goals this long
+DEFAULT_UNTIL_DONE_LIMIT_S = 120.0
+
+
+def new_run_id() -> str:
+    return time.strftime("%Y%m%d-%H%M%S") + "-" + secrets.token_hex(2)
+
+
+@dataclass
+class Child:
+    name: str
+    popen: subprocess.Popen
+    log_path: Path
+    required: bool = True
+
+
+@dataclass
+class LiveView:
+    """What the status table shows; filled from bus callbacks under `lock`."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    tick: int = -1
+    sim_time_s: float = 0.0
+    positions: dict = field(default_factory=dict)
+    modes: dict = field(default_factory=dict)
+    solve_ms: dict = field(default_factory=dict)
+    status: dict = field(default_factory=dict)
+    alive: set = field(default_factory=set)
+    events: list = field(default_factory=list)
+
+
+def agent_command(endpoint: str, run_id: str, drone_id: int, start, goal, run_dir: Path | None) -> list[str]:
+    # "--start=X,Y,Z": a negative first coordinate must not look like an option
+    cmd = [sys.executable, "-m", "agents", "--connect", endpoint, "--run", run_id, "--id", str(drone_id),
+           "--start=" + ",".join(f"{v:.6g}" for v in start), "--goal=" + ",".join(f"{v:.6g}" for v in goal)]
+    if run_dir is not None:
+        cmd += ["--run-dir", str(run_dir)]
+    return cmd
+
+
+def spawn(name: str, cmd: list[str], log_path: Path, env=None) -> subprocess.Popen:
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    out = open(log_path, "ab", buffering=0)
+    try:
+        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True, env=env)
+    finally:
+        out.close()
+
+
+class Supervisor:
+    def __init__(self, scenario: Scenario, run_dir: RunDir, run_id: str, listen: str | None = None,
+                 until_done: bool = False, duration_s: float | None = None, viewer_url: str | None = None,
+                 console=None, show_table: bool = True):
+        self.scenario = scenario
+        self.run_dir = run_dir
+        self.run_id = run_id
+        self.endpoint = listen or free_tcp_endpoint()
+        self.until_done = until_done
+        self.duration_s = duration_s if duration_s is not None else scenario.world.duration_s
+        if until_done and self.duration_s is None:
+            self.duration_s = DEFAULT_UNTIL_DONE_LIMIT_S
+        self.viewer_url = viewer_url
+        self.console = console
+        self.show_table = show_table
+        self.children: list[Child] = []
+        self.metrics = RunMetrics()
+        for d in scenario.drones:
+            self.metrics.set_goal(d.id, d.goal)
+        self.view = LiveView()
+        self.stop = threading.Event()
+        self.stop_reason = ""
+        self.failure_reason = ""
+        self.faults: list[dict] = []
+        self.collisions = 0
+        self._metrics_lock = threading.Lock()
+        self._kill_wall: dict[int, float] = {}
+        self._settled_since: float | None = None
+        self.bus: Bus | None = None
+        self.wall_start = time.monotonic()
+        self.world_stopped = threading.Event()
+
+    # ---- start -------------------------------------------------------------------------------
+
+    def _child(self, name: str, cmd: list[str], required: bool = True) -> Child:
+        child = Child(name, spawn(name, cmd, self.run_dir.log_file(name)), self.run_dir.log_file(name), required)
+        self.children.append(child)
+        return child
+
+    def _connect(self, timeout_s: float = 20.0) -> Bus:
+        deadline = time.monotonic() + timeout_s
+        last_error = None
+        while time.monotonic() < deadline:
+            world = self.children[0].popen
+            if world.poll() is not None:
+                raise RuntimeError(f"the world exited at start (status {world.returncode}); see {self.children[0].log_path}")
+            try:
+                return Bus(BusConfig.client(self.endpoint), name="supervisor")
+            except Exception as err:  # zenoh's own error type: the router is not listening yet
+                last_error = err
+                time.sleep(0.05)
+        raise RuntimeError(f"could not connect to the world at {self.endpoint}: {last_error}")
+
+    def _wait_alive(self, role: str, drone_id: int | None = None, timeout_s: float = 30.0) -> None:
+        key = keys.alive(self.run_id, role, drone_id)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.view.lock:
+                if key in self.view.alive:
+                    return
+            for child in self.children:
+                if child.required and child.popen.poll() is not None:
+                    raise RuntimeError(f"{child.name} exited at start (status {child.popen.returncode}); "
+                                       f"see {child.log_path}")
+            time.sleep(0.02)
+        raise RuntimeError(f"{process_name(role, drone_id)} did not come up within {timeout_s:.0f} s")
+
+    def start(self) -> None:
+        rd = self.run_dir.create()
+        rd.scenario.write_text(to_toml(self.scenario))
+        rd.write_info(run_id=self.run_id, endpoint=self.endpoint, supervisor_pid=os.getpid(),
+                      scenario=self.scenario.name, clock=self.scenario.world.clock, started_unix_s=time.time())
+        rd.register("supervisor")
+        common = ["--run-dir", str(rd.path), "--run-id", self.run_id]
+        self._child("world", [sys.executable, "-m", "world.node", *common, "--listen", self.endpoint,
+                              "--wait-for", str(len(self.scenario.drones))])
+        self.bus = self._connect()
+        self._subscribe()
+        self._wait_alive("world")
+        recorder = [sys.executable, "-m", "swarm.recorder_node", *common, "--connect", self.endpoint]
+        if self.viewer_url:
+            recorder += ["--viewer-url", self.viewer_url]
+        self._child("recorder", recorder)
+        self._child("planner", [sys.executable, "-m", "swarm.planner_node", *common, "--connect", self.endpoint])
+        self._wait_alive("recorder")
+        self._wait_alive("planner")
+        for d in self.scenario.drones:
+            self._child(process_name("agent", d.id),
+                        agent_command(self.endpoint, self.run_id, d.id, d.start, d.goal, rd.path))
+        self.wall_start = time.monotonic()
+
+    # ---- bus callbacks -------------------------------------------------------------------------
+
+    def _subscribe(self) -> None:
+        bus, run = self.bus, self.run_id
+        bus.subscribe(keys.states(run), self._on_states)
+        bus.subscribe(keys.all_plans(run), self._on_plan)
+        bus.subscribe(keys.events(run), self._on_event)
+        bus.watch_alive(keys.alive_all(run), self._on_alive)
+
+    def _on_states(self, _key: str, payload: bytes) -> None:
+        try:
+            msg = wire.DroneStates.unpack(payload)
+        except wire.WireError:
+            return
+        with self._metrics_lock:
+            self.metrics.add_states(msg.tick, msg.sim_time_s, msg.ids, msg.position_m, msg.velocity_mps, msg.mode)
+            done = self.until_done and self.metrics.all_at_goal(self._expected_ids(msg.ids))
+        with self.view.lock:
+            self.view.tick, self.view.sim_time_s = msg.tick, msg.sim_time_s
+            self.view.positions = {int(i): msg.position_m[r].copy() for r, i in enumerate(msg.ids)}
+            self.view.modes = {int(i): int(msg.mode[r]) for r, i in enumerate(msg.ids)}
+        if done:
+            if self._settled_since is None:
+                self._settled_since = msg.sim_time_s
+            elif msg.sim_time_s - self._settled_since >= UNTIL_DONE_SETTLE_S:
+                self._finish("every drone reached its goal")
+        else:
+            self._settled_since = None
+        if self.duration_s is not None and msg.sim_time_s >= self.duration_s - 1e-9:
+            if self.until_done:
+                self.failure_reason = f"not every drone reached its goal within {self.duration_s:.1f} s"
+            self._finish("duration reached")
+
+    def _expected_ids(self, ids) -> list[int]:
+        return sorted(set(int(i) for i in ids) | {d.id for d in self.scenario.drones})
+
+    def _on_plan(self, _key: str, payload: bytes) -> None:
+        try:
+            plan = wire.Plan.unpack(payload)
+        except wire.WireError:
+            return
+        ok = not (":" in plan.status)  # fallbacks are published as "<fallback>:<solver status>"
+        position = None
+        with self.view.lock:
+            self.view.solve_ms[plan.drone_id] = plan.solve_ms
+            self.view.status[plan.drone_id] = plan.status
+            position = self.view.positions.get(plan.drone_id)
+        tracking = None
+        if position is not None and len(plan.reference_m):
+            tracking = float(np.linalg.norm(position - plan.reference_m[0]))
+        with self._metrics_lock:
+            self.metrics.add_plan(plan.drone_id, plan.solve_ms, ok, not ok, plan.goal_m, tracking,
+                                  float(plan.slack_m.max()) if len(plan.slack_m) else 0.0)
+
+    def _on_event(self, _key: str, payload: bytes) -> None:
+        try:
+            ev = wire.Event.unpack(payload)
+        except wire.WireError:
+            return
+        with self.view.lock:
+            self.view.events.append(f"t={ev.sim_time_s:6.2f}s {ev.kind}: {ev.text}")
+            del self.view.events[:-6]
+        if ev.kind == "collision":
+            self.collisions += 1
+        if ev.kind == "world_stopped":
+            self.world_stopped.set()
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        now = time.monotonic()
+        with self.view.lock:
+            (self.view.alive.add if alive else self.view.alive.discard)(key)
+        if alive:
+            return
+        try:
+            role, drone_id = keys.parse_alive(key)
+        except ValueError:
+            return
+        if self.stop.is_set():
+            return
+        if role == "world":
+            self.failure_reason = "the world process was lost"
+            self._finish("world lost")
+        elif role == "agent":
+            killed = self._kill_wall.pop(drone_id, None)
+            self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": "agent_lost",
+                                "detected_after_s": None if killed is None else round(now - killed, 4)})
+
+    def note_kill(self, drone_id: int) -> None:
+        """Tell the supervisor a kill was sent now (for detection latency)."""
+        self._kill_wall[drone_id] = time.monotonic()
+
+    def _finish(self, reason: str) -> None:
+        if not self.stop.is_set():
+            self.stop_reason = reason
+            self.stop.set()
+
+    # ---- watch / stop ----------------------------------------------------------------------------
+
+    def watch(self) -> None:
+        """Until done, duration, Ctrl-C, `swarm down` or the loss of a required process."""
+        table = self._table_loop() if self.show_table else None
+        try:
+            while not self.stop.wait(0.1):
+                for child in self.children:
+                    code = child.popen.poll()
+                    if code is None:
+                        continue
+                    if child.name == "world":
+                        if not self.world_stopped.is_set() or code != 0:
+                            self.failure_reason = f"the world exited unexpectedly (status {code}); see {child.log_path}"
+                        self._finish("world exited")
+                    elif child.name.startswith("agent") and code == 2 and child.required:
+                        child.required = False  # refused or misconfigured at start: nothing will fly it
+                        self.failure_reason = f"{child.name} could not start (status {code}); see {child.log_path}"
+                        self._finish("agent failed to start")
+                if table:
+                    table.refresh()
+        finally:
+            if table:
+                table.close()
+
+    def shutdown(self) -> None:
+        if self.bus is not None:
+            try:
+                self.bus.put(keys.control(self.run_id), wire.Control(command="shutdown", reason=self.stop_reason).pack())
+            except Exception as err:  # the bus may already be gone with the world; we still stop children
+                log.warning("could not send shutdown: %s", err)
+        self._reap(GRACE_S)
+        for proc in self._stray_processes():
+            _signal_group(proc, signal.SIGTERM)
+        if self.bus is not None:
+            self.bus.close()
+
+    def _reap(self, grace_s: float) -> None:
+        deadline = time.monotonic() + grace_s
+        order = [c for c in self.children if c.name.startswith("agent")] + \
+                [c for c in self.children if c.name in ("planner", "recorder")] + \
+                [c for c in self.children if c.name == "world"]
+        for child in order:
+            remaining = max(0.1, deadline - time.monotonic())
+            try:
+                child.popen.wait(timeout=remaining)
+            except subprocess.TimeoutExpired:
+                _signal_group(child.popen.pid, signal.SIGTERM)
+        for child in order:
+            try:
+                child.popen.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                _signal_group(child.popen.pid, signal.SIGKILL)
+                child.popen.wait(timeout=2.0)
+
+    def _stray_processes(self) -> list[int]:
+        """Processes of this run not started by us (e.g. `swarm add`) that are still running."""
+        mine = {c.popen.pid for c in self.children} | {os.getpid()}
+        return [p["pid"] for p in self.run_dir.processes() if p.get("pid") not in mine and _alive(p.get("pid"))]
+
+    # ---- summary ---------------------------------------------------------------------------------
+
+    def summary(self) -> dict:
+        wall = time.monotonic() - self.wall_start
+        world = {}
+        try:
+            world = json.loads(self.run_dir.world_stats.read_text())
+        except (OSError, ValueError):
+            self.failure_reason = self.failure_reason or "the world left no statistics"
+        with self._metrics_lock:
+            m = self.metrics.summary()
+        sim_time = world.get("sim_time_s", self.metrics.sim_time_s)
+        collisions = world.get("contacts", [])
+        success = (not self.failure_reason and not collisions and bool(m["reached_goal"])
+                   and all(m["reached_goal"].values()))
+        if not self.failure_reason and not success:
+            if collisions:
+                self.failure_reason = f"{len(collisions)} collision(s)"
+            elif not all(m["reached_goal"].values()):
+                missed = [k for k, v in m["reached_goal"].items() if not v]
+                self.failure_reason = f"drone(s) {', '.join(missed)} did not reach their goal"
+        faults = world.get("faults", []) + self.faults
+        return {
+            "run_id": self.run_id,
+            "scenario": self.scenario.name,
+            "drones": len(m["reached_goal"]),
+            "clock": self.scenario.world.clock,
+            "sim_time_s": round(sim_time, 4),
+            "wall_time_s": round(wall, 3),
+            "real_time_factor": round(sim_time / wall, 3) if wall > 0 else None,
+            "success": bool(success),
+            "reason": self.failure_reason or self.stop_reason,
+            "collisions": len(collisions),
+            "contacts": collisions,
+            **{k: m[k] for k in ("min_separation_m", "min_separation_pair", "reached_goal", "time_to_goal_s",
+                                 "path_length_m", "tracking_error_m", "slack_max_m", "solve_ms", "qp_failures",
+                                 "fallbacks", "plans")},
+            "deadline_misses": world.get("deadline_misses"),
+            "faults": faults,
+            "rejected_messages": world.get("rejected_messages", {}),
+            "recording": str(self.run_dir.recording),
+            "separation_series": None,
+        }
+
+    def write_summary(self) -> dict:
+        summary = self.summary()
+        summary.pop("separation_series")
+        write_json_atomic(self.run_dir.summary, summary)
+        np.save(self.run_dir.path / "separation.npy", np.array(self.metrics.separation_series, dtype=float))
+        return summary
+
+    # ---- live table ------------------------------------------------------------------------------
+
+    def _table_loop(self):
+        if self.console is None:
+            return None
+        from swarm.status_table import StatusTable
+
+        return StatusTable(self, self.console)
+
+
+def _alive(pid) -> bool:
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _signal_group(pid: int, sig: int) -> None:
+    try:
+        os.killpg(pid, sig)
+    except (ProcessLookupError, PermissionError):
+        try:
+            os.kill(pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass

@@ -1,0 +1,371 @@
+"""The world process: steps PyBullet, publishes drone states every control tick, applies motor commands.
+
+Run as `python -m world.node --run-dir DIR --run-id RUN --listen ENDPOINT`. It hosts the run's Zenoh
+router (every other process connects to its endpoint), answers join requests, watches the agents'
+liveliness, and holds any drone whose agent died or went silent with an on-board hover-hold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm import keys, wire
+from swarm.bus import Bus, BusConfig
+from swarm.runtime import OncePerKind, RunDir, setup_logging, stop_on_signals, write_json_atomic
+from swarm.scenario import Scenario, load_scenario, to_toml
+from world.hover_hold import HoverHold
+from world.physics import PhysicsWorld
+
+log = logging.getLogger("world")
+
+FLOWN, HOVER_HOLD, WAITING = int(wire.DroneMode.FLOWN), int(wire.DroneMode.HOVER_HOLD), int(wire.DroneMode.WAITING)
+
+
+@dataclass
+class Slot:
+    """One drone body and what the world knows of the agent that flies it."""
+
+    drone_id: int
+    start_m: np.ndarray
+    goal_m: np.ndarray
+    mode: int = FLOWN
+    rpm: np.ndarray | None = None
+    command_tick: int = -1
+    command_wall_s: float = 0.0
+    agent_alive: bool = True
+    hold_position_m: np.ndarray | None = None
+    hold_yaw_rad: float = 0.0
+    joined_tick: int = 0
+    pid: int = 0
+    misses_in_row: int = 0
+
+
+@dataclass
+class WorldStats:
+    ticks: int = 0
+    deadline_misses: int = 0
+    collisions: int = 0
+    contacts: list = field(default_factory=list)
+    faults: list = field(default_factory=list)
+    joins: int = 0
+    leaves: int = 0
+
+
+class WorldNode:
+    def __init__(self, scenario: Scenario, run_id: str, bus: Bus, wait_for: int = 0,
+                 command_deadline_s: float = 2.0, hang_timeout_s: float = 0.5):
+        self.scenario = scenario
+        self.run_id = run_id
+        self.bus = bus
+        w = scenario.world
+        self.control_dt_s = w.control_dt_s
+        self.substeps = w.physics_steps_per_control
+        self.clock = w.clock
+        self.duration_s = w.duration_s
+        self.wait_for = wait_for
+        self.command_deadline_s = command_deadline_s
+        self.hang_timeout_s = hang_timeout_s
+        self.physics = PhysicsWorld(physics_hz=w.physics_hz, bounds=w.bounds, aero=w.aero)
+        self.obstacle_bodies = {}
+        for ob in w.obstacles:
+            self.obstacle_bodies[self.physics.add_obstacle(ob.kind, ob.center, ob.size)] = ob
+        self.hover_hold = HoverHold(self.control_dt_s)
+        self.masses = {d.id: d.mass_kg for d in scenario.drones}
+        self.slots: dict[int, Slot] = {}
+        self.pending: list[Slot] = []
+        self.lock = threading.Lock()
+        self.commands_changed = threading.Condition(self.lock)
+        self.stop = threading.Event()
+        self.stop_reason = ""
+        self.tick = 0
+        self.stats = WorldStats()
+        self.rejected = OncePerKind(log, "message")
+        self._touching: set[tuple] = set()
+        self._scenario_toml = to_toml(scenario)
+        self._states_pub = bus.publisher(keys.states(run_id))
+        self._events_pub = bus.publisher(keys.events(run_id))
+        bus.queryable(keys.join(run_id), self._on_join)
+        bus.subscribe(keys.all_commands(run_id), self._on_command)
+        bus.subscribe(keys.control(run_id), self._on_control)
+        bus.subscribe(keys.events(run_id), self._on_event)
+        bus.watch_alive(keys.alive_role(run_id, "agent"), self._on_agent_alive)
+        self._token = bus.token(keys.alive(run_id, "world"))
+
+    # ---- bus callbacks (zenoh threads) ------------------------------------------------------------
+
+    def _on_join(self, _key: str, payload: bytes) -> bytes:
+        try:
+            req = wire.JoinRequest.unpack(payload)
+        except wire.WireError as err:
+            self.rejected(err.kind, str(err))
+            return self._join_reply(False, f"bad join request: {err}")
+        with self.lock:
+            slot = self.slots.get(req.drone_id)
+            queued = any(p.drone_id == req.drone_id for p in self.pending)
+            if queued or (slot is not None and slot.agent_alive and slot.mode == FLOWN):
+                return self._join_reply(False, f"drone id {req.drone_id} is already flown by a live agent")
+            if not self.scenario.world.contains(tuple(req.start_m)):
+                return self._join_reply(False, f"start {list(req.start_m)} is outside the world bounds")
+            if slot is not None:  # a restarted agent takes its drone back from the hover-hold
+                slot.agent_alive, slot.mode, slot.pid = True, FLOWN, req.pid
+                slot.goal_m = req.goal_m.copy()
+                slot.command_wall_s = time.monotonic()
+                slot.misses_in_row = 0
+                self._event("rejoin", req.drone_id, f"agent pid {req.pid} on {req.host} took drone {req.drone_id} back")
+            else:
+                self.pending.append(Slot(req.drone_id, req.start_m.copy(), req.goal_m.copy(), pid=req.pid))
+            self.commands_changed.notify_all()
+        return self._join_reply(True, "")
+
+    def _join_reply(self, ok: bool, reason: str) -> bytes:
+        w = self.scenario.world
+        reply = wire.JoinReply(ok=ok, reason=reason, run_id=self.run_id, physics_hz=float(w.physics_hz),
+                               control_hz=float(w.control_hz), clock=self.clock, tick=self.tick,
+                               scenario_toml=self._scenario_toml)
+        return reply.pack()
+
+    def _on_command(self, key: str, payload: bytes) -> None:
+        try:
+            cmd = wire.MotorCommand.unpack(payload)
+            if keys.parse_agent_key(key) != cmd.drone_id:
+                raise wire.WireError("forged", f"command for drone {cmd.drone_id} on the key of another drone")
+        except wire.WireError as err:
+            self.rejected(err.kind, str(err))
+            return
+        except ValueError as err:
+            self.rejected("key", str(err))
+            return
+        with self.lock:
+            slot = self.slots.get(cmd.drone_id)
+            if slot is None or not slot.agent_alive:
+                return
+            if cmd.tick < slot.command_tick:
+                return  # older than what we have: out of order
+            slot.rpm = cmd.rpm
+            slot.command_tick = cmd.tick
+            slot.command_wall_s = time.monotonic()
+            if slot.mode == HOVER_HOLD:  # a hung agent that speaks again takes its drone back
+                slot.mode = FLOWN
+                self._event("resume", slot.drone_id, f"agent of drone {slot.drone_id} answers again")
+            self.commands_changed.notify_all()
+
+    def _on_control(self, _key: str, payload: bytes) -> None:
+        try:
+            msg = wire.Control.unpack(payload)
+        except wire.WireError as err:
+            self.rejected(err.kind, str(err))
+            return
+        if msg.command == "shutdown":
+            self.stop_reason = msg.reason or "shutdown requested"
+            self.stop.set()
+            with self.lock:
+                self.commands_changed.notify_all()
+
+    def _on_event(self, _key: str, payload: bytes) -> None:
+        try:
+            ev = wire.Event.unpack(payload)
+        except wire.WireError as err:
+            self.rejected(err.kind, str(err))
+            return
+        if ev.kind == "leave" and ev.drone_id >= 0:
+            with self.lock:
+                slot = self.slots.get(ev.drone_id)
+                if slot is not None:
+                    slot.agent_alive = False
+                    slot.mode = -1  # removed at the next tick
+                    self.commands_changed.notify_all()
+
+    def _on_agent_alive(self, key: str, alive: bool) -> None:
+        try:
+            _, drone_id = keys.parse_alive(key)
+        except ValueError:
+            return
+        if drone_id is None or alive:
+            return
+        with self.lock:
+            slot = self.slots.get(drone_id)
+            if slot is None or not slot.agent_alive:
+                return
+            slot.agent_alive = False
+            if slot.mode != -1:
+                self._hold(slot, "agent_lost", f"agent of drone {drone_id} is gone (liveliness lost)")
+            self.commands_changed.notify_all()
+
+    # ---- helpers (called with the lock held where they touch slots) --------------------------------
+
+    def _hold(self, slot: Slot, kind: str, text: str) -> None:
+        slot.mode = HOVER_HOLD
+        try:
+            state = self.physics.state_vector(slot.drone_id)
+            slot.hold_position_m = state[:3].copy()
+            slot.hold_yaw_rad = float(state[8])
+        except KeyError:
+            slot.hold_position_m = slot.start_m.copy()
+        self.stats.faults.append({"t": self.tick * self.control_dt_s, "id": slot.drone_id, "kind": kind,
+                                  "detected_wall_unix_s": time.time()})
+        self._event(kind, slot.drone_id, text)
+
+    def _event(self, kind: str, drone_id: int, text: str) -> None:
+        log.info("event %s drone %s: %s", kind, drone_id, text)
+        ev = wire.Event(sim_time_s=self.tick * self.control_dt_s, tick=self.tick, kind=kind, drone_id=drone_id, text=text)
+        self._events_pub.put(ev.pack())
+
+    # ---- the loop ---------------------------------------------------------------------------------
+
+    def _admit_pending(self) -> None:
+        with self.lock:
+            pending, self.pending = self.pending, []
+            for slot in pending:
+                self.physics.add_drone(slot.drone_id, slot.start_m, mass_kg=self.masses.get(slot.drone_id))
+                slot.joined_tick = self.tick
+                slot.command_wall_s = time.monotonic()
+                self.slots[slot.drone_id] = slot
+                self.stats.joins += 1
+                self._event("join", slot.drone_id, f"drone {slot.drone_id} spawned at {np.round(slot.start_m, 3).tolist()}")
+            for drone_id in [i for i, s in self.slots.items() if s.mode == -1]:
+                self.physics.remove_drone(drone_id)
+                del self.slots[drone_id]
+                self.stats.leaves += 1
+                self._event("leave", drone_id, f"drone {drone_id} left; its body was removed")
+
+    def _publish_states(self) -> np.ndarray:
+        st = self.physics.states()
+        with self.lock:
+            modes = np.array([self.slots[i].mode for i in st.ids], dtype=np.int32)
+        msg = wire.DroneStates(tick=self.tick, sim_time_s=self.tick * self.control_dt_s, ids=st.ids.astype(np.int32),
+                               position_m=st.position, quaternion_xyzw=st.quaternion, euler_rad=st.euler,
+                               velocity_mps=st.velocity, body_rates_radps=st.body_rates, mode=modes)
+        self._states_pub.put(msg.pack())
+        return st.state12
+
+    def _waiting_on(self) -> list[Slot]:
+        return [s for s in self.slots.values() if s.mode == FLOWN and s.agent_alive and s.command_tick < self.tick]
+
+    def _collect_commands(self, tick_start_wall: float) -> None:
+        """Lockstep: wait for this tick's command of every live agent, up to the deadline."""
+        deadline = tick_start_wall + self.command_deadline_s
+        with self.lock:
+            while not self.stop.is_set():
+                missing = self._waiting_on()
+                if not missing:
+                    return
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                self.commands_changed.wait(timeout=min(remaining, 0.05))
+            self._count_misses(self._waiting_on())
+
+    def _count_misses(self, late: list[Slot]) -> None:
+        now = time.monotonic()
+        for slot in late:
+            self.stats.deadline_misses += 1
+            slot.misses_in_row += 1
+            if now - slot.command_wall_s > self.hang_timeout_s and slot.mode == FLOWN:
+                self._hold(slot, "agent_silent", f"no command from drone {slot.drone_id}'s agent for "
+                                                 f"{now - slot.command_wall_s:.2f} s")
+
+    def _apply_commands(self, state12: np.ndarray, ids: np.ndarray) -> None:
+        with self.lock:
+            for row, drone_id in enumerate(ids):
+                slot = self.slots[int(drone_id)]
+                if slot.mode == FLOWN and slot.rpm is not None and slot.command_tick >= self.tick - 1:
+                    self.physics.set_rpm(slot.drone_id, slot.rpm)
+                    slot.misses_in_row = 0 if slot.command_tick == self.tick else slot.misses_in_row
+                else:
+                    hold = slot.hold_position_m if slot.hold_position_m is not None else slot.start_m
+                    self.physics.set_rpm(slot.drone_id, self.hover_hold.rpm(state12[row], hold, slot.hold_yaw_rad))
+
+    def _check_contacts(self) -> None:
+        touching = set()
+        for kind, a, b in self.physics.contacts():
+            pair = (kind, a, b)
+            touching.add(pair)
+            if pair not in self._touching:
+                what = f"obstacle {b}" if kind == "drone-obstacle" else ("the ground" if kind == "drone-ground" else f"drone {b}")
+                self.stats.collisions += 1
+                self.stats.contacts.append({"t": self.tick * self.control_dt_s, "kind": kind, "a": int(a), "b": int(b)})
+                self._event("collision", int(a), f"{kind}: drone {a} touches {what}")
+        self._touching = touching
+
+    def _wait_for_agents(self, timeout_s: float = 60.0) -> None:
+        """Time does not start until the scenario's agents have joined (or the timeout passes)."""
+        deadline = time.monotonic() + timeout_s
+        while not self.stop.is_set() and time.monotonic() < deadline:
+            with self.lock:
+                if len(self.pending) + len(self.slots) >= self.wait_for:
+                    return
+                self.commands_changed.wait(timeout=0.05)
+        if not self.stop.is_set():
+            log.warning("starting with %d of %d agents after %.0f s", len(self.pending) + len(self.slots),
+                        self.wait_for, timeout_s)
+
+    def run(self) -> None:
+        self._event("world_started", -1, f"world up: {self.clock} clock, {self.scenario.world.physics_hz} Hz physics")
+        self._wait_for_agents()
+        wall_start = time.monotonic()
+        while not self.stop.is_set():
+            tick_wall = time.monotonic()
+            self._admit_pending()
+            state12 = self._publish_states()
+            ids = np.array(self.physics.drone_ids, dtype=np.int64)
+            if self.clock == "lockstep":
+                self._collect_commands(tick_wall)
+            else:
+                target = wall_start + (self.tick + 1) * self.control_dt_s
+                with self.lock:
+                    self.commands_changed.wait_for(self.stop.is_set, timeout=max(0.0, target - time.monotonic()))
+                    late = [s for s in self.slots.values() if s.mode == FLOWN and s.agent_alive and s.command_tick < self.tick]
+                    self._count_misses(late)
+            if self.stop.is_set():
+                break
+            self._apply_commands(state12, ids)
+            self.physics.step(self.substeps)
+            self._check_contacts()
+            self.tick += 1
+            self.stats.ticks = self.tick
+            if self.duration_s is not None and self.tick * self.control_dt_s >= self.duration_s - 1e-9:
+                self.stop_reason = "duration reached"
+                break
+        self._event("world_stopped", -1, f"world stopped at tick {self.tick}: {self.stop_reason or 'stopped'}")
+
+    def summary(self) -> dict:
+        return {"ticks": self.tick, "sim_time_s": self.tick * self.control_dt_s,
+                "deadline_misses": self.stats.deadline_misses, "collisions": self.stats.collisions,
+                "contacts": self.stats.contacts, "faults": self.stats.faults, "joins": self.stats.joins,
+                "leaves": self.stats.leaves, "rejected_messages": dict(self.rejected.counts),
+                "stop_reason": self.stop_reason}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="world")
+    parser.add_argument("--run-dir", required=True)
+    parser.add_argument("--run-id", required=True)
+    parser.add_argument("--listen", default="tcp/127.0.0.1:7447")
+    parser.add_argument("--wait-for", type=int, default=0, help="agents to wait for before time starts")
+    parser.add_argument("--command-deadline-s", type=float, default=2.0)
+    args = parser.parse_args(argv)
+    setup_logging("world")
+    run_dir = RunDir(__import__("pathlib").Path(args.run_dir))
+    scenario = load_scenario(str(run_dir.scenario))
+    run_dir.register("world")
+    with Bus(BusConfig.router(args.listen), name="world") as bus:
+        node = WorldNode(scenario, args.run_id, bus, wait_for=args.wait_for, command_deadline_s=args.command_deadline_s)
+        stop_on_signals(node.stop)
+        try:
+            node.run()
+        finally:
+            write_json_atomic(run_dir.world_stats, node.summary())
+            node.physics.close()
+    log.info("world exits after %d ticks (%s)", node.tick, node.stop_reason)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
