@@ -57,16 +57,17 @@ class AgentNode:
         self._lock = threading.Lock()
         self._new_states = threading.Condition(self._lock)
         self._latest: wire.DroneStates | None = None
-        self._plans: dict[int, wire.Plan] = {}
+        self._plans: dict[int, wire.Trajectory] = {}
         self._plans_changed = threading.Condition(self._lock)
         self._seq = 0
         self.timing_s = [0.0, 0.0, 0.0, 0]  # waiting for plans, pilot step, publishing, ticks
         self.token = bus.token(keys.alive(run_id, "agent", drone_id))
-        self._cmd_pub = bus.publisher(keys.command(run_id, drone_id))
+        self._cmd_pub = bus.publisher(keys.command(run_id, drone_id), express=True, priority="real_time")
         self._plan_pub = bus.publisher(keys.plan(run_id, drone_id))
+        self._trajectory_pub = bus.publisher(keys.trajectory(run_id, drone_id), express=True, priority="real_time")
         self._events_pub = bus.publisher(keys.events(run_id))
         bus.subscribe(keys.states(run_id), self._on_states)
-        bus.subscribe(keys.all_plans(run_id), self._on_plan)
+        bus.subscribe(keys.all_trajectories(run_id), self._on_trajectory)
         bus.subscribe(keys.control(run_id), self._on_control)
         self.scenario: Scenario | None = None
         self.pilot: Pilot | None = None
@@ -85,11 +86,11 @@ class AgentNode:
                 self._latest = msg
                 self._new_states.notify_all()
 
-    def _on_plan(self, key: str, payload: bytes) -> None:
+    def _on_trajectory(self, key: str, payload: bytes) -> None:
         try:
-            plan = wire.Plan.unpack(payload)
+            plan = wire.Trajectory.unpack(payload)
             if keys.parse_agent_key(key) != plan.drone_id:
-                raise wire.WireError("forged", f"plan of drone {plan.drone_id} on another drone's key")
+                raise wire.WireError("forged", f"trajectory of drone {plan.drone_id} on another drone's key")
         except wire.WireError as err:
             self.rejected(err.kind, str(err))
             return
@@ -246,6 +247,8 @@ class AgentNode:
             slack_m=result.slack[stage - 1, slot] if len(stage) else np.zeros(0),
             solve_ms=result.solve_ms, qp_iterations=result.iterations, status=status[:64],
             goal_m=self.pilot.goal_m, reference_m=step.reference_m)
+        self._trajectory_pub.put(wire.Trajectory(drone_id=self.drone_id, tick=states.tick, dt_s=plan.dt_s,
+                                                 positions_m=plan.positions_m).pack())
         self._plan_pub.put(plan.pack())
         self._seq += 1
         self._cmd_pub.put(wire.MotorCommand(drone_id=self.drone_id, tick=states.tick, rpm=step.rpm, seq=self._seq).pack())
@@ -287,7 +290,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"swarm agent: {err}", file=sys.stderr)
             return 2
         log.info("drone %d joined run %s (%s clock)", args.id, args.run, node.clock)
-        code = node.run()
+        profile_dir = os.environ.get("SWARM_PROFILE_DIR")  # developer aid: cProfile of the control loop
+        if profile_dir:
+            import cProfile
+
+            profiler = cProfile.Profile()
+            code = profiler.runcall(node.run)
+            profiler.dump_stats(str(Path(profile_dir) / f"agent-{args.id}.prof"))
+        else:
+            code = node.run()
         if code == 0 and node.exit_reason != "shutdown":
             node.leave()  # a graceful leave (TERM/INT): the world removes the body
         wait_s, step_s, pub_s, ticks = node.timing_s

@@ -43,8 +43,10 @@ def min_pairwise_distance(points: np.ndarray) -> float | None:
 
 
 class RecorderNode:
-    def __init__(self, recording: Recording, scenario: Scenario):
+    def __init__(self, recording: Recording, scenario: Scenario, plan_every: int = 4):
         self.recording = recording
+        self.plan_every = plan_every
+        self._plan_counts: dict[str, int] = {}
         self.inbox: queue.Queue = queue.Queue(maxsize=100_000)
         self.rejected = OncePerKind(log, "message")
         self.solve_ms: dict[int, float] = {}
@@ -56,9 +58,14 @@ class RecorderNode:
         if goals:
             recording.log_goals([g[0] for g in goals], np.array([g[1] for g in goals]))
 
+    def on_plan(self, key: str, payload: bytes) -> None:
+        """Plans are drawn every `plan_every` ticks per drone; the others are not even decoded."""
+        count = self._plan_counts.get(key, 0)
+        self._plan_counts[key] = count + 1
+        if count % self.plan_every == 0:
+            self.on_message(key, payload)
+
     def on_message(self, key: str, payload: bytes) -> None:
-        if "/alive/" in key:
-            return
         try:
             msg = wire.decode(payload)
         except wire.WireError as err:
@@ -84,7 +91,7 @@ class RecorderNode:
             rec.log_scalars(msg.tick, msg.sim_time_s, dict(self.solve_ms), min_pairwise_distance(msg.position_m))
             self.solve_ms.clear()
         elif isinstance(msg, wire.Plan):
-            self.solve_ms[msg.drone_id] = msg.solve_ms
+            self.solve_ms[msg.drone_id] = msg.solve_ms  # sampled like the plans
             stages = msg.positions_m[np.minimum(msg.plane_stage, len(msg.positions_m) - 1)]
             # draw each plane through the point of the plan it constrains, projected onto it
             dist = np.einsum("ij,ij->i", msg.plane_normals, stages) - msg.plane_offsets
@@ -118,7 +125,9 @@ def main(argv: list[str] | None = None) -> int:
     with Bus(BusConfig.client(args.connect), name="recorder") as bus, \
             Recording(run_dir.recording, recording_id=args.run_id, viewer_url=args.viewer_url) as recording:
         node = RecorderNode(recording, scenario)
-        bus.subscribe(keys.everything(args.run_id), node.on_message)
+        bus.subscribe(keys.states(args.run_id), node.on_message)
+        bus.subscribe(keys.events(args.run_id), node.on_message)
+        bus.subscribe(keys.all_plans(args.run_id), node.on_plan)
         bus.subscribe(keys.control(args.run_id), on_control)
         token = bus.token(keys.alive(args.run_id, "recorder"))
         node.drain(stop)

@@ -292,6 +292,20 @@ class Supervisor:
             if table:
                 table.close()
 
+    def process_usage(self) -> dict[str, dict]:
+        """CPU seconds and peak RSS (MB) of each child still running, read from /proc (Linux)."""
+        usage = {}
+        ticks_per_s = os.sysconf("SC_CLK_TCK")
+        for child in self.children:
+            try:
+                fields = Path(f"/proc/{child.popen.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                status = Path(f"/proc/{child.popen.pid}/status").read_text()
+            except OSError:
+                continue
+            hwm_kb = next((int(line.split()[1]) for line in status.splitlines() if line.startswith("VmHWM:")), 0)
+            usage[child.name] = {"cpu_s": (int(fields[11]) + int(fields[12])) / ticks_per_s, "rss_mb": hwm_kb / 1024}
+        return usage
+
     def shutdown(self) -> None:
         if self.bus is not None:
             try:

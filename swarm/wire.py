@@ -529,6 +529,22 @@ class MotorCommand(Message):
 
 
 @dataclass(frozen=True, eq=False)
+class Trajectory(Message):
+    """An agent's predicted positions only (``keys.trajectory``): what neighbours need for their planes.
+
+    Published with every Plan; 4x cheaper to decode, which matters since every agent reads every
+    other agent's trajectory every tick.
+    """
+
+    TYPE: ClassVar[str] = "trajectory"
+
+    drone_id: int = _wire(_DRONE_ID)
+    tick: int = _wire(_TICK)  # state tick the prediction starts at (stage 0)
+    dt_s: float = _wire(_Float())  # stage spacing, > 0
+    positions_m: np.ndarray = _wire(_Array(_F64, (_N_STAGES, 3)))  # (N+1,3) world
+
+
+@dataclass(frozen=True, eq=False)
 class Plan(Message):
     """An agent's MPC solution (``keys.plan``): prediction, separating planes, solver stats.
 

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -89,7 +91,7 @@ class WorldNode:
         self.rejected = OncePerKind(log, "message")
         self._touching: set[tuple] = set()
         self._scenario_toml = to_toml(scenario)
-        self._states_pub = bus.publisher(keys.states(run_id))
+        self._states_pub = bus.publisher(keys.states(run_id), express=True, priority="real_time")
         self._events_pub = bus.publisher(keys.events(run_id))
         bus.queryable(keys.join(run_id), self._on_join)
         bus.subscribe(keys.all_commands(run_id), self._on_command)
@@ -352,14 +354,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--command-deadline-s", type=float, default=2.0)
     args = parser.parse_args(argv)
     setup_logging("world")
-    run_dir = RunDir(__import__("pathlib").Path(args.run_dir))
+    run_dir = RunDir(Path(args.run_dir))
     scenario = load_scenario(str(run_dir.scenario))
     run_dir.register("world")
     with Bus(BusConfig.router(args.listen), name="world") as bus:
         node = WorldNode(scenario, args.run_id, bus, wait_for=args.wait_for, command_deadline_s=args.command_deadline_s)
         stop_on_signals(node.stop)
+        profile_dir = os.environ.get("SWARM_PROFILE_DIR")  # developer aid: cProfile of the world loop
         try:
-            node.run()
+            if profile_dir:
+                import cProfile
+
+                profiler = cProfile.Profile()
+                profiler.runcall(node.run)
+                profiler.dump_stats(str(Path(profile_dir) / "world.prof"))
+            else:
+                node.run()
         finally:
             write_json_atomic(run_dir.world_stats, node.summary())
             node.physics.close()
