@@ -29,14 +29,18 @@ from swarm.scenario import Scenario, scenario_from_toml_text
 
 log = logging.getLogger("agent")
 
-WORLD_LOST_S = 0.5  # no states for this long: the world is gone, stop commanding
+WORLD_SILENT_S = 3.0  # no states for this long (a hung world): stop commanding
+# a crashed world is noticed sooner, by its liveliness token (milliseconds after the process dies)
 PLAN_WAIT_S = 0.05  # lockstep: how long to wait for the neighbours' plans of the previous tick
 
 
 def pilot_config(scenario: Scenario) -> PilotConfig:
     m = scenario.mpc
     q = (m.q_position,) * 3 + (m.q_other,) * 9
-    mpc = MpcSettings(horizon=m.horizon, constraints=m.constraints, max_neighbours=m.max_neighbours,
+    # Neighbour slots are fixed when the QP is built: room for every scenario drone plus two that may
+    # join later, up to the scenario's cap (empty slots still cost solver time).
+    slots = min(m.max_neighbours, max(len(scenario.drones) - 1, 0) + 2)
+    mpc = MpcSettings(horizon=m.horizon, constraints=m.constraints, max_neighbours=slots,
                       slack_weight=m.slack_weight, slack_linear_weight=0.1 * m.slack_weight,
                       q_diag=q, r_diag=(m.r_input,) * 4)
     planes = PlaneSettings(safety_radius_m=m.safety_radius_m, vertical_scale=m.vertical_scale)
@@ -53,6 +57,7 @@ class AgentNode:
         self.goal_m = np.asarray(goal_m, float)
         self.stop = threading.Event()
         self.exit_reason = ""
+        self.world_lost = False
         self.rejected = OncePerKind(log, "message")
         self._lock = threading.Lock()
         self._new_states = threading.Condition(self._lock)
@@ -62,13 +67,16 @@ class AgentNode:
         self._seq = 0
         self.timing_s = [0.0, 0.0, 0.0, 0]  # waiting for plans, pilot step, publishing, ticks
         self.token = bus.token(keys.alive(run_id, "agent", drone_id))
-        self._cmd_pub = bus.publisher(keys.command(run_id, drone_id), express=True, priority="real_time")
+        self._cmd_pub = bus.publisher(keys.command(run_id, drone_id), express=True, priority="real_time",
+                                      block_when_congested=True)
         self._plan_pub = bus.publisher(keys.plan(run_id, drone_id))
-        self._trajectory_pub = bus.publisher(keys.trajectory(run_id, drone_id), express=True, priority="real_time")
-        self._events_pub = bus.publisher(keys.events(run_id))
+        self._trajectory_pub = bus.publisher(keys.trajectory(run_id, drone_id), express=True, priority="real_time",
+                                             block_when_congested=True)
+        self._events_pub = bus.publisher(keys.events(run_id), block_when_congested=True)
         bus.subscribe(keys.states(run_id), self._on_states)
         bus.subscribe(keys.all_trajectories(run_id), self._on_trajectory)
         bus.subscribe(keys.control(run_id), self._on_control)
+        bus.watch_alive(keys.alive(run_id, "world"), self._on_world_alive)
         self.scenario: Scenario | None = None
         self.pilot: Pilot | None = None
         self.clock = "lockstep"
@@ -105,6 +113,14 @@ class AgentNode:
                 self._plans[plan.drone_id] = plan
                 self._plans_changed.notify_all()
 
+    def _on_world_alive(self, _key: str, alive: bool) -> None:
+        if not alive and self.pilot is not None:
+            self.exit_reason = "world lost"
+            self.world_lost = True
+            self.stop.set()
+            with self._lock:
+                self._new_states.notify_all()
+
     def _on_control(self, _key: str, payload: bytes) -> None:
         try:
             msg = wire.Control.unpack(payload)
@@ -139,6 +155,9 @@ class AgentNode:
         self.clock = reply.clock
         self.pilot = Pilot(self.drone_id, self.start_m, self.goal_m, pilot_config(self.scenario))
         self.request_path()
+        # only now can it answer every tick: the world holds the drone and does not wait for it until then
+        self._events_pub.put(wire.Event(sim_time_s=0.0, tick=reply.tick, kind="ready", drone_id=self.drone_id,
+                                        text=f"agent of drone {self.drone_id} is ready").pack())
 
     def request_path(self) -> None:
         """Ask the planner for a path; keep the straight line when it cannot help."""
@@ -160,7 +179,7 @@ class AgentNode:
     # ---- the loop --------------------------------------------------------------------------------
 
     def _next_states(self, after_tick: int) -> wire.DroneStates | None:
-        deadline = time.monotonic() + WORLD_LOST_S
+        deadline = time.monotonic() + WORLD_SILENT_S
         with self._lock:
             while not self.stop.is_set():
                 if self._latest is not None and self._latest.tick > after_tick:
@@ -204,17 +223,20 @@ class AgentNode:
         while not self.stop.is_set():
             states = self._next_states(last_tick)
             if states is None:
+                if self.world_lost:
+                    log.error("the world is gone (liveliness lost): stopping")
+                    return 3
                 if self.stop.is_set():
                     break
                 if had_states:
                     self.exit_reason = "world lost"
-                    log.error("no states from the world for %.1f s: stopping", WORLD_LOST_S)
+                    log.error("no states from the world for %.1f s: stopping", WORLD_SILENT_S)
                     return 3
                 continue
             had_states = True
             last_tick = states.tick
             flown_now = {int(i) for i, m in zip(states.ids, states.mode) if m == int(wire.DroneMode.FLOWN)}
-            if self.drone_id not in states:
+            if self.drone_id not in flown_now:  # not spawned yet, or still held by the world
                 previous_flown = flown_now - {self.drone_id}
                 continue
             x0 = states.state_vector(self.drone_id)
@@ -233,25 +255,28 @@ class AgentNode:
         return 0
 
     def _publish(self, states: wire.DroneStates, step) -> None:
+        """Trajectory first (neighbours need it before the next tick), then the command the world waits
+        for, then the full plan (for the recorder and the supervisor, off the critical path)."""
         result = step.result
+        tick, dt_s = int(states.tick), self.pilot.config.dt_s
+        positions = result.states[:, POS]
+        self._trajectory_pub.put(wire.Trajectory.pack_fields(drone_id=self.drone_id, tick=tick, dt_s=dt_s,
+                                                             positions_m=positions))
+        self._seq += 1
+        self._cmd_pub.put(wire.MotorCommand.pack_fields(drone_id=self.drone_id, tick=tick, rpm=step.rpm, seq=self._seq))
         stage, slot, coef, offsets = self.pilot.controller.mpc.plane_rows(step.planes)
         norms = np.linalg.norm(coef, axis=1) if len(coef) else np.zeros(0)
         norms = np.where(norms > 0, norms, 1.0)
         status = result.status if result.ok else f"{result.fallback}:{result.status}"
-        plan = wire.Plan(
-            drone_id=self.drone_id, tick=states.tick, sim_time_s=states.sim_time_s, dt_s=self.pilot.config.dt_s,
-            positions_m=result.states[:, POS], velocities_mps=result.states[:, 3:6],
+        self._plan_pub.put(wire.Plan.pack_fields(
+            drone_id=self.drone_id, tick=tick, sim_time_s=float(states.sim_time_s), dt_s=dt_s,
+            positions_m=positions, velocities_mps=result.states[:, 3:6],
             # the wire convention is normal . p <= offset + slack; ours is a . p >= b - slack
             plane_normals=-coef / norms[:, None], plane_offsets=-offsets / norms,
-            plane_stage=stage.astype(np.int32), plane_neighbour=step.planes.neighbour_ids[slot].astype(np.int32),
+            plane_stage=stage, plane_neighbour=step.planes.neighbour_ids[slot],
             slack_m=result.slack[stage - 1, slot] if len(stage) else np.zeros(0),
-            solve_ms=result.solve_ms, qp_iterations=result.iterations, status=status[:64],
-            goal_m=self.pilot.goal_m, reference_m=step.reference_m)
-        self._trajectory_pub.put(wire.Trajectory(drone_id=self.drone_id, tick=states.tick, dt_s=plan.dt_s,
-                                                 positions_m=plan.positions_m).pack())
-        self._plan_pub.put(plan.pack())
-        self._seq += 1
-        self._cmd_pub.put(wire.MotorCommand(drone_id=self.drone_id, tick=states.tick, rpm=step.rpm, seq=self._seq).pack())
+            solve_ms=float(result.solve_ms), qp_iterations=int(result.iterations), status=status[:64],
+            goal_m=self.pilot.goal_m, reference_m=step.reference_m))
 
     def leave(self) -> None:
         ev = wire.Event(sim_time_s=0.0, tick=0, kind="leave", drone_id=self.drone_id,
@@ -273,6 +298,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(f"agent-{args.id}")
+    # zenoh callback threads and the control loop share the GIL: hand it over quickly, so that a
+    # callback decoding a neighbour's message never holds up the loop for a whole 5 ms default slice
+    sys.setswitchinterval(float(os.environ.get("SWARM_SWITCH_INTERVAL_S", "0.0002")))
     if args.run_dir:
         RunDir(Path(args.run_dir)).register("agent", args.id)
     try:

@@ -111,6 +111,9 @@ class Supervisor:
         self.bus: Bus | None = None
         self.wall_start = time.monotonic()
         self.world_stopped = threading.Event()
+        self._world_lost = False
+        self._first_states: tuple[float, float] | None = None  # (wall, sim) of the first and last states seen
+        self._last_states: tuple[float, float] | None = None
 
     # ---- start -------------------------------------------------------------------------------
 
@@ -185,6 +188,10 @@ class Supervisor:
             msg = wire.DroneStates.unpack(payload)
         except wire.WireError:
             return
+        now = time.monotonic()
+        if self._first_states is None:
+            self._first_states = (now, msg.sim_time_s)
+        self._last_states = (now, msg.sim_time_s)
         with self._metrics_lock:
             self.metrics.add_states(msg.tick, msg.sim_time_s, msg.ids, msg.position_m, msg.velocity_mps, msg.mode)
             done = self.until_done and self.metrics.all_at_goal(self._expected_ids(msg.ids))
@@ -237,6 +244,7 @@ class Supervisor:
             self.collisions += 1
         if ev.kind == "world_stopped":
             self.world_stopped.set()
+            self._finish("duration reached" if "duration" in ev.text else "the world stopped")
 
     def _on_alive(self, key: str, alive: bool) -> None:
         now = time.monotonic()
@@ -251,7 +259,8 @@ class Supervisor:
         if self.stop.is_set():
             return
         if role == "world":
-            self.failure_reason = "the world process was lost"
+            # judged in summary(): a world that stopped by itself at the duration is no failure
+            self._world_lost = True
             self._finish("world lost")
         elif role == "agent":
             killed = self._kill_wall.pop(drone_id, None)
@@ -352,6 +361,9 @@ class Supervisor:
             self.failure_reason = self.failure_reason or "the world left no statistics"
         with self._metrics_lock:
             m = self.metrics.summary()
+        if self._world_lost and world.get("stop_reason") not in ("duration reached", "shutdown requested") \
+                and not world.get("stop_reason", "").startswith(("every drone", "duration", "interrupted", "stopped")):
+            self.failure_reason = self.failure_reason or "the world process was lost"
         sim_time = world.get("sim_time_s", self.metrics.sim_time_s)
         collisions = world.get("contacts", [])
         success = (not self.failure_reason and not collisions and bool(m["reached_goal"])
@@ -363,6 +375,10 @@ class Supervisor:
                 missed = [k for k, v in m["reached_goal"].items() if not v]
                 self.failure_reason = f"drone(s) {', '.join(missed)} did not reach their goal"
         faults = world.get("faults", []) + self.faults
+        rtf = None
+        if self._first_states and self._last_states and self._last_states[0] > self._first_states[0]:
+            # over the ticking only: start-up (imports, joins) and shutdown are not simulation speed
+            rtf = (self._last_states[1] - self._first_states[1]) / (self._last_states[0] - self._first_states[0])
         return {
             "run_id": self.run_id,
             "scenario": self.scenario.name,
@@ -370,13 +386,14 @@ class Supervisor:
             "clock": self.scenario.world.clock,
             "sim_time_s": round(sim_time, 4),
             "wall_time_s": round(wall, 3),
-            "real_time_factor": round(sim_time / wall, 3) if wall > 0 else None,
+            "real_time_factor": None if rtf is None else round(rtf, 3),
+            "startup_s": None if self._first_states is None else round(self._first_states[0] - self.wall_start, 3),
             "success": bool(success),
             "reason": self.failure_reason or self.stop_reason,
             "collisions": len(collisions),
             "contacts": collisions,
             **{k: m[k] for k in ("min_separation_m", "min_separation_pair", "reached_goal", "time_to_goal_s",
-                                 "path_length_m", "tracking_error_m", "slack_max_m", "solve_ms", "qp_failures",
+                                 "path_length_m", "final_position_m", "tracking_error_m", "slack_max_m", "solve_ms", "qp_failures",
                                  "fallbacks", "plans")},
             "deadline_misses": world.get("deadline_misses"),
             "faults": faults,

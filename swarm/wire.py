@@ -376,6 +376,26 @@ class Message:
         return raw_pack(body)
 
     @classmethod
+    def pack_fields(cls, **fields: Any) -> bytes:
+        """Encode straight from field values, skipping construction-time validation.
+
+        For a sender's hot path (an agent publishes three messages 48+ times a second) whose values
+        come from its own computation; receivers still validate everything in `unpack`. Arrays are
+        converted to the schema dtype; a missing required field is still an error.
+        """
+        body: dict[str, Any] = {"v": SCHEMA_VERSION, "type": cls.TYPE}
+        for name, spec, required in cls._field_specs():
+            if name not in fields:
+                if required:
+                    raise WireError("field", f"{cls.TYPE}: missing field {name!r}")
+                continue
+            value = fields[name]
+            if isinstance(spec, _Array):
+                value = np.ascontiguousarray(value, dtype=spec.dtype)
+            body[name] = spec.encode(value)
+        return raw_pack(body)
+
+    @classmethod
     def unpack(cls, payload: bytes):
         """Decode and validate ``payload``; raises WireError (only) on any problem."""
         body = _decode_map(payload)

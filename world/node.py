@@ -37,7 +37,7 @@ class Slot:
     drone_id: int
     start_m: np.ndarray
     goal_m: np.ndarray
-    mode: int = FLOWN
+    mode: int = WAITING  # until its agent says "ready": held in place, not waited for
     rpm: np.ndarray | None = None
     command_tick: int = -1
     command_wall_s: float = 0.0
@@ -47,6 +47,7 @@ class Slot:
     joined_tick: int = 0
     pid: int = 0
     misses_in_row: int = 0
+    ready: bool = False
 
 
 @dataclass
@@ -91,8 +92,9 @@ class WorldNode:
         self.rejected = OncePerKind(log, "message")
         self._touching: set[tuple] = set()
         self._scenario_toml = to_toml(scenario)
-        self._states_pub = bus.publisher(keys.states(run_id), express=True, priority="real_time")
-        self._events_pub = bus.publisher(keys.events(run_id))
+        # lockstep needs every state and command: block rather than drop when zenoh's queue is full
+        self._states_pub = bus.publisher(keys.states(run_id), express=True, priority="real_time", block_when_congested=True)
+        self._events_pub = bus.publisher(keys.events(run_id), block_when_congested=True)
         bus.queryable(keys.join(run_id), self._on_join)
         bus.subscribe(keys.all_commands(run_id), self._on_command)
         bus.subscribe(keys.control(run_id), self._on_control)
@@ -111,12 +113,13 @@ class WorldNode:
         with self.lock:
             slot = self.slots.get(req.drone_id)
             queued = any(p.drone_id == req.drone_id for p in self.pending)
-            if queued or (slot is not None and slot.agent_alive and slot.mode == FLOWN):
+            if queued or (slot is not None and slot.agent_alive and slot.mode in (FLOWN, WAITING)):
                 return self._join_reply(False, f"drone id {req.drone_id} is already flown by a live agent")
             if not self.scenario.world.contains(tuple(req.start_m)):
                 return self._join_reply(False, f"start {list(req.start_m)} is outside the world bounds")
             if slot is not None:  # a restarted agent takes its drone back from the hover-hold
-                slot.agent_alive, slot.mode, slot.pid = True, FLOWN, req.pid
+                slot.agent_alive, slot.pid, slot.ready = True, req.pid, False
+                slot.mode = WAITING
                 slot.goal_m = req.goal_m.copy()
                 slot.command_wall_s = time.monotonic()
                 slot.misses_in_row = 0
@@ -176,6 +179,13 @@ class WorldNode:
         except wire.WireError as err:
             self.rejected(err.kind, str(err))
             return
+        if ev.kind == "ready" and ev.drone_id >= 0:
+            with self.lock:
+                slot = self.slots.get(ev.drone_id) or next((p for p in self.pending if p.drone_id == ev.drone_id), None)
+                if slot is not None and slot.mode == WAITING:
+                    slot.ready = True
+                    self.commands_changed.notify_all()
+            return
         if ev.kind == "leave" and ev.drone_id >= 0:
             with self.lock:
                 slot = self.slots.get(ev.drone_id)
@@ -231,6 +241,11 @@ class WorldNode:
                 self.slots[slot.drone_id] = slot
                 self.stats.joins += 1
                 self._event("join", slot.drone_id, f"drone {slot.drone_id} spawned at {np.round(slot.start_m, 3).tolist()}")
+            for slot in self.slots.values():
+                if slot.mode == WAITING and slot.ready:
+                    slot.mode = FLOWN
+                    slot.command_wall_s = time.monotonic()
+                    slot.command_tick = self.tick - 1
             for drone_id in [i for i, s in self.slots.items() if s.mode == -1]:
                 self.physics.remove_drone(drone_id)
                 del self.slots[drone_id]
@@ -301,11 +316,13 @@ class WorldNode:
         deadline = time.monotonic() + timeout_s
         while not self.stop.is_set() and time.monotonic() < deadline:
             with self.lock:
-                if len(self.pending) + len(self.slots) >= self.wait_for:
+                ready = sum(s.ready for s in self.pending) + sum(s.ready for s in self.slots.values())
+                if ready >= self.wait_for:
                     return
                 self.commands_changed.wait(timeout=0.05)
         if not self.stop.is_set():
-            log.warning("starting with %d of %d agents after %.0f s", len(self.pending) + len(self.slots),
+            log.warning("starting with %d of %d agents ready after %.0f s",
+                        sum(s.ready for s in self.pending) + sum(s.ready for s in self.slots.values()),
                         self.wait_for, timeout_s)
 
     def run(self) -> None:
