@@ -59,6 +59,7 @@ def all_messages() -> list[wire.Message]:
         wire.MotorCommand(drone_id=4, tick=10, rpm=[15000.0, 15100.0, 14900.5, 15000.0], seq=7),
         make_plan(),
         make_plan(horizon=0, planes=0, reference=0),
+        wire.Trajectory(drone_id=3, tick=11, dt_s=1 / 48, positions_m=RNG.normal(size=(21, 3))),
         wire.JoinRequest(drone_id=2, start_m=[0, 0, 0.1], goal_m=[3, 4, 1], pid=4242, host="h1"),
         wire.JoinReply(
             ok=True, reason="", run_id="run-1", physics_hz=240.0, control_hz=48.0,
@@ -454,3 +455,16 @@ def test_wire_error_is_a_value_error_with_kind():
     assert isinstance(err, ValueError)
     assert (err.kind, err.detail) == ("shape", "x: bad")
     assert "shape" in str(err)
+
+
+def test_pack_fields_matches_pack_and_is_validated_by_the_receiver():
+    plan = make_plan()
+    fields = {f.name: getattr(plan, f.name) for f in dataclasses.fields(plan)}
+    assert_same(wire.Plan.unpack(wire.Plan.pack_fields(**fields)), plan)
+    fields["positions_m"] = np.full((21, 3), np.nan)
+    with pytest.raises(wire.WireError) as err:
+        wire.Plan.unpack(wire.Plan.pack_fields(**fields))  # the sender skips checks, the receiver does not
+    assert err.value.kind == "nonfinite"
+    fields.pop("tick")
+    with pytest.raises(wire.WireError):
+        wire.Plan.pack_fields(**fields)
