@@ -62,7 +62,9 @@ class AgentNode:
         self._lock = threading.Lock()
         self._new_states = threading.Condition(self._lock)
         self._latest: wire.DroneStates | None = None
-        self._plans: dict[int, wire.Trajectory] = {}
+        # the last few trajectories of each neighbour: in lockstep a tick uses exactly those of the
+        # previous tick, even when a fast neighbour has already sent its next one (determinism)
+        self._plans: dict[int, list[wire.Trajectory]] = {}
         self._plans_changed = threading.Condition(self._lock)
         self._seq = 0
         self.timing_s = [0.0, 0.0, 0.0, 0]  # waiting for plans, pilot step, publishing, ticks
@@ -108,9 +110,10 @@ class AgentNode:
         if plan.drone_id == self.drone_id:
             return
         with self._lock:
-            old = self._plans.get(plan.drone_id)
-            if old is None or plan.tick >= old.tick:
-                self._plans[plan.drone_id] = plan
+            history = self._plans.setdefault(plan.drone_id, [])
+            if not history or plan.tick > history[-1].tick:
+                history.append(plan)
+                del history[:-3]
                 self._plans_changed.notify_all()
 
     def _on_world_alive(self, _key: str, alive: bool) -> None:
@@ -197,12 +200,16 @@ class AgentNode:
             if self.clock == "lockstep" and previous_flown:
                 deadline = time.monotonic() + PLAN_WAIT_S
                 while True:
-                    missing = [i for i in previous_flown if i not in self._plans or self._plans[i].tick < tick - 1]
+                    missing = [i for i in previous_flown if not self._plans.get(i) or self._plans[i][-1].tick < tick - 1]
                     remaining = deadline - time.monotonic()
                     if not missing or remaining <= 0:
                         break
                     self._plans_changed.wait(timeout=remaining)
-            plans = dict(self._plans)
+            plans = {}
+            for other, history in self._plans.items():
+                usable = [p for p in history if p.tick < tick]  # never one made from a later state
+                if usable:
+                    plans[other] = usable[-1]
         tracks = []
         for row, other in enumerate(states.ids):
             other = int(other)

@@ -6,11 +6,7 @@ import argparse
 import json
 import sys
 
-EXIT_USAGE = 2
-
-
-class UsageError(Exception):
-    """A bad flag, value or file: reported as one line, exit status 2, nothing started."""
+from swarm.runtime import EXIT_USAGE, UsageError
 
 
 class _Parser(argparse.ArgumentParser):

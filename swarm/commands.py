@@ -12,8 +12,7 @@ import threading
 import time
 from pathlib import Path
 
-from swarm.cli import UsageError
-from swarm.runtime import RUNS_DIR, RunDir, latest_run
+from swarm.runtime import RUNS_DIR, RunDir, UsageError, latest_run
 
 
 def _console():

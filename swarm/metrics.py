@@ -55,6 +55,8 @@ class RunMetrics:
     solve_ms: list[float] = field(default_factory=list)
     last_tick: int = -1
     sim_time_s: float = 0.0
+    keep_states: bool = True
+    _rows: list = field(default_factory=list)
 
     def track(self, drone_id: int) -> DroneTrack:
         if drone_id not in self.drones:
@@ -71,6 +73,13 @@ class RunMetrics:
             return
         self.last_tick = tick
         self.sim_time_s = sim_time_s
+        if self.keep_states:
+            n = len(ids)
+            rows = np.empty((n, 10))
+            rows[:, 0], rows[:, 1], rows[:, 2] = tick, sim_time_s, ids
+            rows[:, 3:6], rows[:, 6:9] = positions_m, velocities_mps
+            rows[:, 9] = 0 if modes is None else modes
+            self._rows.append(rows)
         speeds = np.linalg.norm(velocities_mps, axis=1)
         for row, drone_id in enumerate(ids):
             tr = self.track(int(drone_id))
@@ -110,6 +119,12 @@ class RunMetrics:
             tr.tracking_max_m = max(tr.tracking_max_m, tracking_error_m)
             tr.tracking_samples += 1
         self.solve_ms.append(solve_ms)
+
+    STATE_COLUMNS = ("tick", "sim_time_s", "id", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "mode")
+
+    def state_table(self) -> np.ndarray:
+        """(rows, 10) every drone at every tick seen, columns STATE_COLUMNS (world frame)."""
+        return np.vstack(self._rows) if self._rows else np.zeros((0, len(self.STATE_COLUMNS)))
 
     def all_at_goal(self, ids=None) -> bool:
         ids = self.drones.keys() if ids is None else ids

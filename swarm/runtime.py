@@ -14,6 +14,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 RUNS_DIR = Path("runs")
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A bad flag, value or file: reported as one line, exit status 2, nothing started."""
 
 
 @dataclass(frozen=True)
@@ -50,6 +55,11 @@ class RunDir:
     @property
     def info_file(self) -> Path:
         return self.path / "run.json"
+
+    @property
+    def states(self) -> Path:
+        """states.npz: `states` (rows, 10) with `columns`, and `separation` (ticks, 2) [sim_time_s, m]."""
+        return self.path / "states.npz"
 
     @property
     def world_stats(self) -> Path:

@@ -153,8 +153,6 @@ class Supervisor:
     def start(self) -> None:
         rd = self.run_dir.create()
         rd.scenario.write_text(to_toml(self.scenario))
-        rd.write_info(run_id=self.run_id, endpoint=self.endpoint, supervisor_pid=os.getpid(),
-                      scenario=self.scenario.name, clock=self.scenario.world.clock, started_unix_s=time.time())
         rd.register("supervisor")
         common = ["--run-dir", str(rd.path), "--run-id", self.run_id]
         self._child("world", [sys.executable, "-m", "world.node", *common, "--listen", self.endpoint,
@@ -162,6 +160,9 @@ class Supervisor:
         self.bus = self._connect()
         self._subscribe()
         self._wait_alive("world")
+        # run.json says "this run can be joined": written once the world's router is up
+        rd.write_info(run_id=self.run_id, endpoint=self.endpoint, supervisor_pid=os.getpid(),
+                      scenario=self.scenario.name, clock=self.scenario.world.clock, started_unix_s=time.time())
         recorder = [sys.executable, "-m", "swarm.recorder_node", *common, "--connect", self.endpoint]
         if self.viewer_url:
             recorder += ["--viewer-url", self.viewer_url]
@@ -406,7 +407,11 @@ class Supervisor:
         summary = self.summary()
         summary.pop("separation_series")
         write_json_atomic(self.run_dir.summary, summary)
-        np.save(self.run_dir.path / "separation.npy", np.array(self.metrics.separation_series, dtype=float))
+        with self._metrics_lock:
+            table = self.metrics.state_table()
+            separation = np.array(self.metrics.separation_series, dtype=float).reshape(-1, 2)
+        np.savez_compressed(self.run_dir.path / "states.npz", states=table, columns=np.array(RunMetrics.STATE_COLUMNS),
+                            separation=separation)
         return summary
 
     # ---- live table ------------------------------------------------------------------------------

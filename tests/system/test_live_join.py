@@ -1,0 +1,84 @@
+"""Live join: `swarm add` while `swarm up` runs; `swarm ls`; one-line errors for bad commands."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import threading
+
+import numpy as np
+import pytest
+
+from swarm import keys, wire
+from swarm.bus import Bus, BusConfig
+
+from .conftest import load_states, load_summary, swarm_cmd, wait_for
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+
+
+def test_a_drone_added_during_a_run_is_flown_to_its_goal_and_avoided(swarm_run, tmp_path):
+    scenario = tmp_path / "cross.toml"
+    scenario.write_text(
+        'name = "cross"\n[world]\nduration_s = 12.0\nclock = "realtime"\nbounds = [[-2.5, -2.5, 0.0], [2.5, 2.5, 2.5]]\n'
+        '[[drones]]\nid = 0\nstart = [-1.5, 0.0, 1.0]\ngoal = [1.5, 0.0, 1.0]\n'
+        '[[drones]]\nid = 1\nstart = [1.5, 0.3, 1.0]\ngoal = [-1.5, 0.3, 1.0]\n')
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--scenario", str(scenario), "--run-dir", str(run_dir))
+    info = wait_for(lambda: (run_dir / "run.json").exists() and json.loads((run_dir / "run.json").read_text()),
+                    30, "run.json")
+    ticks = []
+    with Bus(BusConfig.client(info["endpoint"]), name="test") as bus:
+        seen = threading.Event()
+
+        def on_states(_key, payload):
+            ticks.append(wire.DroneStates.unpack(payload).tick)
+            if ticks[-1] >= 20:
+                seen.set()
+
+        bus.subscribe(keys.states(info["run_id"]), on_states)
+        assert seen.wait(60), "the swarm never started ticking"
+        dup = subprocess.run(swarm_cmd("add", "--run", str(run_dir), "--id", "0", "--start=0,0,2", "--goal=1,1,2"),
+                             cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert dup.returncode == 2 and "already" in dup.stderr, dup.stderr
+        assert len(dup.stderr.strip().splitlines()) == 1
+        # crosses the paths of both others, at right angles, through the middle
+        added = subprocess.run(swarm_cmd("add", "--run", str(run_dir), "--id", "7", "--start=0,-1.5,1",
+                                         "--goal=0,1.5,1"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert added.returncode == 0, added.stdout + added.stderr
+        assert "drone 7 joined" in added.stdout
+        listing = subprocess.run(swarm_cmd("ls", "--run", str(run_dir)), cwd=tmp_path, capture_output=True,
+                                 text=True, timeout=30)
+        assert listing.returncode == 0 and "agent" in listing.stdout and "world" in listing.stdout
+    proc.wait(120)
+    s = load_summary(run_dir)
+    assert s["reached_goal"].get("7") is True, s["reached_goal"]
+    assert all(s["reached_goal"].values()) and s["collisions"] == 0, s
+    assert s["min_separation_m"] >= 0.18, s["min_separation_m"]
+    states = load_states(run_dir)
+    first_tick = states[7][0, 0]
+    assert first_tick >= 20  # it really joined mid-run
+    # the others reacted to it: drone 0 or 1 left its straight line while 7 was near
+    deviation = max(np.abs(states[0][:, 4]).max(), np.abs(states[1][:, 4] - 0.3).max())
+    assert deviation > 0.03, deviation
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["up", "--drones", "0"], "--drones"),
+    (["up", "--drones", "four"], "--drones"),
+    (["up", "--scenario", "no-such-scenario"], "no-such-scenario"),
+    (["up", "--clock", "sometimes"], "--clock"),
+    (["up", "--duration", "-3"], "--duration"),
+    (["up", "--listen", "localhost"], "--listen"),
+    (["add", "--start", "1,2", "--goal", "0,0,1"], "--start"),
+    (["add", "--start=nan,0,1", "--goal", "0,0,1"], "--start"),
+    (["kill", "abc"], "id"),
+    (["bench", "mpc", "--horizon", "0"], "--horizon"),
+    (["frobnicate"], "frobnicate"),
+])
+def test_bad_input_is_one_line_exit_2_and_starts_nothing(tmp_path, args, needle):
+    result = subprocess.run(swarm_cmd(*args), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], result.stderr
+    assert not (tmp_path / "runs").exists()
