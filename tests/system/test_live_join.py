@@ -21,7 +21,7 @@ def test_a_drone_added_during_a_run_is_flown_to_its_goal_and_avoided(swarm_run, 
     scenario = tmp_path / "cross.toml"
     scenario.write_text(
         'name = "cross"\n[world]\nduration_s = 12.0\nclock = "realtime"\nbounds = [[-2.5, -2.5, 0.0], [2.5, 2.5, 2.5]]\n'
-        '[[drones]]\nid = 0\nstart = [-1.5, 0.0, 1.0]\ngoal = [1.5, 0.0, 1.0]\n'
+        '[[drones]]\nid = 0\nstart = [-1.5, 0.0, 1.0]\ngoal = [1.0, 0.0, 1.0]\n'
         '[[drones]]\nid = 1\nstart = [1.5, 0.3, 1.0]\ngoal = [-1.5, 0.3, 1.0]\n')
     run_dir = tmp_path / "run"
     proc = swarm_run("--scenario", str(scenario), "--run-dir", str(run_dir))
@@ -42,9 +42,9 @@ def test_a_drone_added_during_a_run_is_flown_to_its_goal_and_avoided(swarm_run, 
                              cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert dup.returncode == 2 and "already" in dup.stderr, dup.stderr
         assert len(dup.stderr.strip().splitlines()) == 1
-        # crosses the paths of both others, at right angles, through the middle
-        added = subprocess.run(swarm_cmd("add", "--run", str(run_dir), "--id", "7", "--start=0,-1.5,1",
-                                         "--goal=0,1.5,1"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        # its straight line runs through drone 0's goal: early or late, the two must meet
+        added = subprocess.run(swarm_cmd("add", "--run", str(run_dir), "--id", "7", "--start=1,-1.5,1",
+                                         "--goal=1,1.5,1"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert added.returncode == 0, added.stdout + added.stderr
         assert "drone 7 joined" in added.stdout
         listing = subprocess.run(swarm_cmd("ls", "--run", str(run_dir)), cwd=tmp_path, capture_output=True,
@@ -58,9 +58,12 @@ def test_a_drone_added_during_a_run_is_flown_to_its_goal_and_avoided(swarm_run, 
     states = load_states(run_dir)
     first_tick = states[7][0, 0]
     assert first_tick >= 20  # it really joined mid-run
-    # the others reacted to it: drone 0 or 1 left its straight line while 7 was near
-    deviation = max(np.abs(states[0][:, 4]).max(), np.abs(states[1][:, 4] - 0.3).max())
-    assert deviation > 0.03, deviation
+    # they met and were kept apart: 7 came close to drone 0, never inside the margin
+    common = np.intersect1d(states[0][:, 0], states[7][:, 0])
+    p0 = states[0][np.isin(states[0][:, 0], common), 3:6]
+    p7 = states[7][np.isin(states[7][:, 0], common), 3:6]
+    closest = np.linalg.norm(p0 - p7, axis=1).min()
+    assert 0.18 <= closest < 0.4, closest
 
 
 @pytest.mark.parametrize("args, needle", [
