@@ -131,35 +131,37 @@ class PlaneBuilder:
         if not neighbours:
             return planes
         ego_now = ego_predicted_m[0]
-        distances = np.array([np.linalg.norm(nb.position_m - ego_now) for nb in neighbours])
-        order = np.argsort(distances)
-        slot = 0
-        for idx in order:
-            if slot >= self.n_slots or distances[idx] > st.interaction_range_m:
-                break
+        now = np.array([nb.position_m for nb in neighbours])
+        distances = np.linalg.norm(now - ego_now, axis=1)
+        order = [i for i in np.argsort(distances) if distances[i] <= st.interaction_range_m][: self.n_slots]
+        k = len(order)
+        if k == 0:
+            return planes
+        # every neighbour's predicted path, then all planes at once: (N, k, 3)
+        paths = np.empty((self.n_stages + 1, k, 3))
+        cooperative = np.empty(k, bool)
+        age_ticks = np.empty(k)
+        for slot, idx in enumerate(order):
             nb = neighbours[idx]
-            cooperative = nb.predicted_positions(tick_now, self.n_stages, self.dt_s, self._neighbour_path)
-            stages = self._neighbour_path[1:] * self.scale
-            ego = ego_predicted_m[1:] * self.scale
-            diff = ego - stages
-            norm = np.linalg.norm(diff, axis=1)
-            degenerate = norm < 1e-6
-            if np.any(degenerate):  # coincident predictions: split by id so the two pick opposite sides
-                diff[degenerate] = [1.0 if ego_id > nb.drone_id else -1.0, 0.0, 0.0]
-                norm[degenerate] = 1.0
-            normals = (diff / norm[:, None]) @ self._turn.T
-            age_ticks = tick_now - (nb.plan_tick if cooperative else nb.state_tick)
-            age_s = max(0, age_ticks - st.expected_lag_ticks) * self.dt_s
-            if cooperative:
-                anchors = 0.5 * (ego + stages)
-                margin = 0.5 * st.safety_radius_m
-            else:
-                anchors = stages
-                margin = st.safety_radius_m
-            planes.normals_scaled[:, slot] = normals
-            planes.anchors_scaled[:, slot] = anchors
-            planes.margins_m[:, slot] = margin + st.max_speed_mps * age_s
-            planes.active[:, slot] = True
+            cooperative[slot] = nb.predicted_positions(tick_now, self.n_stages, self.dt_s, paths[:, slot])
+            age_ticks[slot] = tick_now - (nb.plan_tick if cooperative[slot] else nb.state_tick)
             planes.neighbour_ids[slot] = nb.drone_id
-            slot += 1
+        others = paths[1:] * self.scale
+        ego = (ego_predicted_m[1:] * self.scale)[:, None, :]
+        diff = ego - others
+        norm = np.linalg.norm(diff, axis=2)
+        degenerate = norm < 1e-6
+        if np.any(degenerate):  # coincident predictions: split by id so the two pick opposite sides
+            side = np.where(ego_id > planes.neighbour_ids[:k], 1.0, -1.0)
+            stage_idx, slot_idx = np.nonzero(degenerate)
+            diff[stage_idx, slot_idx] = 0.0
+            diff[stage_idx, slot_idx, 0] = side[slot_idx]
+            norm[degenerate] = 1.0
+        planes.normals_scaled[:, :k] = (diff / norm[..., None]) @ self._turn.T
+        coop = cooperative[None, :, None]
+        planes.anchors_scaled[:, :k] = np.where(coop, 0.5 * (ego + others), others)
+        age_s = np.maximum(0.0, age_ticks - st.expected_lag_ticks) * self.dt_s
+        margin = np.where(cooperative, 0.5 * st.safety_radius_m, st.safety_radius_m)
+        planes.margins_m[:, :k] = (margin + st.max_speed_mps * age_s)[None, :]
+        planes.active[:, :k] = True
         return planes

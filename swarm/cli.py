@@ -111,6 +111,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     commands.add_parser("scenarios", help="list the built-in scenarios")
 
+    report = commands.add_parser("report", help="plots (PNG) and a short markdown report of a finished run")
+    report.add_argument("run_dir", help="the run directory")
+    report.add_argument("--out", default=None, help="where to write (default: RUN_DIR/report)")
+
+    study = commands.add_parser("study", help="parameter sweeps of the paper's experiments (CSV + PNG)")
+    study.add_argument("kind", choices=["horizon", "weights", "penalty", "constraints"])
+    study.add_argument("--out", default=None, help="output directory (default: studies/<kind>-<time>)")
+    study.add_argument("--jobs", type=_positive_int, default=None, help="runs in parallel (default: cores / 2)")
+    study.add_argument("--quick", action="store_true", help="fewer, shorter runs (for tests and a first look)")
+
     bench = commands.add_parser("bench", help="benchmarks that print JSON")
     bench_kinds = bench.add_subparsers(dest="bench", parser_class=_Parser, required=True)
     mpc = bench_kinds.add_parser("mpc", help="per-step MPC update+solve time of one agent")

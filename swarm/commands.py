@@ -93,6 +93,7 @@ def up(args) -> int:
 
 
 def _print_summary(console, s: dict, run_dir: RunDir) -> None:
+    console.print()
     ok = "[green]success[/]" if s["success"] else f"[red]failed[/]: {s['reason']}"
     solve = s["solve_ms"]
     console.print(
@@ -245,3 +246,15 @@ def scenarios(args) -> int:
     for name, description in builtin_scenarios().items():
         print(f"{name:16s} {description}")
     return 0
+
+
+def report(args) -> int:
+    from swarm import report as report_module
+
+    return report_module.main(args)
+
+
+def study(args) -> int:
+    from swarm import study as study_module
+
+    return study_module.main(args)

@@ -256,10 +256,11 @@ class WorldNode:
         st = self.physics.states()
         with self.lock:
             modes = np.array([self.slots[i].mode for i in st.ids], dtype=np.int32)
-        msg = wire.DroneStates(tick=self.tick, sim_time_s=self.tick * self.control_dt_s, ids=st.ids.astype(np.int32),
-                               position_m=st.position, quaternion_xyzw=st.quaternion, euler_rad=st.euler,
-                               velocity_mps=st.velocity, body_rates_radps=st.body_rates, mode=modes)
-        self._states_pub.put(msg.pack())
+        # straight from PyBullet's arrays, unvalidated on the way out (receivers validate)
+        self._states_pub.put(wire.DroneStates.pack_fields(
+            tick=self.tick, sim_time_s=self.tick * self.control_dt_s, ids=st.ids, position_m=st.position,
+            quaternion_xyzw=st.quaternion, euler_rad=st.euler, velocity_mps=st.velocity,
+            body_rates_radps=st.body_rates, mode=modes))
         return st.state12
 
     def _waiting_on(self) -> list[Slot]:
