@@ -29,9 +29,9 @@ from swarm.scenario import Scenario, scenario_from_toml_text
 
 log = logging.getLogger("agent")
 
+PLANES_EVERY_TICKS = 4  # plans carry their planes (most of their bytes) only on every 4th tick
 WORLD_SILENT_S = 3.0  # no states for this long (a hung world): stop commanding
 # a crashed world is noticed sooner, by its liveliness token (milliseconds after the process dies)
-PLAN_WAIT_S = 0.05  # lockstep: how long to wait for the neighbours' plans of the previous tick
 
 
 def pilot_config(scenario: Scenario) -> PilotConfig:
@@ -62,21 +62,14 @@ class AgentNode:
         self._lock = threading.Lock()
         self._new_states = threading.Condition(self._lock)
         self._latest: wire.DroneStates | None = None
-        # the last few trajectories of each neighbour: in lockstep a tick uses exactly those of the
-        # previous tick, even when a fast neighbour has already sent its next one (determinism)
-        self._plans: dict[int, list[wire.Trajectory]] = {}
-        self._plans_changed = threading.Condition(self._lock)
         self._seq = 0
         self.timing_s = [0.0, 0.0, 0.0, 0]  # waiting for plans, pilot step, publishing, ticks
         self.token = bus.token(keys.alive(run_id, "agent", drone_id))
         self._cmd_pub = bus.publisher(keys.command(run_id, drone_id), express=True, priority="real_time",
                                       block_when_congested=True)
         self._plan_pub = bus.publisher(keys.plan(run_id, drone_id))
-        self._trajectory_pub = bus.publisher(keys.trajectory(run_id, drone_id), express=True, priority="real_time",
-                                             block_when_congested=True)
         self._events_pub = bus.publisher(keys.events(run_id), block_when_congested=True)
         bus.subscribe(keys.states(run_id), self._on_states)
-        bus.subscribe(keys.all_trajectories(run_id), self._on_trajectory)
         bus.subscribe(keys.control(run_id), self._on_control)
         bus.watch_alive(keys.alive(run_id, "world"), self._on_world_alive)
         self.scenario: Scenario | None = None
@@ -95,26 +88,6 @@ class AgentNode:
             if self._latest is None or msg.tick > self._latest.tick:
                 self._latest = msg
                 self._new_states.notify_all()
-
-    def _on_trajectory(self, key: str, payload: bytes) -> None:
-        try:
-            plan = wire.Trajectory.unpack(payload)
-            if keys.parse_agent_key(key) != plan.drone_id:
-                raise wire.WireError("forged", f"trajectory of drone {plan.drone_id} on another drone's key")
-        except wire.WireError as err:
-            self.rejected(err.kind, str(err))
-            return
-        except ValueError as err:
-            self.rejected("key", str(err))
-            return
-        if plan.drone_id == self.drone_id:
-            return
-        with self._lock:
-            history = self._plans.setdefault(plan.drone_id, [])
-            if not history or plan.tick > history[-1].tick:
-                history.append(plan)
-                del history[:-3]
-                self._plans_changed.notify_all()
 
     def _on_world_alive(self, _key: str, alive: bool) -> None:
         if not alive and self.pilot is not None:
@@ -193,40 +166,28 @@ class AgentNode:
                 self._new_states.wait(timeout=remaining)
         return None
 
-    def _neighbours(self, states: wire.DroneStates, previous_flown: set[int]) -> list[NeighbourTrack]:
-        """Tracks of the other drones; in lockstep, first wait briefly for their plans of the previous tick."""
+    def _neighbours(self, states: wire.DroneStates) -> list[NeighbourTrack]:
+        """Tracks of the other drones, with the predictions the world relays (made at the previous tick)."""
         tick = states.tick
-        with self._lock:
-            if self.clock == "lockstep" and previous_flown:
-                deadline = time.monotonic() + PLAN_WAIT_S
-                while True:
-                    missing = [i for i in previous_flown if not self._plans.get(i) or self._plans[i][-1].tick < tick - 1]
-                    remaining = deadline - time.monotonic()
-                    if not missing or remaining <= 0:
-                        break
-                    self._plans_changed.wait(timeout=remaining)
-            plans = {}
-            for other, history in self._plans.items():
-                usable = [p for p in history if p.tick < tick]  # never one made from a later state
-                if usable:
-                    plans[other] = usable[-1]
+        relayed = len(states.trajectories_m) == len(states.ids)
+        flown = int(wire.DroneMode.FLOWN)
         tracks = []
         for row, other in enumerate(states.ids):
             other = int(other)
             if other == self.drone_id:
                 continue
-            plan = plans.get(other)
-            cooperative = plan is not None and states.mode[row] == int(wire.DroneMode.FLOWN)
+            plan_tick = int(states.trajectory_tick[row]) if relayed else -1
+            cooperative = 0 <= plan_tick < tick and states.mode[row] == flown
             tracks.append(NeighbourTrack(
                 drone_id=other, position_m=states.position_m[row], velocity_mps=states.velocity_mps[row],
-                state_tick=tick, plan_positions_m=plan.positions_m if cooperative else None,
-                plan_tick=plan.tick if cooperative else -1))
+                state_tick=tick, plan_positions_m=states.trajectories_m[row] if cooperative else None,
+                plan_tick=plan_tick if cooperative else -1))
         return tracks
 
     def run(self) -> int:
         last_tick = -1
-        previous_flown: set[int] = set()
         had_states = False
+        flown = int(wire.DroneMode.FLOWN)
         while not self.stop.is_set():
             states = self._next_states(last_tick)
             if states is None:
@@ -242,13 +203,12 @@ class AgentNode:
                 continue
             had_states = True
             last_tick = states.tick
-            flown_now = {int(i) for i, m in zip(states.ids, states.mode) if m == int(wire.DroneMode.FLOWN)}
-            if self.drone_id not in flown_now:  # not spawned yet, or still held by the world
-                previous_flown = flown_now - {self.drone_id}
+            rows = np.flatnonzero(states.ids == self.drone_id)
+            if len(rows) == 0 or states.mode[rows[0]] != flown:  # not spawned yet, or held by the world
                 continue
             x0 = states.state_vector(self.drone_id)
             t0 = time.perf_counter()
-            neighbours = self._neighbours(states, previous_flown - {self.drone_id})
+            neighbours = self._neighbours(states)
             t1 = time.perf_counter()
             step = self.pilot.step(states.tick, x0, neighbours)
             t2 = time.perf_counter()
@@ -258,20 +218,22 @@ class AgentNode:
             self.timing_s[1] += t2 - t1
             self.timing_s[2] += t3 - t2
             self.timing_s[3] += 1
-            previous_flown = flown_now - {self.drone_id}
         return 0
 
     def _publish(self, states: wire.DroneStates, step) -> None:
-        """Trajectory first (neighbours need it before the next tick), then the command the world waits
-        for, then the full plan (for the recorder and the supervisor, off the critical path)."""
+        """The command (with the predicted trajectory the world relays to the neighbours) first: the
+        world waits for it; then the full plan for the recorder and the supervisor."""
         result = step.result
         tick, dt_s = int(states.tick), self.pilot.config.dt_s
         positions = result.states[:, POS]
-        self._trajectory_pub.put(wire.Trajectory.pack_fields(drone_id=self.drone_id, tick=tick, dt_s=dt_s,
-                                                             positions_m=positions))
         self._seq += 1
-        self._cmd_pub.put(wire.MotorCommand.pack_fields(drone_id=self.drone_id, tick=tick, rpm=step.rpm, seq=self._seq))
-        stage, slot, coef, offsets = self.pilot.controller.mpc.plane_rows(step.planes)
+        self._cmd_pub.put(wire.MotorCommand.pack_fields(drone_id=self.drone_id, tick=tick, rpm=step.rpm, seq=self._seq,
+                                                        trajectory_m=positions))
+        if tick % PLANES_EVERY_TICKS:
+            stage = slot = np.zeros(0, dtype=np.int64)
+            coef, offsets = np.zeros((0, 3)), np.zeros(0)
+        else:
+            stage, slot, coef, offsets = self.pilot.controller.mpc.plane_rows(step.planes)
         norms = np.linalg.norm(coef, axis=1) if len(coef) else np.zeros(0)
         norms = np.where(norms > 0, norms, 1.0)
         status = result.status if result.ok else f"{result.fallback}:{result.status}"
@@ -338,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
             node.leave()  # a graceful leave (TERM/INT): the world removes the body
         wait_s, step_s, pub_s, ticks = node.timing_s
         if ticks:
-            log.info("per tick: %.3f ms waiting for plans, %.3f ms pilot step, %.3f ms publishing (%d ticks)",
+            log.info("per tick: %.3f ms neighbour tracks, %.3f ms pilot step, %.3f ms publishing (%d ticks)",
                      1e3 * wait_s / ticks, 1e3 * step_s / ticks, 1e3 * pub_s / ticks, ticks)
         log.info("agent %d exits: %s", args.id, node.exit_reason or "stopped")
         return code

@@ -114,16 +114,6 @@ def plan(run_id: str, drone_id: int) -> str:
     return f"{run_prefix(run_id)}/agents/{validate_drone_id(drone_id)}/plan"
 
 
-def trajectory(run_id: str, drone_id: int) -> str:
-    """``swarm/<run>/agents/<id>/trajectory``: the lean predicted trajectory neighbours plan against."""
-    return f"{run_prefix(run_id)}/agents/{validate_drone_id(drone_id)}/trajectory"
-
-
-def all_trajectories(run_id: str) -> str:
-    """``swarm/<run>/agents/*/trajectory``."""
-    return f"{run_prefix(run_id)}/agents/*/trajectory"
-
-
 def all_plans(run_id: str) -> str:
     """``swarm/<run>/agents/*/plan``: wildcard matching every agent's Plan."""
     return f"{run_prefix(run_id)}/agents/*/plan"

@@ -46,7 +46,6 @@ class RecorderNode:
     def __init__(self, recording: Recording, scenario: Scenario, plan_every: int = 4):
         self.recording = recording
         self.plan_every = plan_every
-        self._plan_counts: dict[str, int] = {}
         self.inbox: queue.Queue = queue.Queue(maxsize=100_000)
         self.rejected = OncePerKind(log, "message")
         self.solve_ms: dict[int, float] = {}
@@ -59,11 +58,8 @@ class RecorderNode:
             recording.log_goals([g[0] for g in goals], np.array([g[1] for g in goals]))
 
     def on_plan(self, key: str, payload: bytes) -> None:
-        """Plans are drawn every `plan_every` ticks per drone; the others are not even decoded."""
-        count = self._plan_counts.get(key, 0)
-        self._plan_counts[key] = count + 1
-        if count % self.plan_every == 0:
-            self.on_message(key, payload)
+        """Plans are drawn on every `plan_every`-th tick (those are the ones that carry planes)."""
+        self.on_message(key, payload)
 
     def on_message(self, key: str, payload: bytes) -> None:
         try:
@@ -91,7 +87,9 @@ class RecorderNode:
             rec.log_scalars(msg.tick, msg.sim_time_s, dict(self.solve_ms), min_pairwise_distance(msg.position_m))
             self.solve_ms.clear()
         elif isinstance(msg, wire.Plan):
-            self.solve_ms[msg.drone_id] = msg.solve_ms  # sampled like the plans
+            self.solve_ms[msg.drone_id] = msg.solve_ms
+            if msg.tick % self.plan_every:
+                return
             stages = msg.positions_m[np.minimum(msg.plane_stage, len(msg.positions_m) - 1)]
             # draw each plane through the point of the plan it constrains, projected onto it
             dist = np.einsum("ij,ij->i", msg.plane_normals, stages) - msg.plane_offsets

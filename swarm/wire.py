@@ -139,6 +139,8 @@ _N_STAGES = _Dim("n_stages", 1, MAX_HORIZON + 1)
 _N_PLANES = _Dim("n_planes", 0, MAX_PLANES)
 _N_REFERENCE = _Dim("n_reference", 0, MAX_REFERENCE_POINTS)
 _N_WAYPOINTS = _Dim("n_waypoints", 0, MAX_WAYPOINTS)
+_N_TRAJECTORY = _Dim("n_trajectory", 0, MAX_HORIZON + 1)
+_N_RELAYED = _Dim("n_relayed", 0, MAX_DRONES)
 
 _F64 = np.dtype("<f8")
 _I32 = np.dtype("<i4")
@@ -310,9 +312,9 @@ def _wire(spec: _Spec, **kwargs: Any) -> Any:
     return field(metadata={"wire": spec}, **kwargs)
 
 
-def _empty(*shape: int):
+def _empty(*shape: int, dtype=None):
     def make() -> np.ndarray:
-        arr = np.zeros(shape, dtype=_F64)
+        arr = np.zeros(shape, dtype=_F64 if dtype is None else dtype)
         arr.setflags(write=False)
         return arr
 
@@ -505,8 +507,16 @@ class DroneStates(Message):
     velocity_mps: np.ndarray = _wire(_Array(_F64, (_N_DRONES, 3)))  # (n,3) world frame
     body_rates_radps: np.ndarray = _wire(_Array(_F64, (_N_DRONES, 3)))  # (n,3) body frame p,q,r
     mode: np.ndarray = _wire(_Array(_I32, (_N_DRONES,), lo=0, hi=int(max(DroneMode))))  # (n,) DroneMode
+    # The agents' predicted positions, relayed by the world: row i is drone ids[i]'s prediction made
+    # at tick trajectory_tick[i] (stage 0 = that tick; -1: none). Either n rows or none at all.
+    trajectories_m: np.ndarray = _wire(_Array(_F64, (_N_RELAYED, _N_TRAJECTORY, 3)),
+                                       default_factory=_empty(0, 0, 3))  # (n, T, 3) world
+    trajectory_tick: np.ndarray = _wire(_Array(_I32, (_N_RELAYED,), lo=-1),
+                                        default_factory=_empty(0, dtype=_I32))  # (n,)
 
     def _check(self) -> None:
+        if self.trajectories_m.shape[0] not in (0, self.ids.shape[0]):
+            raise WireError("shape", "trajectories_m: needs one row per drone, or none")
         if len(np.unique(self.ids)) != len(self.ids):
             raise WireError("range", "ids: duplicate drone ids")
 
@@ -546,22 +556,8 @@ class MotorCommand(Message):
     tick: int = _wire(_TICK)  # the DroneStates.tick this command answers
     rpm: np.ndarray = _wire(_Array(_F64, (4,), lo=0.0))  # (4,) motor speeds, rev/min
     seq: int = _wire(_Int(0))  # per-agent sequence number
-
-
-@dataclass(frozen=True, eq=False)
-class Trajectory(Message):
-    """An agent's predicted positions only (``keys.trajectory``): what neighbours need for their planes.
-
-    Published with every Plan; 4x cheaper to decode, which matters since every agent reads every
-    other agent's trajectory every tick.
-    """
-
-    TYPE: ClassVar[str] = "trajectory"
-
-    drone_id: int = _wire(_DRONE_ID)
-    tick: int = _wire(_TICK)  # state tick the prediction starts at (stage 0)
-    dt_s: float = _wire(_Float())  # stage spacing, > 0
-    positions_m: np.ndarray = _wire(_Array(_F64, (_N_STAGES, 3)))  # (N+1,3) world
+    # (T, 3) the agent's predicted positions, stage 0 = tick; the world relays them to every agent
+    trajectory_m: np.ndarray = _wire(_Array(_F64, (_N_TRAJECTORY, 3)), default_factory=_empty(0, 3))
 
 
 @dataclass(frozen=True, eq=False)

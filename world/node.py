@@ -48,6 +48,8 @@ class Slot:
     pid: int = 0
     misses_in_row: int = 0
     ready: bool = False
+    trajectory_m: np.ndarray | None = None  # the agent's last predicted positions, relayed to all
+    trajectory_tick: int = -1
 
 
 @dataclass
@@ -91,6 +93,10 @@ class WorldNode:
         self.stats = WorldStats()
         self.rejected = OncePerKind(log, "message")
         self._touching: set[tuple] = set()
+        # every agent's prediction rides along with the states: one message per agent per tick
+        # instead of a fan-out of n^2 trajectory messages, and lockstep gets exactly tick t-1's
+        self._trajectory_len = scenario.mpc.horizon + 1
+        self._trajectories = np.zeros((0, self._trajectory_len, 3))
         self._scenario_toml = to_toml(scenario)
         # lockstep needs every state and command: block rather than drop when zenoh's queue is full
         self._states_pub = bus.publisher(keys.states(run_id), express=True, priority="real_time", block_when_congested=True)
@@ -155,6 +161,8 @@ class WorldNode:
                 return  # older than what we have: out of order
             slot.rpm = cmd.rpm
             slot.command_tick = cmd.tick
+            if len(cmd.trajectory_m):
+                slot.trajectory_m, slot.trajectory_tick = cmd.trajectory_m, cmd.tick
             slot.command_wall_s = time.monotonic()
             if slot.mode == HOVER_HOLD:  # a hung agent that speaks again takes its drone back
                 slot.mode = FLOWN
@@ -254,13 +262,25 @@ class WorldNode:
 
     def _publish_states(self) -> np.ndarray:
         st = self.physics.states()
+        trajectories = self._trajectories
+        trajectories.fill(0.0)
+        ticks = np.full(len(st.ids), -1, dtype=np.int32)
         with self.lock:
             modes = np.array([self.slots[i].mode for i in st.ids], dtype=np.int32)
+            if trajectories.shape[0] != len(st.ids):
+                self._trajectories = trajectories = np.zeros((len(st.ids), self._trajectory_len, 3))
+            for row, drone_id in enumerate(st.ids):
+                slot = self.slots[int(drone_id)]
+                if slot.trajectory_m is not None and slot.mode == FLOWN:
+                    take = min(len(slot.trajectory_m), self._trajectory_len)
+                    trajectories[row, :take] = slot.trajectory_m[:take]
+                    trajectories[row, take:] = slot.trajectory_m[take - 1]  # a shorter horizon: hold the end
+                    ticks[row] = slot.trajectory_tick
         # straight from PyBullet's arrays, unvalidated on the way out (receivers validate)
         self._states_pub.put(wire.DroneStates.pack_fields(
             tick=self.tick, sim_time_s=self.tick * self.control_dt_s, ids=st.ids, position_m=st.position,
             quaternion_xyzw=st.quaternion, euler_rad=st.euler, velocity_mps=st.velocity,
-            body_rates_radps=st.body_rates, mode=modes))
+            body_rates_radps=st.body_rates, mode=modes, trajectories_m=trajectories, trajectory_tick=ticks))
         return st.state12
 
     def _waiting_on(self) -> list[Slot]:

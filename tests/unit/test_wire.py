@@ -56,10 +56,11 @@ def all_messages() -> list[wire.Message]:
     return [
         make_states(16),
         make_states(0),
+        dataclasses.replace(make_states(3), trajectories_m=RNG.normal(size=(3, 21, 3)), trajectory_tick=[1233, -1, 1230]),
         wire.MotorCommand(drone_id=4, tick=10, rpm=[15000.0, 15100.0, 14900.5, 15000.0], seq=7),
         make_plan(),
         make_plan(horizon=0, planes=0, reference=0),
-        wire.Trajectory(drone_id=3, tick=11, dt_s=1 / 48, positions_m=RNG.normal(size=(21, 3))),
+        wire.MotorCommand(drone_id=4, tick=11, rpm=[15000.0] * 4, seq=8, trajectory_m=RNG.normal(size=(21, 3))),
         wire.JoinRequest(drone_id=2, start_m=[0, 0, 0.1], goal_m=[3, 4, 1], pid=4242, host="h1"),
         wire.JoinReply(
             ok=True, reason="", run_id="run-1", physics_hz=240.0, control_hz=48.0,
@@ -311,7 +312,10 @@ def test_missing_fields(msg):
         if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             expect(wire.raw_pack(body), "field")
         else:
-            assert wire.decode(wire.raw_pack(body)) is not None
+            try:
+                assert wire.decode(wire.raw_pack(body)) is not None
+            except wire.WireError as err:  # optional fields that come in pairs (relayed trajectories)
+                assert err.kind == "shape" and f.name in ("trajectories_m", "trajectory_tick"), err
 
 
 GARBAGE = [None, True, "text", b"bytes", [], [1, 2], {}, {"a": 1}, 1.5, -1, 2**63, -(2**63),
@@ -468,3 +472,9 @@ def test_pack_fields_matches_pack_and_is_validated_by_the_receiver():
     fields.pop("tick")
     with pytest.raises(wire.WireError):
         wire.Plan.pack_fields(**fields)
+
+
+def test_relayed_trajectories_need_one_row_per_drone():
+    with pytest.raises(wire.WireError) as err:
+        dataclasses.replace(make_states(3), trajectories_m=np.zeros((2, 21, 3)), trajectory_tick=[0, 0])
+    assert err.value.kind == "shape"
