@@ -189,9 +189,10 @@ def kill(args) -> int:
     if not procs or not _pid_alive(procs[-1]["pid"]):
         raise UsageError(f"swarm kill: no live agent {args.id} in run {rd.path}")
     pid = procs[-1]["pid"]
+    sent_unix_s = time.time()  # before the signal: detection latency is measured from here
     os.kill(pid, getattr(signal, f"SIG{args.signal}"))
-    (rd.path / "kills.jsonl").open("a").write(json.dumps({"id": args.id, "signal": args.signal, "pid": pid,
-                                                         "wall_unix_s": time.time()}) + "\n")
+    with (rd.path / "kills.jsonl").open("a") as log_file:
+        log_file.write(json.dumps({"id": args.id, "signal": args.signal, "pid": pid, "wall_unix_s": sent_unix_s}) + "\n")
     print(f"sent SIG{args.signal} to agent {args.id} (pid {pid})")
     return 0
 

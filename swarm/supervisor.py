@@ -106,7 +106,6 @@ class Supervisor:
         self.faults: list[dict] = []
         self.collisions = 0
         self._metrics_lock = threading.Lock()
-        self._kill_wall: dict[int, float] = {}
         self._settled_since: float | None = None
         self.bus: Bus | None = None
         self.wall_start = time.monotonic()
@@ -248,7 +247,6 @@ class Supervisor:
             self._finish("duration reached" if "duration" in ev.text else "the world stopped")
 
     def _on_alive(self, key: str, alive: bool) -> None:
-        now = time.monotonic()
         with self.view.lock:
             (self.view.alive.add if alive else self.view.alive.discard)(key)
         if alive:
@@ -264,13 +262,24 @@ class Supervisor:
             self._world_lost = True
             self._finish("world lost")
         elif role == "agent":
-            killed = self._kill_wall.pop(drone_id, None)
-            self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": "agent_lost",
-                                "detected_after_s": None if killed is None else round(now - killed, 4)})
+            killed_unix = self._last_kill_unix(drone_id)
+            self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": "agent_lost", "source": "supervisor",
+                                "detected_after_s": None if killed_unix is None else round(time.time() - killed_unix, 4)})
 
-    def note_kill(self, drone_id: int) -> None:
-        """Tell the supervisor a kill was sent now (for detection latency)."""
-        self._kill_wall[drone_id] = time.monotonic()
+    def _last_kill_unix(self, drone_id: int, within_s: float = 10.0) -> float | None:
+        """When `swarm kill` last signalled this agent (kills.jsonl), if recently: detection latency."""
+        try:
+            lines = (self.run_dir.path / "kills.jsonl").read_text().splitlines()
+        except OSError:
+            return None
+        for line in reversed(lines):
+            try:
+                kill = json.loads(line)
+            except ValueError:
+                continue
+            if kill.get("id") == drone_id and time.time() - kill.get("wall_unix_s", 0) < within_s:
+                return float(kill["wall_unix_s"])
+        return None
 
     def _finish(self, reason: str) -> None:
         if not self.stop.is_set():

@@ -229,7 +229,7 @@ class WorldNode:
         except KeyError:
             slot.hold_position_m = slot.start_m.copy()
         self.stats.faults.append({"t": self.tick * self.control_dt_s, "id": slot.drone_id, "kind": kind,
-                                  "detected_wall_unix_s": time.time()})
+                                  "source": "world", "detected_wall_unix_s": time.time()})
         self._event(kind, slot.drone_id, text)
 
     def _event(self, kind: str, drone_id: int, text: str) -> None:
