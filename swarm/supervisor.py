@@ -266,8 +266,10 @@ class Supervisor:
             self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": "agent_lost", "source": "supervisor",
                                 "detected_after_s": None if killed_unix is None else round(time.time() - killed_unix, 4)})
 
-    def _last_kill_unix(self, drone_id: int, within_s: float = 10.0) -> float | None:
-        """When `swarm kill` last signalled this agent (kills.jsonl), if recently: detection latency."""
+    def _last_kill_unix(self, drone_id: int, within_s: float = 10.0, before_unix: float | None = None) -> float | None:
+        """When `swarm kill` last signalled this agent (kills.jsonl) within `within_s` before
+        `before_unix` (default: now): the start of a detection latency."""
+        before_unix = time.time() if before_unix is None else before_unix
         try:
             lines = (self.run_dir.path / "kills.jsonl").read_text().splitlines()
         except OSError:
@@ -277,7 +279,7 @@ class Supervisor:
                 kill = json.loads(line)
             except ValueError:
                 continue
-            if kill.get("id") == drone_id and time.time() - kill.get("wall_unix_s", 0) < within_s:
+            if kill.get("id") == drone_id and 0 <= before_unix - kill.get("wall_unix_s", 0) < within_s:
                 return float(kill["wall_unix_s"])
         return None
 
@@ -385,6 +387,10 @@ class Supervisor:
                 missed = [k for k, v in m["reached_goal"].items() if not v]
                 self.failure_reason = f"drone(s) {', '.join(missed)} did not reach their goal"
         faults = world.get("faults", []) + self.faults
+        for fault in faults:
+            if "detected_wall_unix_s" in fault and "detected_after_s" not in fault:
+                killed = self._last_kill_unix(fault["id"], before_unix=fault["detected_wall_unix_s"])
+                fault["detected_after_s"] = None if killed is None else round(fault["detected_wall_unix_s"] - killed, 4)
         rtf = None
         if self._first_states and self._last_states and self._last_states[0] > self._first_states[0]:
             # over the ticking only: start-up (imports, joins) and shutdown are not simulation speed
