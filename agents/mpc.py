@@ -124,6 +124,7 @@ class Mpc:
         self._q = np.zeros(self.n_var)
         self._last_states: np.ndarray | None = None
         self._last_inputs: np.ndarray | None = None
+        self._affine = False
         self._steps_since_plan = 0
 
     # ---- construction -------------------------------------------------------------------------
@@ -315,8 +316,10 @@ class Mpc:
         x_ref: np.ndarray,
         du_ref: np.ndarray | None = None,
         planes: PlaneSet | None = None,
+        step_disturbance: np.ndarray | None = None,
     ) -> MpcResult:
-        """x0: (12,) measured state; x_ref: (N+1, 12) state references; du_ref: (N, 4) input references."""
+        """x0: (12,) measured state; x_ref: (N+1, 12) state references; du_ref: (N, 4) input references;
+        step_disturbance: (12,) w of an affine model x+ = A x + B du + w (an estimated disturbance)."""
         t0 = time.perf_counter()
         n, nx = self.n, self.nx
         x0 = np.asarray(x0, float)
@@ -332,6 +335,12 @@ class Mpc:
             q[nx : nx + self.nu] = -(r_stage * (du_ref / self.input_scale)).reshape(-1)
         self._lower[:N_STATES] = x0
         self._upper[:N_STATES] = x0
+        if step_disturbance is not None or self._affine:
+            w = np.zeros(N_STATES) if step_disturbance is None else np.asarray(step_disturbance, float)
+            dyn = self._lower[N_STATES : self._rows_dyn.stop].reshape(n, N_STATES)
+            dyn[:] = -w  # A x_k + B du_k - x_{k+1} = -w
+            self._upper[N_STATES : self._rows_dyn.stop] = self._lower[N_STATES : self._rows_dyn.stop]
+            self._affine = step_disturbance is not None
         refactored = self._set_planes(planes)
         if self.terminal_set is not None:
             self._upper[self._rows_terminal] = self.terminal_set.b + self.terminal_set.h @ x_ref[n]
@@ -471,6 +480,7 @@ class OutputMpc:
         return self._x_ref, self._du_ref
 
     def step(self, x0, y_ref, v_ff=None, planes: PlaneSet | None = None, disturbance=None) -> MpcResult:
-        """y_ref, v_ff: (N+1, 3) position and velocity references for stages 0..N (world frame)."""
+        """y_ref, v_ff: (N+1, 3) position and velocity references for stages 0..N (world frame);
+        disturbance: (12,) estimated per-step disturbance w (offset-free tracking), or None."""
         x_ref, du_ref = self.targets(y_ref, v_ff, disturbance)
-        return self.mpc.solve(x0, x_ref, du_ref, planes)
+        return self.mpc.solve(x0, x_ref, du_ref, planes, step_disturbance=disturbance)

@@ -56,9 +56,9 @@ def test_lockstep_runs_of_the_same_scenario_fly_the_same_trajectories(swarm_run,
 
 
 def test_the_loop_goes_through_pybullet_physics_a_heavier_drone_sags_first(swarm_run, tmp_path):
-    """The world flies a drone 20 % heavier than the MPC's model: it sinks until the controller
-    catches it (with the offset a controller without a disturbance estimate keeps), while a nominal
-    drone in the same spot stays put. With nominal thrust it would fall g/6: 7 m in 3 s."""
+    """The world flies a drone 20 % heavier than the MPC's model: it sinks until the disturbance
+    observer has learnt the missing thrust, then climbs back, while a nominal drone in the same spot
+    stays put. With nominal thrust it would fall g/6: 7 m in 3 s."""
     common = "[world]\nduration_s = 3.0\n[planner]\nalgorithm = \"straight\"\n"
     z = {}
     for name, mass in (("nominal", 0.027), ("heavy", 0.0324)):
@@ -72,6 +72,6 @@ def test_the_loop_goes_through_pybullet_physics_a_heavier_drone_sags_first(swarm
     sag_heavy = 1.0 - z["heavy"][:, 0].min()
     sag_nominal = 1.0 - z["nominal"][:, 0].min()
     assert sag_nominal < 0.005, sag_nominal
-    assert 0.01 < sag_heavy < 0.06, sag_heavy  # the model does not know the mass: physics does
-    assert abs(z["heavy"][-48:, 1]).max() < 0.01  # caught: it hovers again, lower
-    assert z["heavy"][24, 0] > z["heavy"][-1, 0]  # the sag takes time: it is dynamics, not a teleport
+    assert 0.005 < sag_heavy < 0.06, sag_heavy  # the model does not know the mass: physics does
+    assert abs(z["heavy"][-48:, 1]).max() < 0.01  # caught: it hovers again
+    assert abs(z["heavy"][-1, 0] - 1.0) < 0.3 * sag_heavy  # and, offset-free, back where it should be

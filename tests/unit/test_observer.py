@@ -1,0 +1,45 @@
+import numpy as np
+import pytest
+
+from agents.model import CF2X, LinearModel, NonlinearQuadrotor
+from agents.observer import DisturbanceObserver, disturbance_input
+from agents.pilot import Pilot, PilotConfig
+
+DT = 1 / 48
+
+
+def hover_at(plant, gain, seconds=6.0, point=(0.0, 0.0, 1.0)):
+    pilot = Pilot(0, point, point, PilotConfig(observer_gain=gain))
+    x = np.zeros(12)
+    x[:3] = point
+    track = []
+    for tick in range(int(seconds / DT)):
+        x = plant.step(x, pilot.step(tick, x, []).result.wrench, DT)
+        track.append(x[:3].copy())
+    return np.array(track) - point, pilot
+
+
+def test_disturbance_input_is_a_constant_acceleration_over_one_step():
+    bd = disturbance_input(LinearModel.hover(DT))
+    np.testing.assert_allclose(bd[3:6], DT * np.eye(3), rtol=1e-12)  # velocity gains a*dt
+    np.testing.assert_allclose(bd[0:3], 0.5 * DT**2 * np.eye(3), rtol=1e-12)  # position a*dt^2/2
+
+
+@pytest.mark.parametrize("plant, axis", [
+    (NonlinearQuadrotor(mass_kg=1.2 * CF2X.mass_kg), 2),  # 20 % heavier than the model
+    (NonlinearQuadrotor(force_world_n=np.array([0.01, 0.0, 0.0])), 0),  # a steady 10 mN wind
+])
+def test_the_observer_removes_the_offset_a_plain_output_mpc_keeps(plant, axis):
+    plain, _ = hover_at(plant, gain=None)
+    offset_free, pilot = hover_at(plant, gain=0.2)
+    assert abs(plain[-1, axis]) > 0.015  # the model error shows as a steady offset
+    assert np.abs(offset_free[-48:]).max() < 0.002  # gone with the estimate
+    assert np.abs(offset_free).max() < np.abs(plain).max()
+    assert abs(pilot.observer.estimate_mps2[axis]) > 0.3
+
+
+def test_a_nominal_plant_gives_no_disturbance_and_bad_gains_are_refused():
+    _, pilot = hover_at(NonlinearQuadrotor(), gain=0.2, seconds=2.0)
+    assert np.abs(pilot.observer.estimate_mps2).max() < 1e-3
+    with pytest.raises(ValueError):
+        DisturbanceObserver(LinearModel.hover(DT), gain=0.0)
