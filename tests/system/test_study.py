@@ -1,0 +1,54 @@
+"""`swarm study horizon --quick`: real swarm runs (world, planner, recorder, agent) per horizon, CSV + PNGs."""
+
+from __future__ import annotations
+
+import csv
+import io
+import subprocess
+
+import pytest
+
+from swarm import study
+from tests.system.conftest import _kill_run_processes, swarm_cmd
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _csv_rows(path) -> tuple[list[str], list[dict]]:
+    """(comment lines, data rows) of a study CSV."""
+    lines = path.read_text().splitlines()
+    comments = [line for line in lines if line.startswith("#")]
+    rows = list(csv.DictReader(io.StringIO("\n".join(line for line in lines if not line.startswith("#")))))
+    return comments, rows
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_quick_horizon_study_writes_one_row_per_horizon_and_pngs(tmp_path):
+    out = tmp_path / "horizon"
+    try:
+        done = subprocess.run(swarm_cmd("study", "horizon", "--quick", "--out", str(out)), cwd=tmp_path,
+                              capture_output=True, text=True, timeout=240, stdin=subprocess.DEVNULL)
+    finally:
+        _kill_run_processes(tmp_path)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    comments, rows = _csv_rows(out / "horizon.csv")
+    assert [int(r["horizon"]) for r in rows] == list(study.HORIZONS_QUICK)
+    assert any(c.startswith("# state_error_m_s:") for c in comments)
+    for row in rows:
+        assert float(row["solve_p50_ms"]) > 0.0
+        assert float(row["state_error_m_s"]) > 0.0
+        assert row["collisions"] == "0"
+    for name in ("horizon.png", "horizon_trajectories.png"):
+        data = (out / name).read_bytes()
+        assert data[:8] == PNG_MAGIC and len(data) > 5_000, name
+    assert "| paper: computation time |" in done.stdout  # the markdown table next to the paper's
+    assert (out / "study.md").is_file()
+
+
+def test_bad_out_is_a_usage_error(tmp_path):
+    (tmp_path / "file").write_text("x")
+    done = subprocess.run(swarm_cmd("study", "horizon", "--quick", "--out", str(tmp_path / "file")), cwd=tmp_path,
+                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert done.returncode == 2
+    assert "not a directory" in done.stderr and len(done.stderr.strip().splitlines()) == 1
