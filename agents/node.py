@@ -136,21 +136,126 @@ class AgentNode:
                                         text=f"agent of drone {self.drone_id} is ready").pack())
 
     def request_path(self) -> None:
-        """Ask the planner for a path; keep the straight line when it cannot help."""
-        req = wire.PathRequest(drone_id=self.drone_id, start_m=self.start_m, goal_m=self.goal_m,
+        """Ask the planner for a path from the start and follow it; keep the straight line when it cannot
+        help (no answer, or a refusal such as no_path). Blocking: called while joining, before the clock
+        runs. A space-time reply is flown on the planner's own times (`Pilot.set_reference`), any other
+        path gets the pilot's trapezoidal speed profile. Every path followed is published on
+        `keys.path` for the recorder."""
+        self._init_path_following()
+        reply = self._query_path(self.start_m, self.PATH_QUERY_TIMEOUT_S)
+        if reply is not None:
+            self._follow_path(reply, self.start_m)
+
+    PATH_QUERY_TIMEOUT_S = 20.0  # join: requests queue at the planner (each search has a 4 s budget)
+    REPLAN_QUERY_TIMEOUT_S = 1.5  # in flight: under the world's 2 s lockstep command deadline
+    REPLAN_LAG_M = 1.0  # farther than this from the scheduled reference point ...
+    REPLAN_AFTER_S = 2.0  # ... for this long (sim time): ask for a new path from where the drone is
+    REPLAN_COOLDOWN_S = 5.0  # sim time between two replans
+
+    def _init_path_following(self) -> None:
+        """State of path following and replanning (kept out of __init__, which is not this feature's)."""
+        if getattr(self, "_path_lock", None) is not None:
+            return
+        self._path_lock = threading.Lock()
+        self._path_request_id = 0
+        self._path_ticks = 0  # flown ticks since the current reference was set
+        self._lag_ticks = 0  # consecutive ticks farther than REPLAN_LAG_M from the schedule
+        self._replan_cooldown_ticks = 0
+        self._replan_thread: threading.Thread | None = None
+        self._replan_reply: tuple[wire.PathReply, np.ndarray] | None = None
+        self._path_pub = self.bus.publisher(keys.path(self.run_id, self.drone_id))
+
+    def _query_path(self, start_m: np.ndarray, timeout_s: float) -> wire.PathReply | None:
+        """One PathRequest from start_m to the goal; the reply, or None (logged) if none came."""
+        from swarm.bus import BusError  # local: the module's imports are shared with other work
+
+        with self._path_lock:
+            request_id = self._path_request_id
+            self._path_request_id += 1
+        req = wire.PathRequest(drone_id=self.drone_id, start_m=np.asarray(start_m, float), goal_m=self.goal_m,
                                algorithm=self.scenario.planner.algorithm,
-                               max_speed_mps=self.scenario.planner.max_speed_mps, request_id=self._seq)
+                               max_speed_mps=self.scenario.planner.max_speed_mps, request_id=request_id)
         try:
-            reply = wire.PathReply.unpack(self.bus.query_one(keys.planner(self.run_id), req.pack(), timeout_s=5.0))
-        except (TimeoutError, wire.WireError) as err:
-            log.warning("no path from the planner (%s); flying the straight line", err)
-            return
+            payload = self.bus.query_one(keys.planner(self.run_id), req.pack(), timeout_s=timeout_s)
+            return wire.PathReply.unpack(payload)
+        except (TimeoutError, BusError, wire.WireError) as err:
+            log.warning("no path from the planner for request %d (%s)", request_id, err)
+            return None
+
+    def _follow_path(self, reply: wire.PathReply, start_m: np.ndarray) -> bool:
+        """Hand an "ok" reply to the pilot (timed or not) and publish it; False (logged) otherwise."""
+        from agents.planner import spacetime_reference
+        from agents.reference import Reference
+
         if reply.status != "ok" or len(reply.waypoints_m) < 1:
-            log.warning("planner answered %s; flying the straight line", reply.status)
+            log.warning("planner answered %s (%s) to request %d; keeping the current path", reply.status,
+                        reply.algorithm or "-", reply.request_id)
+            return False
+        waypoints, times = reply.waypoints_m, reply.times_s
+        if np.linalg.norm(waypoints[0] - start_m) > 1e-6:  # a path must start where the drone is
+            lead_s = float(np.linalg.norm(waypoints[0] - start_m)) / self.scenario.planner.max_speed_mps
+            waypoints, times = np.vstack([start_m, waypoints]), np.r_[0.0, times + lead_s]
+        timed = reply.algorithm == "spacetime-astar" and len(times) == len(waypoints)
+        if timed:
+            dt_s = self.pilot.config.dt_s
+            self.pilot.set_reference(Reference(*spacetime_reference(waypoints, times, dt_s), dt_s))
+        else:
+            self.pilot.set_path(waypoints)
+        self._path_ticks, self._lag_ticks = 0, 0
+        self._path_pub.put(reply.pack())
+        log.info("path %d from the planner: %d waypoints, %.1f s%s, planned in %.1f ms (%s)", reply.request_id,
+                 len(waypoints), float(times[-1]) if len(times) else 0.0, " (timed)" if timed else "",
+                 reply.planning_ms, reply.algorithm)
+        return True
+
+    def maybe_replan(self, state: np.ndarray) -> None:
+        """Once per flown tick, after the pilot step: re-request a path from the drone's position when it
+        has been more than REPLAN_LAG_M from where its reference schedules it for REPLAN_AFTER_S.
+
+        The schedule is the reference sampled at the ticks flown since it was set (the tracker itself
+        holds its progress back while the drone lags, so its own point never runs far ahead). Lockstep:
+        the query blocks (sim time stands still, the run stays deterministic); realtime: it runs in a
+        thread and the path is taken up at a later tick."""
+        if getattr(self, "_path_lock", None) is None:
+            return  # no path was ever requested (not joined through request_path)
+        self._take_replan_reply()
+        dt_s = self.pilot.config.dt_s
+        positions = self.pilot.tracker.reference.positions_m
+        scheduled = positions[min(self._path_ticks, len(positions) - 1)]
+        self._path_ticks += 1
+        self._replan_cooldown_ticks = max(self._replan_cooldown_ticks - 1, 0)
+        far = float(np.linalg.norm(np.asarray(state)[POS] - scheduled)) > self.REPLAN_LAG_M
+        self._lag_ticks = self._lag_ticks + 1 if far else 0
+        if self._lag_ticks * dt_s < self.REPLAN_AFTER_S or self._replan_cooldown_ticks > 0:
             return
-        waypoints = np.vstack([self.start_m, reply.waypoints_m]) if np.linalg.norm(reply.waypoints_m[0] - self.start_m) > 1e-6 else reply.waypoints_m
-        self.pilot.set_path(waypoints)
-        log.info("path from the planner: %d waypoints in %.1f ms (%s)", len(waypoints), reply.planning_ms, reply.algorithm)
+        if self._replan_thread is not None and self._replan_thread.is_alive():
+            return
+        self._replan_cooldown_ticks = int(round(self.REPLAN_COOLDOWN_S / dt_s))
+        self._lag_ticks = 0
+        start = np.array(state[POS], float)
+        log.info("drone %d is %.2f m off its reference schedule for %.1f s: replanning from %s", self.drone_id,
+                 float(np.linalg.norm(start - scheduled)), self.REPLAN_AFTER_S, np.round(start, 2).tolist())
+        if self.clock == "lockstep":
+            reply = self._query_path(start, self.REPLAN_QUERY_TIMEOUT_S)
+            if reply is not None:
+                self._follow_path(reply, start)
+            return
+        self._replan_thread = threading.Thread(target=self._replan_in_background, args=(start,),
+                                               name=f"replan-{self.drone_id}", daemon=True)
+        self._replan_thread.start()
+
+    def _replan_in_background(self, start_m: np.ndarray) -> None:
+        reply = self._query_path(start_m, self.REPLAN_QUERY_TIMEOUT_S)
+        if reply is not None:
+            with self._path_lock:
+                self._replan_reply = (reply, start_m)
+
+    def _take_replan_reply(self) -> None:
+        """Realtime: follow a path a background replan brought (in the control loop's thread)."""
+        with self._path_lock:
+            pending, self._replan_reply = self._replan_reply, None
+        if pending is not None:
+            self._follow_path(*pending)
 
     # ---- the loop --------------------------------------------------------------------------------
 
@@ -211,6 +316,7 @@ class AgentNode:
             neighbours = self._neighbours(states)
             t1 = time.perf_counter()
             step = self.pilot.step(states.tick, x0, neighbours)
+            self.maybe_replan(x0)
             t2 = time.perf_counter()
             self._publish(states, step)
             t3 = time.perf_counter()

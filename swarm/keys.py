@@ -10,6 +10,7 @@ Layout::
     swarm/<run>/world/join              queryable: JoinRequest -> JoinReply
     swarm/<run>/agents/<id>/command     MotorCommand from agent <id>
     swarm/<run>/agents/<id>/plan        Plan from agent <id>
+    swarm/<run>/agents/<id>/path        PathReply: the global path agent <id> follows
     swarm/<run>/planner/path            queryable: PathRequest -> PathReply
     swarm/<run>/events                  Event
     swarm/<run>/control                 run control (e.g. shutdown)
@@ -31,6 +32,8 @@ __all__ = [
     "command",
     "plan",
     "all_plans",
+    "path",
+    "all_paths",
     "all_commands",
     "join",
     "planner",
@@ -117,6 +120,16 @@ def plan(run_id: str, drone_id: int) -> str:
 def all_plans(run_id: str) -> str:
     """``swarm/<run>/agents/*/plan``: wildcard matching every agent's Plan."""
     return f"{run_prefix(run_id)}/agents/*/plan"
+
+
+def path(run_id: str, drone_id: int) -> str:
+    """``swarm/<run>/agents/<id>/path``: PathReply of the global path agent ``id`` follows (each new one)."""
+    return f"{run_prefix(run_id)}/agents/{validate_drone_id(drone_id)}/path"
+
+
+def all_paths(run_id: str) -> str:
+    """``swarm/<run>/agents/*/path``: wildcard matching every agent's followed path."""
+    return f"{run_prefix(run_id)}/agents/*/path"
 
 
 def join(run_id: str) -> str:

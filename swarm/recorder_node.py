@@ -12,6 +12,7 @@ import queue
 import sys
 import threading
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -42,6 +43,13 @@ def min_pairwise_distance(points: np.ndarray) -> float | None:
     return float(d[np.triu_indices(len(points), 1)].min())
 
 
+class PathToDraw(NamedTuple):
+    """A drone's followed global path (from `keys.path`), queued for the recording thread."""
+
+    drone_id: int
+    waypoints_m: np.ndarray  # (W, 3)
+
+
 class RecorderNode:
     def __init__(self, recording: Recording, scenario: Scenario, plan_every: int = 4):
         self.recording = recording
@@ -60,6 +68,22 @@ class RecorderNode:
     def on_plan(self, key: str, payload: bytes) -> None:
         """Plans are drawn on every `plan_every`-th tick (those are the ones that carry planes)."""
         self.on_message(key, payload)
+
+    def on_path(self, key: str, payload: bytes) -> None:
+        """A PathReply an agent follows, on its own key (the reply itself names no drone)."""
+        try:
+            drone_id = keys.parse_agent_key(key)
+            reply = wire.PathReply.unpack(payload)
+        except wire.WireError as err:
+            self.rejected(err.kind, f"{key}: {err}")
+            return
+        except ValueError as err:  # keys.KeyFormatError
+            self.rejected("key", f"{key}: {err}")
+            return
+        try:
+            self.inbox.put_nowait(PathToDraw(drone_id, reply.waypoints_m))
+        except queue.Full:
+            self.dropped += 1
 
     def on_message(self, key: str, payload: bytes) -> None:
         try:
@@ -95,6 +119,8 @@ class RecorderNode:
             dist = np.einsum("ij,ij->i", msg.plane_normals, stages) - msg.plane_offsets
             points = stages - dist[:, None] * msg.plane_normals
             rec.log_plan(msg.tick, msg.sim_time_s, msg.drone_id, msg.positions_m, points, msg.plane_normals)
+        elif isinstance(msg, PathToDraw):
+            rec.log_path(msg.drone_id, msg.waypoints_m)
         elif isinstance(msg, wire.Event):
             rec.log_event(msg.tick, msg.sim_time_s, msg.kind, msg.text, _LEVELS.get(msg.kind, "INFO"))
 
@@ -126,6 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         bus.subscribe(keys.states(args.run_id), node.on_message)
         bus.subscribe(keys.events(args.run_id), node.on_message)
         bus.subscribe(keys.all_plans(args.run_id), node.on_plan)
+        bus.subscribe(keys.all_paths(args.run_id), node.on_path)
         bus.subscribe(keys.control(args.run_id), on_control)
         token = bus.token(keys.alive(args.run_id, "recorder"))
         node.drain(stop)
