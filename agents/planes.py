@@ -141,9 +141,11 @@ class PlaneBuilder:
         paths = np.empty((self.n_stages + 1, k, 3))
         cooperative = np.empty(k, bool)
         age_ticks = np.empty(k)
+        sees_us = self._sees_us(ego_now, now, [int(i) for i in order])
         for slot, idx in enumerate(order):
             nb = neighbours[idx]
-            cooperative[slot] = nb.predicted_positions(tick_now, self.n_stages, self.dt_s, paths[:, slot])
+            has_plan = nb.predicted_positions(tick_now, self.n_stages, self.dt_s, paths[:, slot])
+            cooperative[slot] = has_plan and sees_us[slot]
             age_ticks[slot] = tick_now - (nb.plan_tick if cooperative[slot] else nb.state_tick)
             planes.neighbour_ids[slot] = nb.drone_id
         others = paths[1:] * self.scale
@@ -165,3 +167,19 @@ class PlaneBuilder:
         planes.margins_m[:, :k] = (margin + st.max_speed_mps * age_s)[None, :]
         planes.active[:, :k] = True
         return planes
+
+    def _sees_us(self, ego_now: np.ndarray, others_now: np.ndarray, chosen: list[int]) -> np.ndarray:
+        """(k,) whether each chosen neighbour also has us among *its* nearest n_slots drones.
+
+        Only then does it keep its half of the margin; otherwise we must keep all of it. Both sides
+        decide from the same positions, so in a dense crowd the split stays consistent.
+        """
+        points = np.vstack([ego_now[None, :], others_now])
+        seen = np.empty(len(chosen), bool)
+        for slot, idx in enumerate(chosen):
+            d = np.linalg.norm(points - others_now[idx], axis=1)
+            d_us = d[0]
+            d[idx + 1] = np.inf  # itself
+            closer = np.count_nonzero(d < d_us)
+            seen[slot] = closer < self.n_slots and d_us <= self.settings.interaction_range_m
+        return seen

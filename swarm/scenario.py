@@ -110,7 +110,7 @@ class MpcConfig:
     safety_radius_m: float = 0.2
     vertical_scale: float = 1.0
     slack_weight: float = 5e4
-    max_neighbours: int = 8
+    max_neighbours: int = 16  # planes against up to this many nearest neighbours (slots cost solver time)
     q_position: float = 150.0
     q_other: float = 8.0
     r_input: float = 10.0
