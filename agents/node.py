@@ -22,8 +22,10 @@ from agents.model import POS
 from agents.mpc import MpcSettings
 from agents.pilot import Pilot, PilotConfig
 from agents.planes import NeighbourTrack, PlaneSettings
+from agents.planner import spacetime_reference
+from agents.reference import Reference
 from swarm import keys, wire
-from swarm.bus import Bus, BusConfig
+from swarm.bus import Bus, BusConfig, BusError
 from swarm.runtime import OncePerKind, RunDir, parse_vec3, setup_logging, stop_on_signals
 from swarm.scenario import Scenario, scenario_from_toml_text
 
@@ -143,8 +145,13 @@ class AgentNode:
         `keys.path` for the recorder."""
         self._init_path_following()
         reply = self._query_path(self.start_m, self.PATH_QUERY_TIMEOUT_S)
-        if reply is not None:
-            self._follow_path(reply, self.start_m)
+        if reply is not None and self._follow_path(reply, self.start_m):
+            return
+        if reply is not None or self.scenario.world.obstacles:
+            # a refused goal, or no planner where obstacles stand: the straight line may run through
+            # them, so the drone holds its start instead (and the summary shows it did not get there)
+            log.error("no usable path to %s: holding the start position", np.round(self.goal_m, 3).tolist())
+            self.pilot.set_path(self.start_m[None, :])
 
     PATH_QUERY_TIMEOUT_S = 20.0  # join: requests queue at the planner (each search has a 4 s budget)
     REPLAN_QUERY_TIMEOUT_S = 1.5  # in flight: under the world's 2 s lockstep command deadline
@@ -167,8 +174,6 @@ class AgentNode:
 
     def _query_path(self, start_m: np.ndarray, timeout_s: float) -> wire.PathReply | None:
         """One PathRequest from start_m to the goal; the reply, or None (logged) if none came."""
-        from swarm.bus import BusError  # local: the module's imports are shared with other work
-
         with self._path_lock:
             request_id = self._path_request_id
             self._path_request_id += 1
@@ -184,9 +189,6 @@ class AgentNode:
 
     def _follow_path(self, reply: wire.PathReply, start_m: np.ndarray) -> bool:
         """Hand an "ok" reply to the pilot (timed or not) and publish it; False (logged) otherwise."""
-        from agents.planner import spacetime_reference
-        from agents.reference import Reference
-
         if reply.status != "ok" or len(reply.waypoints_m) < 1:
             log.warning("planner answered %s (%s) to request %d; keeping the current path", reply.status,
                         reply.algorithm or "-", reply.request_id)
@@ -309,7 +311,9 @@ class AgentNode:
             had_states = True
             last_tick = states.tick
             rows = np.flatnonzero(states.ids == self.drone_id)
-            if len(rows) == 0 or states.mode[rows[0]] != flown:  # not spawned yet, or held by the world
+            # not spawned yet, or waiting to take off: nothing to answer. Held by the world (this agent
+            # was silent, e.g. stopped): answer anyway, the first command back takes the drone back.
+            if len(rows) == 0 or states.mode[rows[0]] not in (flown, int(wire.DroneMode.HOVER_HOLD)):
                 continue
             x0 = states.state_vector(self.drone_id)
             t0 = time.perf_counter()
@@ -380,7 +384,7 @@ def main(argv: list[str] | None = None) -> int:
         RunDir(Path(args.run_dir)).register("agent", args.id)
     try:
         bus = Bus(BusConfig.client(args.connect), name=f"agent-{args.id}")
-    except Exception as err:  # zenoh raises its own error type for an unreachable endpoint
+    except BusError as err:
         log.error("cannot reach the run at %s: %s", args.connect, err)
         return 2
     with bus:
