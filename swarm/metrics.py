@@ -57,6 +57,7 @@ class RunMetrics:
     sim_time_s: float = 0.0
     keep_states: bool = True
     _rows: list = field(default_factory=list)
+    _plan_rows: list = field(default_factory=list)
 
     def track(self, drone_id: int) -> DroneTrack:
         if drone_id not in self.drones:
@@ -106,8 +107,9 @@ class RunMetrics:
                 self.min_separation_pair = (int(ids[iu[0][k]]), int(ids[iu[1][k]]))
 
     def add_plan(self, drone_id: int, solve_ms: float, ok: bool, fallback: bool, goal_m=None,
-                 tracking_error_m: float | None = None, slack_max_m: float = 0.0) -> None:
+                 tracking_error_m: float | None = None, slack_max_m: float = 0.0, tick: int = -1) -> None:
         tr = self.track(drone_id)
+        self._plan_rows.append((tick, drone_id, solve_ms, float(ok), np.nan if tracking_error_m is None else tracking_error_m))
         tr.plans += 1
         tr.failures += not ok
         tr.fallbacks += fallback
@@ -125,6 +127,12 @@ class RunMetrics:
     def state_table(self) -> np.ndarray:
         """(rows, 10) every drone at every tick seen, columns STATE_COLUMNS (world frame)."""
         return np.vstack(self._rows) if self._rows else np.zeros((0, len(self.STATE_COLUMNS)))
+
+    PLAN_COLUMNS = ("tick", "id", "solve_ms", "ok", "tracking_error_m")
+
+    def plan_table(self) -> np.ndarray:
+        """(plans, 5) one row per plan received, columns PLAN_COLUMNS."""
+        return np.array(self._plan_rows, dtype=float).reshape(-1, len(self.PLAN_COLUMNS))
 
     def all_at_goal(self, ids=None) -> bool:
         ids = self.drones.keys() if ids is None else ids
