@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm import keys, wire
-from swarm.bus import Bus, BusConfig, free_tcp_endpoint
+from swarm.bus import Bus, BusConfig, BusError, free_tcp_endpoint
 from swarm.metrics import RunMetrics
 from swarm.runtime import RunDir, process_name, write_json_atomic
 from swarm.scenario import Scenario, to_toml
@@ -130,7 +130,7 @@ class Supervisor:
                 raise RuntimeError(f"the world exited at start (status {world.returncode}); see {self.children[0].log_path}")
             try:
                 return Bus(BusConfig.client(self.endpoint), name="supervisor")
-            except Exception as err:  # zenoh's own error type: the router is not listening yet
+            except BusError as err:  # the router is not listening yet
                 last_error = err
                 time.sleep(0.05)
         raise RuntimeError(f"could not connect to the world at {self.endpoint}: {last_error}")
@@ -220,17 +220,17 @@ class Supervisor:
         except wire.WireError:
             return
         ok = not (":" in plan.status)  # fallbacks are published as "<fallback>:<solver status>"
-        position = None
         with self.view.lock:
             self.view.solve_ms[plan.drone_id] = plan.solve_ms
             self.view.status[plan.drone_id] = plan.status
-            position = self.view.positions.get(plan.drone_id)
+        # stage 0 of the prediction is the measured position the plan was made from: the tracking
+        # error of that very tick, whatever order the messages arrive in
         tracking = None
-        if position is not None and len(plan.reference_m):
-            tracking = float(np.linalg.norm(position - plan.reference_m[0]))
+        if len(plan.reference_m):
+            tracking = float(np.linalg.norm(plan.positions_m[0] - plan.reference_m[0]))
         with self._metrics_lock:
             self.metrics.add_plan(plan.drone_id, plan.solve_ms, ok, not ok, plan.goal_m, tracking,
-                                  float(plan.slack_m.max()) if len(plan.slack_m) else 0.0)
+                                  float(plan.slack_m.max()) if len(plan.slack_m) else 0.0, tick=plan.tick)
 
     def _on_event(self, _key: str, payload: bytes) -> None:
         try:
@@ -262,9 +262,10 @@ class Supervisor:
             self._world_lost = True
             self._finish("world lost")
         elif role == "agent":
-            killed_unix = self._last_kill_unix(drone_id)
-            self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": "agent_lost", "source": "supervisor",
-                                "detected_after_s": None if killed_unix is None else round(time.time() - killed_unix, 4)})
+            # the latency is worked out in summary(): `swarm kill` writes its record after the signal,
+            # which may well be after we noticed
+            self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": "agent_lost",
+                                "source": "supervisor", "detected_wall_unix_s": time.time()})
 
     def _last_kill_unix(self, drone_id: int, within_s: float = 10.0, before_unix: float | None = None) -> float | None:
         """When `swarm kill` last signalled this agent (kills.jsonl) within `within_s` before
@@ -331,7 +332,7 @@ class Supervisor:
         if self.bus is not None:
             try:
                 self.bus.put(keys.control(self.run_id), wire.Control(command="shutdown", reason=self.stop_reason).pack())
-            except Exception as err:  # the bus may already be gone with the world; we still stop children
+            except BusError as err:  # the bus may already be gone with the world; we still stop children
                 log.warning("could not send shutdown: %s", err)
         self._reap(GRACE_S)
         for proc in self._stray_processes():
@@ -424,9 +425,10 @@ class Supervisor:
         write_json_atomic(self.run_dir.summary, summary)
         with self._metrics_lock:
             table = self.metrics.state_table()
+            plans = self.metrics.plan_table()
             separation = np.array(self.metrics.separation_series, dtype=float).reshape(-1, 2)
         np.savez_compressed(self.run_dir.path / "states.npz", states=table, columns=np.array(RunMetrics.STATE_COLUMNS),
-                            separation=separation)
+                            separation=separation, plans=plans, plan_columns=np.array(RunMetrics.PLAN_COLUMNS))
         return summary
 
     # ---- live table ------------------------------------------------------------------------------
