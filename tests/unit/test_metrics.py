@@ -1,0 +1,66 @@
+"""Run metrics on synthetic trajectories with known answers."""
+
+import numpy as np
+import pytest
+
+from swarm.metrics import RunMetrics
+
+DT = 1 / 48
+
+
+def feed(metrics, positions, velocities=None):
+    """positions: (T, n, 3); ids 0..n-1."""
+    ids = np.arange(positions.shape[1])
+    for tick, pos in enumerate(positions):
+        vel = np.zeros_like(pos) if velocities is None else velocities[tick]
+        metrics.add_states(tick, tick * DT, ids, pos, vel)
+
+
+def test_min_separation_time_to_goal_and_path_length():
+    t = np.arange(0, 101) * DT
+    a = np.c_[t, np.zeros_like(t), np.ones_like(t)]  # 1 m/s along x for ~2.08 s
+    b = np.c_[2.0 - t, np.full_like(t, 0.3), np.ones_like(t)]  # towards a, 0.3 m to the side
+    m = RunMetrics()
+    m.set_goal(0, a[-1])
+    m.set_goal(1, [5.0, 5.0, 5.0])  # never reached
+    vel = np.stack([np.tile([1.0, 0, 0], (len(t), 1)), np.tile([-1.0, 0, 0], (len(t), 1))], axis=1)
+    vel[-1] = 0.0  # at rest on the last tick only
+    feed(m, np.stack([a, b], axis=1), vel)
+    s = m.summary()
+    assert s["min_separation_m"] == pytest.approx(0.3, abs=0.03)  # closest at the crossing, x gap <= 1 step
+    assert s["min_separation_pair"] == [0, 1]
+    assert s["path_length_m"]["0"] == pytest.approx(100 * DT, abs=1e-3)
+    assert s["time_to_goal_s"]["0"] == pytest.approx(100 * DT, abs=1e-4)  # within 0.1 m but moving before that
+    assert s["reached_goal"] == {"0": True, "1": False}
+    assert s["time_to_goal_s"]["1"] is None
+    table = m.state_table()
+    assert table.shape == (2 * len(t), 10) and np.array_equal(np.unique(table[:, 2]), [0, 1])
+
+
+def test_goal_needs_to_be_slow_and_close_and_reached_means_still_there_at_the_end():
+    m = RunMetrics()
+    m.set_goal(0, [0, 0, 1.0])
+    m.add_states(0, 0.0, [0], np.array([[0.05, 0, 1.0]]), np.array([[0.5, 0, 0]]))  # close but fast
+    assert m.summary()["time_to_goal_s"]["0"] is None
+    m.add_states(1, DT, [0], np.array([[0.05, 0, 1.0]]), np.array([[0.05, 0, 0]]))
+    assert m.summary()["time_to_goal_s"]["0"] == pytest.approx(DT, abs=1e-4)
+    m.add_states(2, 2 * DT, [0], np.array([[0.5, 0, 1.0]]), np.zeros((1, 3)))  # drifted away
+    s = m.summary()
+    assert s["reached_goal"]["0"] is False and s["time_to_goal_s"]["0"] == pytest.approx(DT, abs=1e-4)
+    m.add_states(2, 2 * DT, [0], np.array([[0.0, 0, 1.0]]), np.zeros((1, 3)))  # a repeated tick is ignored
+    assert m.summary()["reached_goal"]["0"] is False
+
+
+def test_solve_percentiles_failures_tracking_and_slack():
+    m = RunMetrics()
+    for k in range(100):
+        ok = k % 10 != 0
+        m.add_plan(3, solve_ms=float(k), ok=ok, fallback=not ok, tracking_error_m=0.01 * (k % 4), slack_max_m=0.001 * k,
+                   tick=k)
+    s = m.summary()
+    assert s["solve_ms"]["p50"] == pytest.approx(49.5) and s["solve_ms"]["max"] == 99.0
+    assert s["qp_failures"] == 10 and s["fallbacks"] == 10 and s["plans"] == 100
+    assert s["tracking_error_m"]["3"]["max"] == pytest.approx(0.03, abs=1e-4)
+    assert s["tracking_error_m"]["3"]["rms"] == pytest.approx(np.sqrt(np.mean((0.01 * (np.arange(100) % 4)) ** 2)), abs=1e-4)
+    assert s["slack_max_m"]["3"] == pytest.approx(0.099, abs=1e-4)
+    assert m.plan_table().shape == (100, 5)
