@@ -22,8 +22,8 @@ Derived metrics (per run; several drones: mean over drones unless said otherwise
 - overshoot_m: max over the run of (p − p_goal)·u, u the unit vector from start to goal, floored at 0
   (how far past the goal the drone went along its direction of travel); max over drones;
 - final_error_m: |p − p_goal| at the last tick; max over drones;
-- tracking_rms_m: from summary.json, RMS distance to the reference point the MPC tracked; max over drones
-  (indicative only: the supervisor's pairing of plans with states is not reproducible run to run).
+- tracking_rms_m: from summary.json, RMS distance to the reference point the MPC tracked (both as used by
+  each tick's plan); max over drones.
 """
 
 from __future__ import annotations
@@ -68,9 +68,8 @@ DEFINITIONS = {
     "position_rms_m": "sqrt(mean over ticks of |p - p_goal|^2); mean over drones",
     "overshoot_m": "max over the run of (p - p_goal).u, u = unit vector start->goal, floored at 0; max over drones",
     "final_error_m": "|p - p_goal| at the last tick; max over drones",
-    "tracking_rms_m": "summary.json: RMS distance to the MPC's reference point; max over drones. NOT reproducible "
-                      "run to run: the supervisor pairs each plan with the latest states it has seen (tick t or "
-                      "t+1), so treat it as indicative only",
+    "tracking_rms_m": "summary.json: RMS distance between each plan's measured position and the reference "
+                      "point it tracked; max over drones",
     "time_to_goal_s": "summary.json: first time within 0.1 m of the goal and slower than 0.1 m/s; max over drones "
                       "(empty: some drone never got there)",
     "solve_p50_ms": "summary.json: median MPC solve time over every plan of every drone (p99, max alike)",
@@ -385,8 +384,8 @@ NOTES = {
                 "State error here: ∫|p − p_goal| dt over the whole run in m·s (Σ_k |p_k − p_goal|·Δt, "
                 "Δt = 1/48 s). Because the reference is the speed-limited path, not the goal itself, most of "
                 "this integral is set by the reference profile, not by H; overshoot and final error show the "
-                "controller's own share. Trajectories are deterministic in lockstep (the same every run); "
-                "tracking RMS from summary.json is not (see its definition)."],
+                "controller's own share. Trajectories, and so every column but the timings, are deterministic "
+                "in lockstep (the same every run)."],
     "weights": ["q_position is the position weight (q_other = 8 for the other states), r_input the input weight; "
                 "overshoot is measured along the start→goal direction."],
     "penalty": ["slack_weight penalises the slack of the soft separating-plane constraints (quadratic and "
