@@ -44,6 +44,7 @@ class Child:
     popen: subprocess.Popen
     log_path: Path
     required: bool = True
+    drone_id: int | None = None  # agents only
 
 
 @dataclass
@@ -104,6 +105,8 @@ class Supervisor:
         self.stop_reason = ""
         self.failure_reason = ""
         self.faults: list[dict] = []
+        self._gone_agents: set[int] = set()  # drones whose agent was lost or left (until one joins again)
+        self._faults_lock = threading.Lock()
         self.collisions = 0
         self._metrics_lock = threading.Lock()
         self._settled_since: float | None = None
@@ -170,8 +173,10 @@ class Supervisor:
         self._wait_alive("recorder")
         self._wait_alive("planner")
         for d in self.scenario.drones:
-            self._child(process_name("agent", d.id),
-                        agent_command(self.endpoint, self.run_id, d.id, d.start, d.goal, rd.path))
+            child = self._child(process_name("agent", d.id),
+                                agent_command(self.endpoint, self.run_id, d.id, d.start, d.goal, rd.path))
+            child.drone_id = d.id
+            self._watch_exit(child)
         self.wall_start = time.monotonic()
 
     # ---- bus callbacks -------------------------------------------------------------------------
@@ -242,6 +247,9 @@ class Supervisor:
             del self.view.events[:-6]
         if ev.kind == "collision":
             self.collisions += 1
+        if ev.kind in ("leave", "join", "rejoin") and ev.drone_id >= 0:
+            with self._faults_lock:  # a leave is no loss; after a (re)join a loss counts again
+                (self._gone_agents.add if ev.kind == "leave" else self._gone_agents.discard)(ev.drone_id)
         if ev.kind == "world_stopped":
             self.world_stopped.set()
             self._finish("duration reached" if "duration" in ev.text else "the world stopped")
@@ -262,10 +270,34 @@ class Supervisor:
             self._world_lost = True
             self._finish("world lost")
         elif role == "agent":
+            self._agent_lost(drone_id, "liveliness lost")
+
+    def _watch_exit(self, child: Child) -> None:
+        """Notice an agent child's exit the moment it happens (a blocking wait in a thread): sooner
+        than its liveliness token's loss, which has to travel through the router first."""
+
+        def wait() -> None:
+            code = child.popen.wait()
+            if code in (0, 2):  # a graceful leave or a refused start: no loss
+                with self._faults_lock:
+                    self._gone_agents.add(child.drone_id)
+                return
+            self._agent_lost(child.drone_id, f"process exited with status {code}")
+
+        threading.Thread(target=wait, name=f"wait-{child.name}", daemon=True).start()
+
+    def _agent_lost(self, drone_id: int, how: str) -> None:
+        """Record the loss of a drone's agent once, however it was noticed first."""
+        detected_unix_s = time.time()
+        with self._faults_lock:
+            if self.stop.is_set() or drone_id in self._gone_agents:
+                return
+            self._gone_agents.add(drone_id)
             # the latency is worked out in summary(): `swarm kill` writes its record after the signal,
             # which may well be after we noticed
             self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": "agent_lost",
-                                "source": "supervisor", "detected_wall_unix_s": time.time()})
+                                "source": "supervisor", "detected_wall_unix_s": detected_unix_s})
+        log.warning("agent of drone %d lost (%s)", drone_id, how)
 
     def _last_kill_unix(self, drone_id: int, within_s: float = 10.0, before_unix: float | None = None) -> float | None:
         """When `swarm kill` last signalled this agent (kills.jsonl) within `within_s` before

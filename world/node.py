@@ -27,6 +27,13 @@ from world.physics import PhysicsWorld
 
 log = logging.getLogger("world")
 
+# An agent whose last command is older than this goes to hover-hold (and is no longer waited for):
+# a stopped agent is held within HANG_TIMEOUT_S of its stop, and so within half a second.
+HANG_TIMEOUT_S = 0.4
+# ... but every agent gets at least this long to answer a tick, however old its last command (after a
+# tick that waited for a slow neighbour, the fast ones' last commands are old already)
+ANSWER_GRACE_S = 0.25
+
 FLOWN, HOVER_HOLD, WAITING = int(wire.DroneMode.FLOWN), int(wire.DroneMode.HOVER_HOLD), int(wire.DroneMode.WAITING)
 
 
@@ -65,7 +72,7 @@ class WorldStats:
 
 class WorldNode:
     def __init__(self, scenario: Scenario, run_id: str, bus: Bus, wait_for: int = 0,
-                 command_deadline_s: float = 2.0, hang_timeout_s: float = 0.5):
+                 command_deadline_s: float = 2.0, hang_timeout_s: float = HANG_TIMEOUT_S):
         self.scenario = scenario
         self.run_id = run_id
         self.bus = bus
@@ -77,6 +84,7 @@ class WorldNode:
         self.wait_for = wait_for
         self.command_deadline_s = command_deadline_s
         self.hang_timeout_s = hang_timeout_s
+        self.hang_grace_s = min(ANSWER_GRACE_S, hang_timeout_s)
         self.physics = PhysicsWorld(physics_hz=w.physics_hz, bounds=w.bounds, aero=w.aero)
         self.obstacle_bodies = {}
         for ob in w.obstacles:
@@ -129,6 +137,8 @@ class WorldNode:
                 slot.goal_m = req.goal_m.copy()
                 slot.command_wall_s = time.monotonic()
                 slot.misses_in_row = 0
+                # nothing of the previous agent is applied or relayed for the new one
+                slot.rpm, slot.trajectory_m, slot.trajectory_tick = None, None, -1
                 self._event("rejoin", req.drone_id, f"agent pid {req.pid} on {req.host} took drone {req.drone_id} back")
             else:
                 self.pending.append(Slot(req.drone_id, req.start_m.copy(), req.goal_m.copy(), pid=req.pid))
@@ -166,6 +176,7 @@ class WorldNode:
             slot.command_wall_s = time.monotonic()
             if slot.mode == HOVER_HOLD:  # a hung agent that speaks again takes its drone back
                 slot.mode = FLOWN
+                self._record_fault(slot.drone_id, "resume")
                 self._event("resume", slot.drone_id, f"agent of drone {slot.drone_id} answers again")
             self.commands_changed.notify_all()
 
@@ -207,8 +218,8 @@ class WorldNode:
             _, drone_id = keys.parse_alive(key)
         except ValueError:
             return
-        if drone_id is None or alive:
-            return
+        if drone_id is None or alive or self.stop.is_set():
+            return  # agents leave when the run stops: no fault
         with self.lock:
             slot = self.slots.get(drone_id)
             if slot is None or not slot.agent_alive:
@@ -228,9 +239,13 @@ class WorldNode:
             slot.hold_yaw_rad = float(state[8])
         except KeyError:
             slot.hold_position_m = slot.start_m.copy()
-        self.stats.faults.append({"t": self.tick * self.control_dt_s, "id": slot.drone_id, "kind": kind,
-                                  "source": "world", "detected_wall_unix_s": time.time()})
+        self._record_fault(slot.drone_id, kind)
         self._event(kind, slot.drone_id, text)
+
+    def _record_fault(self, drone_id: int, kind: str) -> None:
+        """A fault (or the recovery from one) as the world saw it, with the wall time it noticed it."""
+        self.stats.faults.append({"t": round(self.tick * self.control_dt_s, 4), "id": drone_id, "kind": kind,
+                                  "source": "world", "detected_wall_unix_s": time.time()})
 
     def _event(self, kind: str, drone_id: int, text: str) -> None:
         log.info("event %s drone %s: %s", kind, drone_id, text)
@@ -287,18 +302,42 @@ class WorldNode:
         return [s for s in self.slots.values() if s.mode == FLOWN and s.agent_alive and s.command_tick < self.tick]
 
     def _collect_commands(self, tick_start_wall: float) -> None:
-        """Lockstep: wait for this tick's command of every live agent, up to the deadline."""
+        """Lockstep: wait for this tick's command of every live agent.
+
+        A missing agent whose last command is older than hang_timeout_s (and that has had at least
+        hang_grace_s of this tick to answer) goes to hover-hold at once and is no longer waited for;
+        the others are waited for up to command_deadline_s."""
         deadline = tick_start_wall + self.command_deadline_s
         with self.lock:
             while not self.stop.is_set():
-                missing = self._waiting_on()
+                now = time.monotonic()
+                missing = self._hold_silent(self._waiting_on(), now, tick_start_wall)
                 if not missing:
                     return
-                remaining = deadline - time.monotonic()
+                remaining = deadline - now
                 if remaining <= 0:
                     break
-                self.commands_changed.wait(timeout=min(remaining, 0.05))
-            self._count_misses(self._waiting_on())
+                first_silent_s = min(self._silent_at(s, tick_start_wall) for s in missing) - now
+                self.commands_changed.wait(timeout=max(0.001, min(remaining, first_silent_s, 0.05)))
+            if not self.stop.is_set():  # a shutdown is no miss of anybody's
+                self._count_misses(self._waiting_on())
+
+    def _silent_at(self, slot: Slot, asked_wall: float) -> float:
+        """Monotonic time at which a slot that has not answered the tick asked at asked_wall is silent."""
+        return max(slot.command_wall_s + self.hang_timeout_s, asked_wall + self.hang_grace_s)
+
+    def _hold_silent(self, missing: list[Slot], now: float, asked_wall: float) -> list[Slot]:
+        """Put every missing slot that has gone silent in hover-hold; returns the ones still awaited."""
+        awaited = []
+        for slot in missing:
+            if now < self._silent_at(slot, asked_wall):
+                awaited.append(slot)
+                continue
+            self.stats.deadline_misses += 1
+            slot.misses_in_row += 1
+            self._hold(slot, "agent_silent", f"no command from drone {slot.drone_id}'s agent for "
+                                             f"{now - slot.command_wall_s:.3f} s")
+        return awaited
 
     def _count_misses(self, late: list[Slot]) -> None:
         now = time.monotonic()
@@ -390,13 +429,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--listen", default="tcp/127.0.0.1:7447")
     parser.add_argument("--wait-for", type=int, default=0, help="agents to wait for before time starts")
     parser.add_argument("--command-deadline-s", type=float, default=2.0)
+    parser.add_argument("--hang-timeout-s", type=float, default=HANG_TIMEOUT_S,
+                        help="an agent silent this long goes to hover-hold")
     args = parser.parse_args(argv)
     setup_logging("world")
     run_dir = RunDir(Path(args.run_dir))
     scenario = load_scenario(str(run_dir.scenario))
     run_dir.register("world")
     with Bus(BusConfig.router(args.listen), name="world") as bus:
-        node = WorldNode(scenario, args.run_id, bus, wait_for=args.wait_for, command_deadline_s=args.command_deadline_s)
+        node = WorldNode(scenario, args.run_id, bus, wait_for=args.wait_for, command_deadline_s=args.command_deadline_s,
+                         hang_timeout_s=args.hang_timeout_s)
         stop_on_signals(node.stop)
         profile_dir = os.environ.get("SWARM_PROFILE_DIR")  # developer aid: cProfile of the world loop
         try:
