@@ -92,7 +92,8 @@ class AgentNode:
                 self._new_states.notify_all()
 
     def _on_world_alive(self, _key: str, alive: bool) -> None:
-        if not alive and self.pilot is not None:
+        # after a shutdown the world goes too: that is no loss
+        if not alive and self.pilot is not None and not self.stop.is_set():
             self.exit_reason = "world lost"
             self.world_lost = True
             self.stop.set()
@@ -270,7 +271,7 @@ class AgentNode:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return None
-                self._new_states.wait(timeout=remaining)
+                self._new_states.wait(timeout=min(remaining, 0.1))  # a signal only sets `stop`: look again soon
         return None
 
     def _neighbours(self, states: wire.DroneStates) -> list[NeighbourTrack]:

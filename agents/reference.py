@@ -94,7 +94,7 @@ class ReferenceTracker:
         """(n_stages+1, 3) reference positions and velocities from the current progress on."""
         ref = self.reference
         last = len(ref.positions_m) - 1
-        if self.index < last and np.linalg.norm(ref.positions_m[self.index] - position_m) < self.max_lag_m:
+        if self.index < last and self._advances(position_m):
             self.index += 1
         if self._positions.shape[0] != n_stages + 1:
             self._positions = np.empty((n_stages + 1, 3))
@@ -103,6 +103,14 @@ class ReferenceTracker:
         np.take(ref.positions_m, idx, axis=0, out=self._positions)
         np.take(ref.velocities_mps, idx, axis=0, out=self._velocities)
         return self._positions, self._velocities
+
+    def _advances(self, position_m: np.ndarray) -> bool:
+        """Progress moves on when the drone is near the current point, or ahead of it (the next point is
+        closer): a drone that got past its held-back schedule, e.g. around a neighbour, must not settle
+        at the end of its window, more than max_lag_m from the window's start, for ever."""
+        here_m = np.linalg.norm(self.reference.positions_m[self.index] - position_m)
+        next_m = np.linalg.norm(self.reference.positions_m[self.index + 1] - position_m)
+        return bool(here_m < self.max_lag_m or next_m < here_m)
 
     @property
     def finished(self) -> bool:

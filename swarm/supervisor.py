@@ -30,6 +30,7 @@ from swarm.scenario import Scenario, to_toml
 log = logging.getLogger("supervisor")
 
 GRACE_S = 5.0
+WORLD_LOSS_SETTLE_S = 0.05  # an agent's token that vanishes this close to the world's went with the router
 UNTIL_DONE_SETTLE_S = 0.25  # all drones must stay at their goals this long
 DEFAULT_UNTIL_DONE_LIMIT_S = 120.0
 
@@ -114,6 +115,7 @@ class Supervisor:
         self.wall_start = time.monotonic()
         self.world_stopped = threading.Event()
         self._world_lost = False
+        self._world_lost_fault: dict | None = None
         self._first_states: tuple[float, float] | None = None  # (wall, sim) of the first and last states seen
         self._last_states: tuple[float, float] | None = None
 
@@ -265,12 +267,27 @@ class Supervisor:
             return
         if self.stop.is_set():
             return
-        if role == "world":
-            # judged in summary(): a world that stopped by itself at the duration is no failure
-            self._world_lost = True
-            self._finish("world lost")
+        # the world hosts the router: when it dies every token vanishes at once, in any order
+        if role == "world" or not self.bus.connected_routers():
+            self._on_world_lost()
         elif role == "agent":
-            self._agent_lost(drone_id, "liveliness lost")
+            # judged a moment later: when the world (the router) dies, the agents' tokens may vanish
+            # before its own does, and that is no loss of theirs
+            lost_unix_s = time.time()
+            timer = threading.Timer(WORLD_LOSS_SETTLE_S, self._agent_lost, (drone_id, "liveliness lost", lost_unix_s))
+            timer.daemon = True
+            timer.start()
+
+    def _on_world_lost(self) -> None:
+        """Judged in summary(): a world that stopped by itself at the duration is no failure (its token
+        may vanish before its world_stopped event arrives)."""
+        with self._faults_lock:
+            if self._world_lost:
+                return
+            self._world_lost = True
+            self._world_lost_fault = {"t": round(self.view.sim_time_s, 4), "id": -1, "kind": "world_lost",
+                                      "source": "supervisor", "detected_wall_unix_s": time.time()}
+        self._finish("world lost")
 
     def _watch_exit(self, child: Child) -> None:
         """Notice an agent child's exit the moment it happens (a blocking wait in a thread): sooner
@@ -278,7 +295,7 @@ class Supervisor:
 
         def wait() -> None:
             code = child.popen.wait()
-            if code in (0, 2):  # a graceful leave or a refused start: no loss
+            if code in (0, 2, 3):  # a graceful leave, a refused start, or the world was gone: no loss
                 with self._faults_lock:
                     self._gone_agents.add(child.drone_id)
                 return
@@ -286,18 +303,18 @@ class Supervisor:
 
         threading.Thread(target=wait, name=f"wait-{child.name}", daemon=True).start()
 
-    def _agent_lost(self, drone_id: int, how: str) -> None:
+    def _agent_lost(self, drone_id: int, how: str, detected_unix_s: float | None = None) -> None:
         """Record the loss of a drone's agent once, however it was noticed first."""
-        detected_unix_s = time.time()
+        detected_unix_s = time.time() if detected_unix_s is None else detected_unix_s
         with self._faults_lock:
-            if self.stop.is_set() or drone_id in self._gone_agents:
+            if self.stop.is_set() or self._world_lost or drone_id in self._gone_agents:
                 return
             self._gone_agents.add(drone_id)
             # the latency is worked out in summary(): `swarm kill` writes its record after the signal,
             # which may well be after we noticed
             self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": "agent_lost",
                                 "source": "supervisor", "detected_wall_unix_s": detected_unix_s})
-        log.warning("agent of drone %d lost (%s)", drone_id, how)
+        log.info("agent of drone %d lost (%s)", drone_id, how)
 
     def _last_kill_unix(self, drone_id: int, within_s: float = 10.0, before_unix: float | None = None) -> float | None:
         """When `swarm kill` last signalled this agent (kills.jsonl) within `within_s` before
@@ -333,8 +350,8 @@ class Supervisor:
                     if code is None:
                         continue
                     if child.name == "world":
-                        if not self.world_stopped.is_set() or code != 0:
-                            self.failure_reason = f"the world exited unexpectedly (status {code}); see {child.log_path}"
+                        if self._check_world_exit():
+                            self._on_world_lost()
                         self._finish("world exited")
                     elif child.name.startswith("agent") and code == 2 and child.required:
                         child.required = False  # refused or misconfigured at start: nothing will fly it
@@ -361,16 +378,35 @@ class Supervisor:
         return usage
 
     def shutdown(self) -> None:
+        world_died = self._check_world_exit()
         if self.bus is not None:
             try:
                 self.bus.put(keys.control(self.run_id), wire.Control(command="shutdown", reason=self.stop_reason).pack())
             except BusError as err:  # the bus may already be gone with the world; we still stop children
                 log.warning("could not send shutdown: %s", err)
+        if world_died:  # its router is gone with it: nobody hears the shutdown message
+            for child in self.children:  # (agents notice the world's loss themselves)
+                if child.drone_id is None and child.popen.poll() is None:
+                    _signal_group(child.popen.pid, signal.SIGTERM)
         self._reap(GRACE_S)
         for proc in self._stray_processes():
             _signal_group(proc, signal.SIGTERM)
         if self.bus is not None:
             self.bus.close()
+
+    def _check_world_exit(self) -> bool:
+        """Before we stop anything: did the world process die by itself? Then that is the run's failure."""
+        world = next((c for c in self.children if c.name == "world"), None)
+        if world is None:
+            return False
+        try:  # its socket closes while it exits: lost on the bus a moment before it is gone as a process
+            code = world.popen.wait(timeout=1.0) if self._world_lost else world.popen.poll()
+        except subprocess.TimeoutExpired:
+            code = None
+        if code is None or code == 0:  # 0: it stopped and wrote its statistics; summary() judges them
+            return False
+        self.failure_reason = f"the world process died ({describe_exit(code)}); see {world.log_path}"
+        return True
 
     def _reap(self, grace_s: float) -> None:
         deadline = time.monotonic() + grace_s
@@ -397,6 +433,12 @@ class Supervisor:
 
     # ---- summary ---------------------------------------------------------------------------------
 
+    def _stopped_open_ended(self) -> bool:
+        """A run without --until-done or a duration, stopped by Ctrl-C or `swarm down`: nobody asked for
+        the goals to be reached, so missing them is no failure."""
+        planned = self.until_done or self.duration_s is not None
+        return not planned and self.stop_reason in ("interrupted", "stopped by swarm down")
+
     def summary(self) -> dict:
         wall = time.monotonic() - self.wall_start
         world = {}
@@ -406,6 +448,8 @@ class Supervisor:
             self.failure_reason = self.failure_reason or "the world left no statistics"
         with self._metrics_lock:
             m = self.metrics.summary()
+        if self._world_lost and world.get("stop_reason") and self.stop_reason == "world lost":
+            self.stop_reason = world["stop_reason"]  # it stopped by itself and wrote its statistics
         if self._world_lost and world.get("stop_reason") not in ("duration reached", "shutdown requested") \
                 and not world.get("stop_reason", "").startswith(("every drone", "duration", "interrupted", "stopped")):
             self.failure_reason = self.failure_reason or "the world process was lost"
@@ -416,10 +460,12 @@ class Supervisor:
         if not self.failure_reason and not success:
             if collisions:
                 self.failure_reason = f"{len(collisions)} collision(s)"
-            elif not all(m["reached_goal"].values()):
+            elif not all(m["reached_goal"].values()) and not self._stopped_open_ended():
                 missed = [k for k, v in m["reached_goal"].items() if not v]
                 self.failure_reason = f"drone(s) {', '.join(missed)} did not reach their goal"
         faults = world.get("faults", []) + self.faults
+        if self._world_lost_fault is not None and not world:
+            faults.append(self._world_lost_fault)
         for fault in faults:
             if "detected_wall_unix_s" in fault and "detected_after_s" not in fault:
                 killed = self._last_kill_unix(fault["id"], before_unix=fault["detected_wall_unix_s"])
@@ -471,6 +517,16 @@ class Supervisor:
         from swarm.status_table import StatusTable
 
         return StatusTable(self, self.console)
+
+
+def describe_exit(code: int) -> str:
+    """A child's return code in words: "exit status 1", "killed by SIGKILL"."""
+    if code >= 0:
+        return f"exit status {code}"
+    try:
+        return f"killed by {signal.Signals(-code).name}"
+    except ValueError:
+        return f"killed by signal {-code}"
 
 
 def _alive(pid) -> bool:

@@ -113,7 +113,7 @@ class WorldNode:
         bus.subscribe(keys.all_commands(run_id), self._on_command)
         bus.subscribe(keys.control(run_id), self._on_control)
         bus.subscribe(keys.events(run_id), self._on_event)
-        bus.watch_alive(keys.alive_role(run_id, "agent"), self._on_agent_alive)
+        self._agents_alive = bus.watch_alive(keys.alive_role(run_id, "agent"), self._on_agent_alive)
         self._token = bus.token(keys.alive(run_id, "world"))
 
     # ---- bus callbacks (zenoh threads) ------------------------------------------------------------
@@ -186,11 +186,13 @@ class WorldNode:
         except wire.WireError as err:
             self.rejected(err.kind, str(err))
             return
-        if msg.command == "shutdown":
-            self.stop_reason = msg.reason or "shutdown requested"
-            self.stop.set()
-            with self.lock:
-                self.commands_changed.notify_all()
+        if msg.command != "shutdown":
+            self.rejected("range", f"unknown control command {msg.command!r}")
+            return
+        self.stop_reason = msg.reason or "shutdown requested"
+        self.stop.set()
+        with self.lock:
+            self.commands_changed.notify_all()
 
     def _on_event(self, _key: str, payload: bytes) -> None:
         try:
@@ -219,7 +221,9 @@ class WorldNode:
         except ValueError:
             return
         if drone_id is None or alive or self.stop.is_set():
-            return  # agents leave when the run stops: no fault
+            with self.lock:  # agents leave when the run stops: no fault (wait_agents_gone is told)
+                self.commands_changed.notify_all()
+            return
         with self.lock:
             slot = self.slots.get(drone_id)
             if slot is None or not slot.agent_alive:
@@ -413,6 +417,17 @@ class WorldNode:
                 self.stop_reason = "duration reached"
                 break
         self._event("world_stopped", -1, f"world stopped at tick {self.tick}: {self.stop_reason or 'stopped'}")
+        if not self.stop.is_set():  # it stopped by itself: say so before its token vanishes (no "world lost")
+            self.bus.put(keys.control(self.run_id), wire.Control(command="shutdown", reason=self.stop_reason).pack())
+
+    def wait_agents_gone(self, timeout_s: float = 2.0) -> None:
+        """After the loop: the world hosts the router, so it leaves last. Agents that were told to stop
+        may otherwise see its liveliness token vanish (declarations overtake data) before the shutdown
+        message reaches them, and take a normal end for a world crash."""
+        deadline = time.monotonic() + timeout_s
+        with self.lock:
+            while self._agents_alive.alive_now() and time.monotonic() < deadline:
+                self.commands_changed.wait(timeout=max(0.0, min(0.05, deadline - time.monotonic())))
 
     def summary(self) -> dict:
         return {"ticks": self.tick, "sim_time_s": self.tick * self.control_dt_s,
@@ -452,6 +467,7 @@ def main(argv: list[str] | None = None) -> int:
                 node.run()
         finally:
             write_json_atomic(run_dir.world_stats, node.summary())
+            node.wait_agents_gone()
             node.physics.close()
     log.info("world exits after %d ticks (%s)", node.tick, node.stop_reason)
     return 0

@@ -42,7 +42,10 @@ class RunWatch:
         self.bus.subscribe(keys.events(self.run_id), self._on_event)
 
     def _on_states(self, _key, payload):
-        msg = wire.DroneStates.unpack(payload)
+        try:
+            msg = wire.DroneStates.unpack(payload)
+        except wire.WireError:
+            return  # the garbage test publishes its own junk on this key
         with self.lock:
             self.states.append(msg)
 
@@ -170,3 +173,217 @@ def test_a_hung_agent_is_held_within_half_a_second_and_takes_its_drone_back_when
     assert s["success"] is True and s["collisions"] == 0, s["reason"]
     modes = modes_of(run_dir, 2)
     assert (modes[:, 1] == HOLD).sum() >= 40 and modes[-1, 1] == FLOWN
+
+
+def _pid_of(run_dir: Path, name: str) -> int:
+    return json.loads((run_dir / "procs" / f"{name}.json").read_text())["pid"]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    stat = Path(f"/proc/{pid}/stat")
+    try:
+        return stat.read_text().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie is dead
+    except (OSError, IndexError):
+        return False
+
+
+def _log_time_unix(line: str) -> float:
+    """The wall time at the start of a log line ("2026-12-14 03:21:41,123 ...")."""
+    stamp, millis = line[:23].split(",")
+    return time.mktime(time.strptime(stamp, "%Y-%m-%d %H:%M:%S")) + int(millis) / 1000.0
+
+
+def test_a_world_crash_stops_every_agent_at_once_and_the_run_fails_clearly(swarm_run, tmp_path):
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--drones", "4", "--until-done", "--duration", "40", "--run-dir", str(run_dir))
+    watch = RunWatch(run_dir)
+    try:
+        watch.wait_tick(30)
+        agents = {i: _pid_of(run_dir, f"agent-{i}") for i in range(4)}
+        killed_unix = time.time()
+        os.kill(_pid_of(run_dir, "world"), signal.SIGKILL)
+    finally:
+        watch.close()
+    code = proc.wait(30)
+    out = proc.output()
+    assert code != 0, out[-2000:]
+    assert "the world process died" in out, out[-2000:]
+    for drone_id, pid in agents.items():
+        assert not _alive(pid)
+        lines = (run_dir / "logs" / f"agent-{drone_id}.log").read_text().splitlines()
+        gone = [line for line in lines if "world is gone" in line]
+        assert gone, lines[-5:]
+        assert _log_time_unix(gone[0]) - killed_unix < 0.5, gone[0]
+    s = load_summary(run_dir)
+    assert s["success"] is False and "world" in s["reason"], s["reason"]
+    assert [f["kind"] for f in s["faults"]] == ["world_lost"], s["faults"]  # the agents were not lost
+    ok, text = verify(run_dir / "recording.rrd")
+    assert ok, text
+    for log_file in (run_dir / "logs").glob("*.log"):
+        log_file.read_text(encoding="utf-8")  # complete lines of text, whoever died
+
+
+def _garbage(good: bytes) -> list[bytes]:
+    """Bad variants of a well-formed message: random bytes, wrong types, NaN, huge arrays, unknown
+    schema versions, a missing field, the wrong type tag."""
+    body = wire.raw_unpack(good)
+    rng = np.random.default_rng(7)
+    variants = [rng.bytes(n) for n in (1, 17, 256)] + [wire.raw_pack(x) for x in ([1, 2, 3], 42, "states", None)]
+    variants.append(wire.raw_pack({**body, "v": 99}))
+    variants.append(wire.raw_pack({k: v for k, v in body.items() if k != "v"}))
+    variants.append(wire.raw_pack({**body, "type": "no_such_type"}))
+    for name, value in body.items():
+        if name in ("v", "type"):
+            continue
+        variants.append(wire.raw_pack({**body, name: {"nested": [value]}}))  # wrong type
+        variants.append(wire.raw_pack({k: v for k, v in body.items() if k != name}))  # missing
+        if isinstance(value, dict) and value.get("dtype") == "<f8" and value["shape"]:
+            nan = np.full(value["shape"], np.nan).tobytes()
+            variants.append(wire.raw_pack({**body, name: {**value, "data": nan}}))
+            huge = [10**7] + value["shape"][1:]
+            variants.append(wire.raw_pack({**body, name: {**value, "shape": huge}}))
+        elif isinstance(value, float):
+            variants.append(wire.raw_pack({**body, name: float("nan")}))
+    variants.append(b"\x00" * (wire.MAX_MESSAGE_BYTES + 1))
+    return [v for v in variants if not _decodes(v)]  # (a missing optional field is no garbage)
+
+
+def _decodes(payload: bytes) -> bool:
+    try:
+        wire.decode(payload)
+    except wire.WireError:
+        return False
+    return True
+
+
+def _samples(run_id: str) -> dict[str, bytes]:
+    """One well-formed message per key the processes listen on (the garbage is made from them)."""
+    zeros3 = np.zeros((1, 3))
+    states = wire.DroneStates(tick=1, sim_time_s=0.1, ids=np.array([0], np.int32), position_m=zeros3,
+                              quaternion_xyzw=np.array([[0.0, 0.0, 0.0, 1.0]]), euler_rad=zeros3,
+                              velocity_mps=zeros3, body_rates_radps=zeros3, mode=np.array([0], np.int32))
+    command = wire.MotorCommand(drone_id=0, tick=1, rpm=np.full(4, 14000.0), seq=1, trajectory_m=np.zeros((21, 3)))
+    plan = wire.Plan(drone_id=0, tick=1, sim_time_s=0.1, dt_s=0.02, positions_m=np.zeros((21, 3)),
+                     velocities_mps=np.zeros((21, 3)), plane_normals=np.zeros((0, 3)), plane_offsets=np.zeros(0),
+                     plane_stage=np.zeros(0, np.int32), plane_neighbour=np.zeros(0, np.int32), slack_m=np.zeros(0),
+                     solve_ms=1.0, qp_iterations=3, status="solved", goal_m=np.ones(3))
+    event = wire.Event(sim_time_s=0.1, tick=1, kind="ready", drone_id=0, text="x")
+    join = wire.JoinRequest(drone_id=0, start_m=np.ones(3), goal_m=np.ones(3), pid=1, host="h")
+    path = wire.PathRequest(drone_id=0, start_m=np.ones(3), goal_m=np.ones(3), algorithm="straight",
+                            max_speed_mps=1.0, request_id=1)
+    return {keys.states(run_id): states.pack(), keys.command(run_id, 0): command.pack(),
+            keys.plan(run_id, 0): plan.pack(), keys.events(run_id): event.pack(),
+            keys.control(run_id): wire.Control(command="noop").pack(),
+            keys.join(run_id): join.pack(), keys.planner(run_id): path.pack()}
+
+
+def test_garbage_on_every_key_is_counted_and_harms_nobody(swarm_run, tmp_path):
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--drones", "4", "--until-done", "--duration", "40", "--run-dir", str(run_dir))
+    watch = RunWatch(run_dir)
+    sent = 0
+    try:
+        watch.wait_tick(10)
+        run_id, bus = watch.run_id, watch.bus
+        queried = {keys.join(run_id), keys.planner(run_id)}
+        for key, good in _samples(run_id).items():
+            for payload in _garbage(good):
+                if key in queried:
+                    bus.query(key, payload, timeout_s=2.0)  # answered with a refusal, or not at all
+                else:
+                    bus.put(key, payload)
+                sent += 1
+        forged = wire.MotorCommand(drone_id=0, tick=watch.tick(), rpm=np.zeros(4), seq=1).pack()
+        bus.put(keys.command(run_id, 1), forged)  # drone 0's command on drone 1's key
+        bus.put(keys.control(run_id), wire.Control(command="self_destruct").pack())
+    finally:
+        watch.close()
+    assert sent > 100
+    assert proc.wait(60) == 0, proc.output()[-3000:]
+    s = load_summary(run_dir)
+    assert s["success"] is True and s["collisions"] == 0, s["reason"]
+    rejected = s["rejected_messages"]
+    for kind in ("decode", "version", "type", "field", "nonfinite", "too_large", "forged", "range"):
+        assert rejected.get(kind, 0) > 0, rejected
+    for log_file in (run_dir / "logs").glob("*.log"):
+        text = log_file.read_text()
+        assert "Traceback" not in text, (log_file.name, text[-3000:])
+    for drone_id in range(4):
+        assert "exits: shutdown" in (run_dir / "logs" / f"agent-{drone_id}.log").read_text()
+
+
+def test_ctrl_c_stops_the_run_cleanly_and_leaves_nothing_behind(swarm_run, tmp_path):
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--drones", "4", "--run-dir", str(run_dir))  # no duration: until Ctrl-C
+    watch = RunWatch(run_dir)
+    try:
+        watch.wait_tick(60)
+    finally:
+        watch.close()
+    os.kill(proc.popen.pid, signal.SIGINT)  # what Ctrl-C sends to `swarm up` (its children have their own sessions)
+    assert proc.wait(30) == 0, proc.output()[-3000:]
+    s = load_summary(run_dir)
+    assert s["reason"] == "interrupted" and s["sim_time_s"] > 1.0, s["reason"]
+    ok, text = verify(run_dir / "recording.rrd")
+    assert ok, text
+    pids = [json.loads(p.read_text())["pid"] for p in (run_dir / "procs").glob("*.json")]
+    assert len(pids) >= 7  # supervisor, world, planner, recorder, 4 agents
+    wait_for(lambda: not any(_alive(pid) for pid in pids), 5, "every process of the run to be gone")
+    # a process still holding a token would connect to whoever listens on the run's endpoint again
+    with Bus(BusConfig.router(watch.info["endpoint"]), name="test-router") as bus:
+        assert bus.alive_keys(keys.alive_all(watch.run_id), timeout_s=1.0) == []
+
+
+OVERLAP = """name = "overlap"
+description = "Two drones spawned inside each other's safety margin, hard constraints: every QP is infeasible"
+[world]
+duration_s = 3.0
+[mpc]
+constraints = "hard"
+safety_radius_m = 0.2
+[[drones]]
+id = 0
+start = [-0.07, 0.0, 1.0]
+goal = [1.0, 0.0, 1.0]
+[[drones]]
+id = 1
+start = [0.07, 0.0, 1.0]
+goal = [-1.0, 0.0, 1.0]
+"""
+
+
+@pytest.mark.parametrize("scenario, infeasible", [("crossing-hard", False), ("overlap", True)])
+def test_every_tick_gets_a_bounded_command_even_when_the_qp_fails(swarm_run, tmp_path, scenario, infeasible):
+    if scenario == "overlap":
+        (tmp_path / "overlap.toml").write_text(OVERLAP)
+        scenario = str(tmp_path / "overlap.toml")
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--scenario", scenario, "--run-dir", str(run_dir))
+    watch = RunWatch(run_dir)
+    rpm_bounds = [np.inf, -np.inf]
+
+    def on_command(_key, payload):
+        rpm = wire.MotorCommand.unpack(payload).rpm
+        rpm_bounds[0], rpm_bounds[1] = min(rpm_bounds[0], rpm.min()), max(rpm_bounds[1], rpm.max())
+
+    watch.bus.subscribe(keys.all_commands(watch.run_id), on_command)
+    try:
+        proc.wait(90)
+    finally:
+        watch.close()
+    s = load_summary(run_dir)
+    assert s["reason"] in ("duration reached", "drone(s) 0, 1 did not reach their goal"), s["reason"]
+    ticks = round(s["sim_time_s"] * 48)
+    assert s["deadline_misses"] == 0 and s["plans"] >= 2 * ticks - 2, (s["plans"], ticks)  # every tick answered
+    assert 0.0 <= rpm_bounds[0] and rpm_bounds[1] <= 21703.0, rpm_bounds
+    if infeasible:
+        assert s["qp_failures"] > 0.9 * s["plans"] and s["fallbacks"] == s["qp_failures"], s
+    else:
+        assert s["qp_failures"] >= 0 and s["fallbacks"] >= 0 and s["collisions"] == 0, s
+    for drone_id in (0, 1):
+        text = (run_dir / "logs" / f"agent-{drone_id}.log").read_text()
+        assert "Traceback" not in text and "exits: shutdown" in text, text[-2000:]

@@ -132,3 +132,16 @@ def test_tracker_holds_the_reference_back_while_the_drone_lags():
         pos, _ = tracker.window(np.array([0.0, 0, 1.0]), 10)  # a drone that does not move
     assert np.linalg.norm(pos[0] - [0, 0, 1]) < 0.3 + 1.0 * DT + 1e-9  # at most one step past the lag
     assert not tracker.finished
+
+
+def test_tracker_catches_up_with_a_drone_that_got_ahead_of_its_held_back_schedule():
+    ref = polyline_reference(np.array([[1.0, 0, 1.0], [-1.0, 0, 1.0]]), 0.8, 1.0, DT)
+    tracker = ReferenceTracker(ref, max_lag_m=0.3)
+    for _ in range(100):  # blocked at the start by a neighbour: the schedule waits
+        tracker.window(np.array([1.0, 0.3, 1.0]), 20)
+    held_index = tracker.index
+    for _ in range(400):  # then it went round and stands 0.3 m from the goal
+        pos, _ = tracker.window(np.array([-0.7, 0.0, 1.0]), 20)
+    assert tracker.index > held_index
+    np.testing.assert_allclose(pos[-1], [-1.0, 0, 1.0])
+    assert tracker.finished  # the whole window is the goal now: nothing holds the drone 0.3 m short
