@@ -103,7 +103,10 @@ def _print_summary(console, s: dict, run_dir: RunDir) -> None:
         f"deadline misses {s['deadline_misses']}")
     reached = ", ".join(f"{k}: {s['time_to_goal_s'][k]}" for k in s["reached_goal"])
     console.print(f"time to goal [s]: {reached}")
-    console.print(f"summary: {run_dir.summary}  recording: {run_dir.recording}  (swarm view {run_dir.path})")
+    restarts = ", ".join(f"{r['process']} ({r['exit']})" for r in s.get("restarts", []))
+    if restarts:
+        console.print(f"restarted: {restarts}")
+    console.print(f"summary: {run_dir.summary}  recording: {' + '.join(s['recording'])}  (swarm view {run_dir.path})")
 
 
 def _run_dir(run: str | None) -> RunDir:
@@ -231,14 +234,14 @@ def view(args) -> int:
         rd = latest_run()
         if rd is None:
             raise UsageError(f"swarm view: no run found under {RUNS_DIR}/")
-        path = rd.recording
+        target = rd.path
     else:
         target = Path(args.target)
-        path = target / "recording.rrd" if target.is_dir() else target
-    if not path.exists():
-        raise UsageError(f"swarm view: no recording at {path}")
+    paths = RunDir(target).recording_parts() if target.is_dir() else [target]
+    if not paths or not paths[0].exists():
+        raise UsageError(f"swarm view: no recording at {paths[0] if paths else RunDir(target).recording}")
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-    return subprocess.call([exe, str(path)])
+    return subprocess.call([exe, *map(str, paths)])  # the parts of a restarted recorder merge: one recording id
 
 
 def scenarios(args) -> int:

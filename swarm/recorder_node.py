@@ -131,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--run-id", required=True)
     parser.add_argument("--connect", required=True)
     parser.add_argument("--viewer-url", default=None)
+    parser.add_argument("--part", type=int, default=0, help="a restarted recorder continues in recording-<part>.rrd")
     args = parser.parse_args(argv)
     setup_logging("recorder")
     run_dir = RunDir(Path(args.run_dir))
@@ -147,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
             node.rejected(err.kind, f"control: {err}")
 
     with Bus(BusConfig.client(args.connect), name="recorder") as bus, \
-            Recording(run_dir.recording, recording_id=args.run_id, viewer_url=args.viewer_url) as recording:
+            Recording(run_dir.recording_part(args.part), recording_id=args.run_id, viewer_url=args.viewer_url) as recording:
         node = RecorderNode(recording, scenario)
         bus.subscribe(keys.states(args.run_id), node.on_message)
         bus.subscribe(keys.events(args.run_id), node.on_message)
@@ -157,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
         token = bus.token(keys.alive(args.run_id, "recorder"))
         node.drain(stop)
         token.close()
-    log.info("recording closed: %s (dropped %d, rejected %d)", run_dir.recording, node.dropped, node.rejected.total)
+    log.info("recording closed: %s (dropped %d, rejected %d)", run_dir.recording_part(args.part), node.dropped,
+             node.rejected.total)
     return 0
 
 

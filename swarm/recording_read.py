@@ -179,3 +179,26 @@ def verify(path: Path | str, timeout_s: float = VERIFY_TIMEOUT_S) -> tuple[bool,
     except OSError as error:
         return False, f"{' '.join(command)} could not run: {error}"
     return done.returncode == 0, (done.stdout or "") + (done.stderr or "")
+
+
+def repair(path: Path | str, timeout_s: float = VERIFY_TIMEOUT_S) -> tuple[bool, str]:
+    """Make a recording whose writer died (no footer, maybe a torn last chunk) verifiable again:
+    `rerun rrd merge --continue-on-error` rewrites every readable chunk into a fresh file, which
+    replaces the original only if it verifies. Returns (repaired, what happened)."""
+    path = Path(path)
+    fixed = path.with_name(f".{path.name}.repaired")
+    try:
+        command = [*rerun_cli(), "rrd", "merge", "--continue-on-error", str(path), "-o", str(fixed)]
+        done = subprocess.run(command, capture_output=True, text=True, timeout=timeout_s, check=False,
+                              stdin=subprocess.DEVNULL)
+    except (FileNotFoundError, OSError, subprocess.TimeoutExpired) as error:
+        return False, f"rerun rrd merge could not run: {error}"
+    if done.returncode != 0:
+        fixed.unlink(missing_ok=True)
+        return False, (done.stdout or "") + (done.stderr or "")
+    ok, text = verify(fixed, timeout_s)
+    if not ok:
+        fixed.unlink(missing_ok=True)
+        return False, text
+    os.replace(fixed, path)
+    return True, f"{path} rewritten from its readable chunks"

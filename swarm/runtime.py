@@ -44,6 +44,17 @@ class RunDir:
     def recording(self) -> Path:
         return self.path / "recording.rrd"
 
+    def recording_part(self, part: int) -> Path:
+        """recording.rrd (part 0), then recording-<n>.rrd for each continuation by a restarted recorder
+        (same rerun recording id: open them together and rerun merges them)."""
+        return self.recording if part == 0 else self.path / f"recording-{part}.rrd"
+
+    def recording_parts(self) -> list[Path]:
+        """Every part of the run's recording on disk, in order."""
+        parts = [p for p in self.path.glob("recording-*.rrd") if p.stem.split("-", 1)[1].isdigit()]
+        parts.sort(key=lambda p: int(p.stem.split("-", 1)[1]))
+        return ([self.recording] if self.recording.exists() else []) + parts
+
     @property
     def logs(self) -> Path:
         return self.path / "logs"

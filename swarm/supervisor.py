@@ -16,7 +16,7 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +24,7 @@ import numpy as np
 from swarm import keys, wire
 from swarm.bus import Bus, BusConfig, BusError, free_tcp_endpoint
 from swarm.metrics import RunMetrics
+from swarm.restarts import RESTARTABLE, Restart, Restarter
 from swarm.runtime import RunDir, process_name, write_json_atomic
 from swarm.scenario import Scenario, to_toml
 
@@ -46,6 +47,7 @@ class Child:
     log_path: Path
     required: bool = True
     drone_id: int | None = None  # agents only
+    cmd: list[str] = field(default_factory=list)  # to start it again
 
 
 @dataclass
@@ -116,15 +118,39 @@ class Supervisor:
         self.world_stopped = threading.Event()
         self._world_lost = False
         self._world_lost_fault: dict | None = None
+        self.restarts: list[dict] = []
+        self.restarter = Restarter(allowed=lambda: not self.stop.is_set() and not self._world_lost,
+                                   spawn=self._respawn, on_restart=self._on_restart, describe_exit=describe_exit,
+                                   lock=self._faults_lock)
         self._first_states: tuple[float, float] | None = None  # (wall, sim) of the first and last states seen
         self._last_states: tuple[float, float] | None = None
 
     # ---- start -------------------------------------------------------------------------------
 
     def _child(self, name: str, cmd: list[str], required: bool = True) -> Child:
-        child = Child(name, spawn(name, cmd, self.run_dir.log_file(name)), self.run_dir.log_file(name), required)
+        child = Child(name, spawn(name, cmd, self.run_dir.log_file(name)), self.run_dir.log_file(name), required,
+                      cmd=cmd)
         self.children.append(child)
         return child
+
+    def _respawn(self, child: Child, extra_args: list[str]) -> subprocess.Popen:
+        return spawn(child.name, child.cmd + extra_args, child.log_path)
+
+    def _on_restart(self, restart: Restart) -> None:
+        """A restarted planner or recorder: a fault, a line in `restarts` and an event for everyone."""
+        t = round(self.view.sim_time_s, 4)
+        with self._faults_lock:
+            self.faults.append({"t": t, "id": -1, "kind": f"{restart.process}_lost", "source": "supervisor",
+                                "detected_wall_unix_s": restart.detected_wall_unix_s})
+            self.restarts.append({"t": t, **asdict(restart)})
+        text = f"{restart.process} exited ({restart.exit}); restarted as pid {restart.pid}"
+        ev = wire.Event(sim_time_s=max(t, 0.0), tick=max(self.view.tick, 0), kind="restart", drone_id=-1, text=text)
+        try:
+            self.bus.put(keys.events(self.run_id), ev.pack())
+        except BusError as err:
+            log.warning("could not publish the restart event: %s", err)
+        if restart.process == "recorder":
+            self._repair_part(restart.count - 1)
 
     def _connect(self, timeout_s: float = 20.0) -> Bus:
         deadline = time.monotonic() + timeout_s
@@ -139,6 +165,17 @@ class Supervisor:
                 last_error = err
                 time.sleep(0.05)
         raise RuntimeError(f"could not connect to the world at {self.endpoint}: {last_error}")
+
+    def _repair_part(self, part: int) -> None:
+        """The part a dead recorder left lacks its footer: rewrite it so that it verifies (in the keeper's
+        thread; the new recorder writes the next part meanwhile)."""
+        from swarm.recording_read import repair, verify  # rerun: only when needed
+
+        path = self.run_dir.recording_part(part)
+        if not path.exists() or verify(path)[0]:
+            return
+        repaired, text = repair(path)
+        (log.info if repaired else log.warning)("recording part %s: %s", path.name, text.strip()[-300:])
 
     def _wait_alive(self, role: str, drone_id: int | None = None, timeout_s: float = 30.0) -> None:
         key = keys.alive(self.run_id, role, drone_id)
@@ -179,6 +216,9 @@ class Supervisor:
                                 agent_command(self.endpoint, self.run_id, d.id, d.start, d.goal, rd.path))
             child.drone_id = d.id
             self._watch_exit(child)
+        for child in self.children:  # from now on: a start-up failure of theirs fails the run instead
+            if child.name in RESTARTABLE:
+                self.restarter.watch(child)
         self.wall_start = time.monotonic()
 
     # ---- bus callbacks -------------------------------------------------------------------------
@@ -389,6 +429,9 @@ class Supervisor:
                 if child.drone_id is None and child.popen.poll() is None:
                     _signal_group(child.popen.pid, signal.SIGTERM)
         self._reap(GRACE_S)
+        recorder = next((c for c in self.children if c.name == "recorder"), None)
+        if recorder is not None and recorder.popen.returncode not in (0, None):  # it had to be killed
+            self._repair_part(self.restarter.counts.get("recorder", 0))
         for proc in self._stray_processes():
             _signal_group(proc, signal.SIGTERM)
         if self.bus is not None:
@@ -493,7 +536,8 @@ class Supervisor:
             "deadline_misses": world.get("deadline_misses"),
             "faults": faults,
             "rejected_messages": world.get("rejected_messages", {}),
-            "recording": str(self.run_dir.recording),
+            "recording": [str(p) for p in self.run_dir.recording_parts()] or [str(self.run_dir.recording)],
+            "restarts": self.restarts,
             "separation_series": None,
         }
 

@@ -17,7 +17,7 @@ import pytest
 
 from swarm import keys, wire
 from swarm.bus import Bus, BusConfig
-from swarm.recording_read import verify
+from swarm.recording_read import read_component, verify
 
 from .conftest import load_states, load_summary, swarm_cmd, wait_for
 
@@ -387,3 +387,58 @@ def test_every_tick_gets_a_bounded_command_even_when_the_qp_fails(swarm_run, tmp
     for drone_id in (0, 1):
         text = (run_dir / "logs" / f"agent-{drone_id}.log").read_text()
         assert "Traceback" not in text and "exits: shutdown" in text, text[-2000:]
+
+
+LONG_HAUL = """name = "long-haul"
+description = "Two drones on parallel 3 m lines, far apart, in real time: long enough to lose a process on the way"
+[world]
+clock = "realtime"
+duration_s = 20.0
+bounds = [[-2.5, -2.5, 0.0], [2.5, 2.5, 2.5]]
+[planner]
+max_speed_mps = 0.5
+[[drones]]
+id = 0
+start = [-1.5, -0.6, 1.0]
+goal = [1.5, -0.6, 1.0]
+[[drones]]
+id = 1
+start = [1.5, 0.6, 1.0]
+goal = [-1.5, 0.6, 1.0]
+"""
+
+
+def test_a_dead_planner_and_recorder_are_restarted_and_the_recording_goes_on(swarm_run, tmp_path):
+    (tmp_path / "long-haul.toml").write_text(LONG_HAUL)
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--scenario", str(tmp_path / "long-haul.toml"), "--until-done", "--run-dir", str(run_dir))
+    watch = RunWatch(run_dir)
+    try:
+        watch.wait_tick(24)
+        old = {name: _pid_of(run_dir, name) for name in ("recorder", "planner")}
+        for name in old:
+            os.kill(old[name], signal.SIGKILL)
+        for name in old:
+            wait_for(lambda: (p := _read_json(run_dir / "procs" / f"{name}.json")) and p["pid"] != old[name],
+                     15, f"a new {name}")
+        assert watch.wait_event("restart", timeout_s=15)
+        wait_for(lambda: watch.bus.alive_keys(keys.alive(watch.run_id, "recorder"), timeout_s=0.5), 15,
+                 "the new recorder on the bus")
+        tick_restarted = watch.tick()
+        added = swarm(tmp_path, "add", "--run", str(run_dir), "--id", "5", "--start=0,1.8,1", "--goal=0,1.2,1")
+        assert added.returncode == 0, added.stdout + added.stderr  # its path comes from the new planner
+    finally:
+        watch.close()
+    assert proc.wait(60) == 0, proc.output()[-3000:]
+    s = load_summary(run_dir)
+    assert s["success"] is True and s["collisions"] == 0, s["reason"]
+    assert sorted(r["process"] for r in s["restarts"]) == ["planner", "recorder"], s["restarts"]
+    assert all(r["exit"] == "killed by SIGKILL" for r in s["restarts"])
+    assert {f["kind"] for f in s["faults"]} == {"planner_lost", "recorder_lost"}, s["faults"]
+    assert s["recording"] == [str(run_dir / "recording.rrd"), str(run_dir / "recording-1.rrd")], s["recording"]
+    for part in s["recording"]:  # the dead recorder's part was rewritten from its readable chunks
+        ok, text = verify(part)
+        assert ok, text
+    ticks = [t for t, _ in read_component(run_dir / "recording-1.rrd", "world/drones/0", "Transform3D:translation")]
+    assert min(t for t in ticks if t is not None) <= tick_restarted + 48 and max(ticks) > tick_restarted + 48
+    assert "path 0 from the planner" in (run_dir / "logs" / "agent-5.log").read_text()
