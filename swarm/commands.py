@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
@@ -194,8 +193,7 @@ def kill(args) -> int:
     pid = procs[-1]["pid"]
     sent_unix_s = time.time()  # before the signal: detection latency is measured from here
     os.kill(pid, getattr(signal, f"SIG{args.signal}"))
-    with (rd.path / "kills.jsonl").open("a") as log_file:
-        log_file.write(json.dumps({"id": args.id, "signal": args.signal, "pid": pid, "wall_unix_s": sent_unix_s}) + "\n")
+    rd.record_signal(args.id, args.signal, pid, sent_unix_s)
     print(f"sent SIG{args.signal} to agent {args.id} (pid {pid})")
     return 0
 

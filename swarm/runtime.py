@@ -103,6 +103,13 @@ class RunDir:
                                  "started_unix_s": time.time()})
         return path
 
+    def record_signal(self, drone_id: int, signal_name: str, pid: int, sent_unix_s: float, source: str = "swarm kill") -> None:
+        """Append to kills.jsonl that an agent was signalled (KILL, STOP, CONT, TERM) at sent_unix_s: the
+        start of the detection latency of whatever fault follows."""
+        record = {"id": drone_id, "signal": signal_name, "pid": pid, "wall_unix_s": sent_unix_s, "source": source}
+        with (self.path / "kills.jsonl").open("a") as log_file:
+            log_file.write(json.dumps(record) + "\n")
+
     def processes(self) -> list[dict]:
         out = []
         for path in sorted(self.procs.glob("*.json")):

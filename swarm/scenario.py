@@ -34,6 +34,10 @@ OBSTACLE_SIZE_LENGTHS = {"box": 3, "sphere": 1, "cylinder": 2}
 DEFAULT_BOUNDS: Bounds = ((-2.0, -2.0, 0.0), (2.0, 2.0, 2.5))
 NOMINAL_MASS_KG = 0.027
 MAX_DRONE_ID = 999
+FAULT_KINDS = ("kill", "stop", "resume", "drop", "delay")
+SIGNAL_FAULTS = ("kill", "stop", "resume")  # a signal to the agent: SIGKILL, SIGSTOP, SIGCONT
+FAULT_KEYS = ("states", "commands", "plans")  # the links the world can make lossy
+MAX_FAULT_DELAY_MS = 10_000.0
 START_SPACING_FACTOR = 2.5  # circle_swap: neighbours start >= this many safety radii apart
 
 
@@ -136,6 +140,35 @@ class DroneSpec:
 
 
 @dataclass(frozen=True)
+class FaultSpec:
+    """A fault injected at sim time `at_s` (`[[faults]]`).
+
+    kill / stop / resume: the supervisor sends SIGKILL / SIGSTOP / SIGCONT to drone_id's agent; a stop
+    with duration_s resumes by itself after that long. drop / delay: the world makes one link of
+    drone_id (every drone if absent) lossy for duration_s (to the end if absent): a drop loses
+    `fraction` of its messages and delays the rest by delay_ms (default 0), a delay delays every one by
+    delay_ms. key: "states" (what the agent hears), "commands" (its motor commands), "plans" (its
+    predicted trajectory, relayed to the others).
+    """
+
+    at_s: float
+    kind: str
+    drone_id: int | None = None
+    key: str | None = None
+    fraction: float | None = None
+    delay_ms: float | None = None
+    duration_s: float | None = None
+
+    def active(self, sim_time_s: float) -> bool:
+        """Whether a drop/delay fault holds at this sim time."""
+        end_s = math.inf if self.duration_s is None else self.at_s + self.duration_s
+        return self.at_s <= sim_time_s < end_s
+
+    def applies_to(self, drone_id: int) -> bool:
+        return self.drone_id is None or self.drone_id == drone_id
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A complete experiment description."""
 
@@ -145,6 +178,7 @@ class Scenario:
     mpc: MpcConfig = MpcConfig()
     planner: PlannerConfig = PlannerConfig()
     drones: tuple[DroneSpec, ...] = ()
+    faults: tuple[FaultSpec, ...] = ()
 
     @property
     def drone_ids(self) -> tuple[int, ...]:
@@ -427,6 +461,50 @@ def _parse_drones(value: Any, allow_no_drones: bool) -> tuple[DroneSpec, ...]:
     return drones
 
 
+def _forbid(t: _Table, names: tuple[str, ...], reason: str) -> None:
+    """Keys that make no sense for this kind of table entry are errors (naming the key), not ignored."""
+    for name in names:
+        if t.raw.get(name) is not None:
+            raise _Invalid(t.key(name), reason)
+
+
+def _required(t: _Table, name: str, what: str) -> Any:
+    if t.raw.get(name) is None:
+        raise _Invalid(t.key(name), f"required for {what}")
+    return t.raw[name]
+
+
+def _parse_fault(raw: Any, path: str, drone_ids: tuple[int, ...]) -> FaultSpec:
+    t = _Table(raw, path, FaultSpec)
+    kind = t.choice("kind", FAULT_KINDS, "fault kind")
+    at_s = t.num("at_s", _Range(0, 86400))
+    drone_id = None if t.raw.get("drone_id") is None else t.int("drone_id", _Range(0, MAX_DRONE_ID))
+    if drone_id is not None and drone_id not in drone_ids:
+        raise _Invalid(t.key("drone_id"), f"no drone {drone_id} in [[drones]] (ids: {', '.join(map(str, drone_ids))})")
+    duration_s = t.optional_num("duration_s", _Range(0, 86400, lo_open=True))
+    if kind in SIGNAL_FAULTS:
+        _required(t, "drone_id", f"a {kind} fault (the agent to signal)")
+        _forbid(t, ("key", "fraction", "delay_ms"), f"only for drop and delay faults, not for a {kind}")
+        if kind != "stop":
+            _forbid(t, ("duration_s",), f"only for stop (it resumes after that long), drop and delay, not for a {kind}")
+        return FaultSpec(at_s, kind, drone_id, duration_s=duration_s)
+    key = _check_choice(_required(t, "key", f"a {kind} fault"), t.key("key"), FAULT_KEYS, "link")
+    delay_range = _Range(0, MAX_FAULT_DELAY_MS, lo_open=kind == "delay")
+    if kind == "drop":
+        fraction = _check_float(_required(t, "fraction", "a drop fault"), t.key("fraction"), _Range(0, 1, lo_open=True))
+        delay_ms = t.optional_num("delay_ms", delay_range)
+    else:
+        _forbid(t, ("fraction",), "only for drop faults (a delay fault delays every message)")
+        fraction = None
+        delay_ms = _check_float(_required(t, "delay_ms", "a delay fault"), t.key("delay_ms"), delay_range)
+    return FaultSpec(at_s, kind, drone_id, key, fraction, delay_ms, duration_s)
+
+
+def _parse_faults(value: Any, drones: tuple[DroneSpec, ...]) -> tuple[FaultSpec, ...]:
+    ids = tuple(d.id for d in drones)
+    return tuple(_parse_fault(raw, f"faults[{i}]", ids) for i, raw in enumerate(_array_of_tables(value, "faults")))
+
+
 def _check_placement(world: WorldConfig, drones: tuple[DroneSpec, ...]) -> None:
     """Every start and goal lies inside the bounds and outside every obstacle."""
     for i, spec in enumerate(drones):
@@ -459,6 +537,7 @@ def _parse_scenario(d: Any, source: str, allow_no_drones: bool) -> Scenario:
         mpc=_parse_mpc(section("mpc", {})),
         planner=_parse_planner(section("planner", {})),
         drones=drones,
+        faults=_parse_faults(section("faults", []), drones),
     )
 
 
@@ -591,6 +670,8 @@ def to_toml(scenario: Scenario) -> str:
     lines += _toml_table("[mpc]", d["mpc"]) + _toml_table("[planner]", d["planner"])
     for drone in d["drones"]:
         lines += _toml_table("[[drones]]", drone)
+    for fault in d.get("faults", []):
+        lines += _toml_table("[[faults]]", fault)
     return "\n".join(lines) + "\n"
 
 
@@ -673,7 +754,7 @@ _SECTION_OF_KEY = {
     **{name: "mpc" for name in _field_names(MpcConfig)},
     **{name: "planner" for name in _field_names(PlannerConfig)},
 }
-_TOP_LEVEL_KEYS = ("name", "description", "drones")
+_TOP_LEVEL_KEYS = ("name", "description", "drones", "faults")
 
 
 def _apply_changes(d: dict[str, Any], changes: Mapping[str, Any], source: str) -> None:
@@ -736,6 +817,9 @@ __all__ = [
     "CONSTRAINT_MODES",
     "DEFAULT_BOUNDS",
     "DroneSpec",
+    "FAULT_KEYS",
+    "FAULT_KINDS",
+    "FaultSpec",
     "MpcConfig",
     "NOMINAL_MASS_KG",
     "OBSTACLE_KINDS",

@@ -23,6 +23,7 @@ import numpy as np
 
 from swarm import keys, wire
 from swarm.bus import Bus, BusConfig, BusError, free_tcp_endpoint
+from swarm.fault_injection import SignalInjector
 from swarm.metrics import RunMetrics
 from swarm.restarts import RESTARTABLE, Restart, Restarter
 from swarm.runtime import RunDir, process_name, write_json_atomic
@@ -119,6 +120,7 @@ class Supervisor:
         self._world_lost = False
         self._world_lost_fault: dict | None = None
         self.restarts: list[dict] = []
+        self.injector = SignalInjector(scenario.faults, run_dir)
         self.restarter = Restarter(allowed=lambda: not self.stop.is_set() and not self._world_lost,
                                    spawn=self._respawn, on_restart=self._on_restart, describe_exit=describe_exit,
                                    lock=self._faults_lock)
@@ -242,6 +244,8 @@ class Supervisor:
         with self._metrics_lock:
             self.metrics.add_states(msg.tick, msg.sim_time_s, msg.ids, msg.position_m, msg.velocity_mps, msg.mode)
             done = self.until_done and self.metrics.all_at_goal(self._expected_ids(msg.ids))
+        if self.injector.pending and not self.stop.is_set():
+            self._inject(msg.sim_time_s, msg.tick)
         with self.view.lock:
             self.view.tick, self.view.sim_time_s = msg.tick, msg.sim_time_s
             self.view.positions = {int(i): msg.position_m[r].copy() for r, i in enumerate(msg.ids)}
@@ -257,6 +261,17 @@ class Supervisor:
             if self.until_done:
                 self.failure_reason = f"not every drone reached its goal within {self.duration_s:.1f} s"
             self._finish("duration reached")
+
+    def _inject(self, sim_time_s: float, tick: int) -> None:
+        """The scenario's kill / stop / resume faults due by now: signal the agents, tell everybody."""
+        for record in self.injector.on_sim_time(sim_time_s):
+            text = f"injected {record['kind']}: SIG{record['signal'][3:]} to agent {record['id']}" + \
+                ("" if record["sent"] else " (no live agent)")
+            ev = wire.Event(sim_time_s=sim_time_s, tick=tick, kind="fault_injected", drone_id=record["id"], text=text)
+            try:
+                self.bus.put(keys.events(self.run_id), ev.pack())
+            except BusError as err:
+                log.warning("could not publish %s: %s", text, err)
 
     def _expected_ids(self, ids) -> list[int]:
         return sorted(set(int(i) for i in ids) | {d.id for d in self.scenario.drones})
@@ -536,6 +551,8 @@ class Supervisor:
             "deadline_misses": world.get("deadline_misses"),
             "faults": faults,
             "rejected_messages": world.get("rejected_messages", {}),
+            "losses": world.get("losses", {}),
+            "injected_faults": self.injector.sent,
             "recording": [str(p) for p in self.run_dir.recording_parts()] or [str(self.run_dir.recording)],
             "restarts": self.restarts,
             "separation_series": None,

@@ -23,6 +23,7 @@ from swarm.bus import Bus, BusConfig
 from swarm.runtime import OncePerKind, RunDir, setup_logging, stop_on_signals, write_json_atomic
 from swarm.scenario import Scenario, load_scenario, to_toml
 from world.hover_hold import HoverHold
+from world.link_faults import DelayLine, LinkFaults
 from world.physics import PhysicsWorld
 
 log = logging.getLogger("world")
@@ -100,6 +101,8 @@ class WorldNode:
         self.tick = 0
         self.stats = WorldStats()
         self.rejected = OncePerKind(log, "message")
+        self.link_faults = LinkFaults.from_scenario(scenario)
+        self._delay_line = DelayLine("link-faults") if self.link_faults.faults else None
         self._touching: set[tuple] = set()
         # every agent's prediction rides along with the states: one message per agent per tick
         # instead of a fan-out of n^2 trajectory messages, and lockstep gets exactly tick t-1's
@@ -163,16 +166,41 @@ class WorldNode:
         except ValueError as err:
             self.rejected("key", str(err))
             return
+        if self._delay_line is None or not self.link_faults.any_for(cmd.drone_id):
+            self._accept_command(cmd, take_rpm=True, take_trajectory=True)
+            return
+        with self.lock:  # the counts are the world's
+            rpm_ms, trajectory_ms = self.link_faults.answer_delays_ms(cmd.drone_id, cmd.tick)
+        self._after_ms(rpm_ms or 0.0, self._accept_command, cmd, rpm_ms is not None, False)
+        if trajectory_ms is not None and len(cmd.trajectory_m):
+            self._after_ms(trajectory_ms, self._accept_trajectory, cmd)
+
+    def _after_ms(self, delay_ms: float, callback, *args) -> None:
+        if delay_ms > 0:
+            self._delay_line.after(delay_ms / 1000.0, callback, *args)
+        else:
+            callback(*args)
+
+    def _accept_trajectory(self, cmd: wire.MotorCommand) -> None:
+        """A trajectory that came late over a lossy link (its command went ahead)."""
+        with self.lock:
+            slot = self.slots.get(cmd.drone_id)
+            if slot is not None and slot.agent_alive and cmd.tick > slot.trajectory_tick:
+                slot.trajectory_m, slot.trajectory_tick = cmd.trajectory_m, cmd.tick
+
+    def _accept_command(self, cmd: wire.MotorCommand, take_rpm: bool, take_trajectory: bool) -> None:
+        """The agent answered tick cmd.tick; its rpm and trajectory take effect unless they were lost."""
         with self.lock:
             slot = self.slots.get(cmd.drone_id)
             if slot is None or not slot.agent_alive:
                 return
             if cmd.tick < slot.command_tick:
                 return  # older than what we have: out of order
-            slot.rpm = cmd.rpm
-            slot.command_tick = cmd.tick
-            if len(cmd.trajectory_m):
+            if take_rpm:
+                slot.rpm = cmd.rpm
+            if take_trajectory and len(cmd.trajectory_m):
                 slot.trajectory_m, slot.trajectory_tick = cmd.trajectory_m, cmd.tick
+            slot.command_tick = cmd.tick
             slot.command_wall_s = time.monotonic()
             if slot.mode == HOVER_HOLD:  # a hung agent that speaks again takes its drone back
                 slot.mode = FLOWN
@@ -429,11 +457,18 @@ class WorldNode:
             while self._agents_alive.alive_now() and time.monotonic() < deadline:
                 self.commands_changed.wait(timeout=max(0.0, min(0.05, deadline - time.monotonic())))
 
+    def close(self) -> None:
+        """Drop the messages still in flight on lossy links; release PyBullet."""
+        if self._delay_line is not None:
+            self._delay_line.close()
+        self.physics.close()
+
     def summary(self) -> dict:
         return {"ticks": self.tick, "sim_time_s": self.tick * self.control_dt_s,
                 "deadline_misses": self.stats.deadline_misses, "collisions": self.stats.collisions,
                 "contacts": self.stats.contacts, "faults": self.stats.faults, "joins": self.stats.joins,
                 "leaves": self.stats.leaves, "rejected_messages": dict(self.rejected.counts),
+                "losses": self.link_faults.counts if self.link_faults.faults else {},
                 "stop_reason": self.stop_reason}
 
 
@@ -468,7 +503,7 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             write_json_atomic(run_dir.world_stats, node.summary())
             node.wait_agents_gone()
-            node.physics.close()
+            node.close()
     log.info("world exits after %d ticks (%s)", node.tick, node.stop_reason)
     return 0
 

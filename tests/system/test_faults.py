@@ -442,3 +442,89 @@ def test_a_dead_planner_and_recorder_are_restarted_and_the_recording_goes_on(swa
     ticks = [t for t, _ in read_component(run_dir / "recording-1.rrd", "world/drones/0", "Transform3D:translation")]
     assert min(t for t in ticks if t is not None) <= tick_restarted + 48 and max(ticks) > tick_restarted + 48
     assert "path 0 from the planner" in (run_dir / "logs" / "agent-5.log").read_text()
+
+
+SWAP4 = """name = "swap4-faults"
+description = "Four drones swap through the centre while the scenario injects faults"
+[world]
+duration_s = {duration_s}
+[[drones]]
+id = 0
+start = [1.0, 0.0, 1.0]
+goal = [-1.0, 0.0, 1.0]
+[[drones]]
+id = 1
+start = [0.0, 1.0, 1.0]
+goal = [0.0, -1.0, 1.0]
+[[drones]]
+id = 2
+start = [-1.0, 0.0, 1.0]
+goal = [1.0, 0.0, 1.0]
+[[drones]]
+id = 3
+start = [0.0, -1.0, 1.0]
+goal = [0.0, 1.0, 1.0]
+"""
+
+LOSSY = """
+[[faults]]
+at_s = 0.0
+kind = "drop"
+key = "states"
+fraction = 0.1
+delay_ms = 20.0
+[[faults]]
+at_s = 0.0
+kind = "drop"
+key = "plans"
+fraction = 0.1
+delay_ms = 20.0
+"""
+
+SIGNALLED = """
+[[faults]]
+at_s = 0.8
+kind = "stop"
+drone_id = 1
+duration_s = 1.0
+[[faults]]
+at_s = 1.5
+kind = "kill"
+drone_id = 2
+"""
+
+
+def test_a_swap_over_a_lossy_slow_bus_ends_without_collision_and_counts_the_losses(swarm_run, tmp_path):
+    path = tmp_path / "lossy.toml"
+    path.write_text(SWAP4.format(duration_s=30.0) + LOSSY)
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--scenario", str(path), "--until-done", "--run-dir", str(run_dir))
+    assert proc.wait(90) == 0, proc.output()[-3000:]
+    s = load_summary(run_dir)
+    assert s["success"] is True and s["collisions"] == 0 and s["min_separation_m"] >= 0.18, s["reason"]
+    for link in ("states", "plans"):
+        counts = s["losses"][link]
+        assert 0.05 < counts["dropped"] / counts["messages"] < 0.15, s["losses"]
+        assert counts["delayed"] == counts["messages"] - counts["dropped"], s["losses"]
+    assert s["losses"]["commands"]["messages"] == 0
+
+
+def test_scenario_faults_kill_and_stop_agents_at_their_sim_times(swarm_run, tmp_path):
+    path = tmp_path / "signalled.toml"
+    path.write_text(SWAP4.format(duration_s=6.0) + SIGNALLED)
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--scenario", str(path), "--run-dir", str(run_dir))
+    proc.wait(90)
+    s = load_summary(run_dir)
+    sent = [(f["kind"], f["id"], f["sent"]) for f in s["injected_faults"]]
+    assert sent == [("stop", 1, True), ("kill", 2, True), ("resume", 1, True)], s["injected_faults"]
+    assert [f["t"] >= f["at_s"] for f in s["injected_faults"]] == [True] * 3
+    silent, resume = faults_of(s, "agent_silent", 1), faults_of(s, "resume", 1)
+    assert len(silent) == 1 and silent[0]["detected_after_s"] < 0.5, s["faults"]
+    assert len(resume) == 1 and resume[0]["detected_after_s"] < 0.2, s["faults"]
+    lost = faults_of(s, "agent_lost", 2)
+    assert len(lost) == 2 and all(f["detected_after_s"] < 0.05 for f in lost), lost
+    modes = modes_of(run_dir, 2)
+    assert (modes[modes[:, 0] > lost[0]["t"] + 0.1, 1] == HOLD).all()  # held to the end
+    assert s["reached_goal"]["0"] and s["reached_goal"]["1"] and s["reached_goal"]["3"], s["reached_goal"]
+    assert s["collisions"] == 0, s["contacts"]
