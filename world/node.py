@@ -463,12 +463,19 @@ class WorldNode:
             self._delay_line.close()
         self.physics.close()
 
+    def _loss_counts(self) -> dict:
+        """A consistent copy of the lossy links' counts (commands still come in while the world stops)."""
+        if not self.link_faults.faults:
+            return {}
+        with self.lock:
+            return {key: dict(counts) for key, counts in self.link_faults.counts.items()}
+
     def summary(self) -> dict:
         return {"ticks": self.tick, "sim_time_s": self.tick * self.control_dt_s,
                 "deadline_misses": self.stats.deadline_misses, "collisions": self.stats.collisions,
                 "contacts": self.stats.contacts, "faults": self.stats.faults, "joins": self.stats.joins,
                 "leaves": self.stats.leaves, "rejected_messages": dict(self.rejected.counts),
-                "losses": self.link_faults.counts if self.link_faults.faults else {},
+                "losses": self._loss_counts(),
                 "stop_reason": self.stop_reason}
 
 

@@ -306,6 +306,7 @@ def test_garbage_on_every_key_is_counted_and_harms_nobody(swarm_run, tmp_path):
     assert proc.wait(60) == 0, proc.output()[-3000:]
     s = load_summary(run_dir)
     assert s["success"] is True and s["collisions"] == 0, s["reason"]
+    assert s["restarts"] == [] and s["faults"] == [], (s["restarts"], s["faults"])  # nobody died
     rejected = s["rejected_messages"]
     for kind in ("decode", "version", "type", "field", "nonfinite", "too_large", "forged", "range"):
         assert rejected.get(kind, 0) > 0, rejected
