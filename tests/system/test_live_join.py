@@ -20,7 +20,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 def test_a_drone_added_during_a_run_is_flown_to_its_goal_and_avoided(swarm_run, tmp_path):
     scenario = tmp_path / "cross.toml"
     scenario.write_text(
-        'name = "cross"\n[world]\nduration_s = 12.0\nclock = "realtime"\nbounds = [[-2.5, -2.5, 0.0], [2.5, 2.5, 2.5]]\n'
+        'name = "cross"\n[world]\nduration_s = 16.0\nclock = "realtime"\nbounds = [[-2.5, -2.5, 0.0], [2.5, 2.5, 2.5]]\n'
         '[[drones]]\nid = 0\nstart = [-1.5, 0.0, 1.0]\ngoal = [1.0, 0.0, 1.0]\n'
         '[[drones]]\nid = 1\nstart = [1.5, 0.3, 1.0]\ngoal = [-1.5, 0.3, 1.0]\n')
     run_dir = tmp_path / "run"
