@@ -81,10 +81,8 @@ class AgentNode:
     # ---- bus callbacks -------------------------------------------------------------------------
 
     def _on_states(self, _key: str, payload: bytes) -> None:
-        try:
-            msg = wire.DroneStates.unpack(payload)
-        except wire.WireError as err:
-            self.rejected(err.kind, str(err))
+        msg = self.rejected.unpack(wire.DroneStates, payload)
+        if msg is None:
             return
         with self._lock:
             if self._latest is None or msg.tick > self._latest.tick:
@@ -101,10 +99,8 @@ class AgentNode:
                 self._new_states.notify_all()
 
     def _on_control(self, _key: str, payload: bytes) -> None:
-        try:
-            msg = wire.Control.unpack(payload)
-        except wire.WireError as err:
-            self.rejected(err.kind, str(err))
+        msg = self.rejected.unpack(wire.Control, payload)
+        if msg is None:
             return
         if msg.command == "shutdown":
             self.exit_reason = "shutdown"

@@ -170,6 +170,16 @@ class OncePerKind:
         if first:
             self.logger.warning("rejected %s (%s): %s; further ones of this kind are only counted", self.what, kind, detail)
 
+    def unpack(self, message_type, payload: bytes):
+        """`message_type.unpack(payload)`, or None after counting and (once per kind) logging why not."""
+        from swarm import wire  # the message schema; runtime itself needs no msgpack
+
+        try:
+            return message_type.unpack(payload)
+        except wire.WireError as err:
+            self(err.kind, str(err))
+            return None
+
     @property
     def total(self) -> int:
         return sum(self.counts.values())

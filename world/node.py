@@ -209,10 +209,8 @@ class WorldNode:
             self.commands_changed.notify_all()
 
     def _on_control(self, _key: str, payload: bytes) -> None:
-        try:
-            msg = wire.Control.unpack(payload)
-        except wire.WireError as err:
-            self.rejected(err.kind, str(err))
+        msg = self.rejected.unpack(wire.Control, payload)
+        if msg is None:
             return
         if msg.command != "shutdown":
             self.rejected("range", f"unknown control command {msg.command!r}")
@@ -223,10 +221,8 @@ class WorldNode:
             self.commands_changed.notify_all()
 
     def _on_event(self, _key: str, payload: bytes) -> None:
-        try:
-            ev = wire.Event.unpack(payload)
-        except wire.WireError as err:
-            self.rejected(err.kind, str(err))
+        ev = self.rejected.unpack(wire.Event, payload)
+        if ev is None:
             return
         if ev.kind == "ready" and ev.drone_id >= 0:
             with self.lock:
