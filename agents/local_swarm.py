@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from agents.delay import CommandBuffer
 from agents.model import POS, VEL, NonlinearQuadrotor
 from agents.pilot import Pilot, PilotConfig, PilotStep
 from agents.planes import NeighbourTrack
@@ -35,6 +36,18 @@ def circle_swap_points(n: int, radius_m: float = 1.0, height_m: float = 1.0) -> 
     return starts, np.c_[-starts[:, :2], starts[:, 2]]
 
 
+@dataclass(frozen=True)
+class Link:
+    """What the bus does to every command in an in-process run: it reaches the plant delay_ticks late
+    (together with the trajectory the others see) or, with probability loss, never. compensate: the
+    pilots are told the delay and plan for it (agents.delay); otherwise they plan as if there were none."""
+
+    delay_ticks: int = 0
+    loss: float = 0.0
+    compensate: bool = True
+    seed: int = 0
+
+
 def fly(
     starts_m: np.ndarray,
     goals_m: np.ndarray,
@@ -43,10 +56,13 @@ def fly(
     plant: NonlinearQuadrotor | None = None,
     keep_steps: bool = False,
     on_step=None,
+    link: Link = Link(),
 ) -> LocalRun:
     """Fly every drone from its start to its goal; returns trajectories and solver statistics.
 
     on_step(tick, drone_index, pilot, step, state) is called after each solve (for benchmarks).
+    With a link delay the plant flies each command by the world's rule (agents.delay.CommandBuffer),
+    a drone nothing covers keeps its last wrench.
     """
     n = len(starts_m)
     plant = plant or NonlinearQuadrotor()
@@ -58,6 +74,11 @@ def fly(
     positions[0] = starts_m
     solve_ms = np.zeros((ticks, n))
     plans: list[tuple[int, np.ndarray] | None] = [None] * n
+    rng = np.random.default_rng(link.seed)
+    in_flight: list[tuple[int, int, int, np.ndarray, np.ndarray]] = []  # arrival tick, drone, aim, rows, trajectory
+    buffers = [CommandBuffer() for _ in range(n)]
+    flown = np.tile(pilots[0].model.params.hover_input, (n, 1))
+    assumed_delay = link.delay_ticks if link.compensate else 0
     run = LocalRun(positions_m=positions, min_separation_m=np.inf)
     run.min_separation_m = _min_separation(starts_m)
     for tick in range(ticks):
@@ -75,16 +96,33 @@ def fly(
                 for j in range(n)
                 if j != i
             ]
-            step = pilot.step(tick, states[i], neighbours)
+            step = pilot.step(tick, states[i], neighbours, assumed_delay)
             outs.append(step)
             solve_ms[tick, i] = step.result.solve_ms
             run.statuses[step.result.status] = run.statuses.get(step.result.status, 0) + 1
             run.failures += not step.result.ok
             if on_step is not None:
                 on_step(tick, i, pilot, step, states[i].copy())
-        for i, step in enumerate(outs):
-            plans[i] = (tick, step.result.states[:, POS].copy())
-            states[i] = plant.step(states[i], step.result.wrench, config.dt_s)
+        if link == Link():  # the direct path: every command flown at once
+            for i, step in enumerate(outs):
+                plans[i] = (tick, step.result.states[:, POS].copy())
+                states[i] = plant.step(states[i], step.result.wrench, config.dt_s)
+        else:
+            hover = pilots[0].model.params.hover_input
+            for i, step in enumerate(outs):
+                if rng.random() >= link.loss:
+                    rows = np.vstack((step.result.wrench, hover + step.result.inputs[1:5]))
+                    in_flight.append((tick + link.delay_ticks, i, step.aim_tick, rows, step.trajectory_m.copy()))
+            arrived = [m for m in in_flight if m[0] <= tick]
+            in_flight = [m for m in in_flight if m[0] > tick]
+            for _, i, aim, rows, trajectory in arrived:
+                buffers[i].add(aim, rows)
+                plans[i] = (aim - assumed_delay, trajectory)  # the trajectory starts at the answered tick
+            for i in range(n):
+                row, _ = buffers[i].row_for(tick)
+                if row is not None:
+                    flown[i] = row
+                states[i] = plant.step(states[i], flown[i], config.dt_s)
         positions[tick + 1] = states[:, POS]
         run.min_separation_m = min(run.min_separation_m, _min_separation(states[:, POS]))
         if keep_steps:

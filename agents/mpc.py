@@ -31,6 +31,7 @@ from agents.planes import PlaneSet
 
 CONSTRAINT_MODES = ("soft", "hard", "none")
 _ACCEPTED = {"solved", "solved inaccurate"}
+_NO_TIME_LIMIT_S = 1e10  # OSQP's own default
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,11 @@ class MpcSettings:
     max_neighbours: int = 8
     slack_weight: float = 5e4
     slack_linear_weight: float = 5e3
+    # With soft constraints the state box (speed, angles, position) is soft too, one slack per stage:
+    # a drone knocked outside it (a late command, a collision, a gust) gets a plan back into it
+    # instead of an infeasible QP. Heavy enough that it is never used when the box can be kept.
+    box_slack_weight: float = 1e5
+    box_slack_linear_weight: float = 1e4
     normal_refresh_rad: float = 0.1
     # Measured on head-on swaps: with eps_rel 1e-4 the close encounters took up to 2000 ADMM
     # iterations; eps_rel 1e-3 with rho 1 keeps them under ~200 with no loss of separation.
@@ -62,6 +68,10 @@ class MpcSettings:
     # started where it stopped, up to max_iter_extended.
     max_iter: int = 100
     max_iter_extended: int = 2000
+    # Wall-clock budget of one solve, extension included [s] (None: none). Realtime agents set it
+    # below their control period: a late plan is worse than the fallback. Lockstep leaves it off,
+    # which keeps runs deterministic.
+    time_limit_s: float | None = None
 
     def __post_init__(self):
         if self.horizon < 1:
@@ -72,6 +82,8 @@ class MpcSettings:
             raise ValueError("q_diag needs 12 entries and r_diag 4")
         if self.max_neighbours < 0:
             raise ValueError("max_neighbours must be >= 0")
+        if self.time_limit_s is not None and not self.time_limit_s > 0:
+            raise ValueError(f"time_limit_s must be positive or None, got {self.time_limit_s}")
 
 
 @dataclass
@@ -88,6 +100,7 @@ class MpcResult:
     solve_ms: float
     iterations: int
     refactored: bool = False
+    box_slack: np.ndarray | None = None  # (N,) how far each stage leaves the state box (0 inside)
 
 
 @dataclass
@@ -115,7 +128,7 @@ class Mpc:
         self.nx = N_STATES * (n + 1)
         self.nu = N_INPUTS * n
         self.ns = n * k
-        self.n_var = self.nx + self.nu + self.ns
+        self.n_var = self.nx + self.nu + self.ns + n  # + one state-box slack per stage 1..N
         self._build()
         self._plane_normals = np.zeros((n, k, 3))
         self._plane_normals[..., 0] = 1.0
@@ -136,6 +149,7 @@ class Mpc:
         x_of = lambda i: N_STATES * i  # noqa: E731
         u_of = lambda i: nx + N_INPUTS * i  # noqa: E731
         s_of = lambda i, j: nx + nu + i * k + j  # noqa: E731
+        box_of = lambda i: nx + nu + n * k + i  # noqa: E731  (the box slack of stage i + 1)
 
         q = np.array(s.q_diag)
         # The QP works in scaled inputs v = du / input_scale (each of order 1), which keeps OSQP well
@@ -146,7 +160,8 @@ class Mpc:
         # slack variables in units of slack_scale_m, for the same reason
         self.slack_scale_m = 1.0
         slack_diag = np.full(self.ns, s.slack_weight * self.slack_scale_m**2)
-        diag = np.concatenate([np.tile(q, n), np.zeros(N_STATES), np.tile(r, n), slack_diag])
+        box_diag = np.full(n, s.box_slack_weight)
+        diag = np.concatenate([np.tile(q, n), np.zeros(N_STATES), np.tile(r, n), slack_diag, box_diag])
         pmat = sp.diags(diag).tolil()
         pmat[x_of(n) : x_of(n) + N_STATES, x_of(n) : x_of(n) + N_STATES] = self.lqr.p
         self._cost_diag = diag
@@ -172,15 +187,23 @@ class Mpc:
             put(row, x_of(i + 1), -eye)
             row += N_STATES
         self._rows_dyn = slice(0, row)
-        # state boxes on position, velocity, angles of stages 1..N
+        # state boxes on position, velocity, angles of stages 1..N, soft: for each bounded state of
+        # stage i one row x + sigma_i >= lower and one x - sigma_i <= upper, then sigma_i >= 0
         start = row
         has_box = s.position_lower_m is not None or s.position_upper_m is not None
         bounded = np.arange(0 if has_box else 3, 9)
         for i in range(1, n + 1):
-            for j in bounded:
-                put(row, x_of(i) + j, np.ones((1, 1)))
-                row += 1
+            for sign in (1.0, -1.0):
+                for j in bounded:
+                    put(row, x_of(i) + j, np.ones((1, 1)))
+                    put(row, box_of(i - 1), np.full((1, 1), sign))
+                    row += 1
         self._rows_state = slice(start, row)
+        start = row
+        for i in range(n):
+            put(row, box_of(i), np.ones((1, 1)))
+            row += 1
+        self._rows_box_slack = slice(start, row)
         # inputs: per-motor thrust via the mixer, then total thrust
         start = row
         mix = model.mixer.wrench_to_thrust * self.input_scale
@@ -232,8 +255,10 @@ class Mpc:
         pos_hi = np.full(3, big) if s.position_upper_m is None else np.array(s.position_upper_m)
         box_lo = np.concatenate([pos_lo, np.full(3, -s.max_speed_mps), np.full(3, -s.max_angle_rad)])
         box_hi = np.concatenate([pos_hi, np.full(3, s.max_speed_mps), np.full(3, s.max_angle_rad)])
-        lower[self._rows_state] = np.tile(box_lo[bounded], n)
-        upper[self._rows_state] = np.tile(box_hi[bounded], n)
+        lower[self._rows_state] = np.tile(np.r_[box_lo[bounded], np.full(len(bounded), -big)], n)
+        upper[self._rows_state] = np.tile(np.r_[np.full(len(bounded), big), box_hi[bounded]], n)
+        lower[self._rows_box_slack] = 0.0
+        upper[self._rows_box_slack] = big if s.constraints == "soft" else 0.0  # hard: the paper's box
         hover_motor = p.weight_n / 4.0
         in_lo = np.r_[np.full(4, -hover_motor), (s.thrust_min_weights - 1.0) * p.weight_n]
         in_hi = np.r_[np.full(4, p.max_motor_thrust_n - hover_motor), (s.thrust_max_weights - 1.0) * p.weight_n]
@@ -247,7 +272,8 @@ class Mpc:
             upper[self._rows_terminal] = self.terminal_set.b
         self._lower, self._upper = lower, upper
         self._q_template = np.zeros(self.n_var)
-        self._q_template[nx + nu :] = s.slack_linear_weight * self.slack_scale_m
+        self._q_template[nx + nu : nx + nu + self.ns] = s.slack_linear_weight * self.slack_scale_m
+        self._q_template[nx + nu + self.ns :] = s.box_slack_linear_weight
 
         self.solver = osqp.OSQP()
         self.solver.setup(
@@ -259,6 +285,7 @@ class Mpc:
             eps_abs=s.eps_abs,
             eps_rel=s.eps_rel,
             max_iter=s.max_iter,
+            time_limit=s.time_limit_s or _NO_TIME_LIMIT_S,
             rho=s.rho,
             check_termination=s.check_termination,
             adaptive_rho_interval=s.adaptive_rho_interval,
@@ -348,10 +375,12 @@ class Mpc:
         res = self.solver.solve(raise_error=False)
         status = str(res.info.status)
         iterations = int(res.info.iter)
-        if status == "maximum iterations reached":
-            self.solver.update_settings(max_iter=self.settings.max_iter_extended)
+        limit_s = self.settings.time_limit_s
+        left_s = _NO_TIME_LIMIT_S if limit_s is None else limit_s - (time.perf_counter() - t0)
+        if status == "maximum iterations reached" and left_s > 1e-4:
+            self.solver.update_settings(max_iter=self.settings.max_iter_extended, time_limit=left_s)
             res = self.solver.solve(raise_error=False)
-            self.solver.update_settings(max_iter=self.settings.max_iter)
+            self.solver.update_settings(max_iter=self.settings.max_iter, time_limit=limit_s or _NO_TIME_LIMIT_S)
             status = str(res.info.status)
             iterations += int(res.info.iter)
         self.counters.solves += 1
@@ -362,7 +391,8 @@ class Mpc:
             return self._fallback(x0, status, t0, iterations, refactored)
         states = z[:nx].reshape(n + 1, N_STATES)
         inputs = z[nx : nx + self.nu].reshape(n, N_INPUTS) * self.input_scale
-        slack = z[nx + self.nu :].reshape(n, self.k_slots) * self.slack_scale_m
+        slack = z[nx + self.nu : nx + self.nu + self.ns].reshape(n, self.k_slots) * self.slack_scale_m
+        box_slack = np.maximum(z[nx + self.nu + self.ns :], 0.0)
         self._last_states, self._last_inputs = states, inputs
         self._steps_since_plan = 0
         wrench = self._saturated_wrench(inputs[0])
@@ -377,6 +407,7 @@ class Mpc:
             solve_ms=(time.perf_counter() - t0) * 1e3,
             iterations=iterations,
             refactored=refactored,
+            box_slack=box_slack,
         )
 
     def _saturated_wrench(self, du: np.ndarray) -> np.ndarray:
@@ -391,7 +422,9 @@ class Mpc:
         age = self._steps_since_plan
         n = self.n
         if self._last_inputs is not None and age < n and np.all(np.isfinite(x0)):
-            du = self._last_inputs[age]
+            # the plan's input for now, corrected by the LQR gain for how far the drone is off the plan:
+            # open loop, an unstable attitude would drift off for the whole rest of the horizon
+            du = self._last_inputs[age] - self.lqr.k @ (x0 - self._last_states[age])
             states = np.vstack([self._last_states[age:], np.repeat(self._last_states[-1:], age, axis=0)])
             inputs = np.vstack([self._last_inputs[age:], np.zeros((age, N_INPUTS))])
             kind = "shifted"

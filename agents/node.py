@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.delay import LatencyEstimator
 from agents.model import POS
 from agents.mpc import MpcSettings
 from agents.pilot import Pilot, PilotConfig
@@ -32,19 +33,24 @@ from swarm.scenario import Scenario, scenario_from_toml_text
 log = logging.getLogger("agent")
 
 PLANES_EVERY_TICKS = 4  # plans carry their planes (most of their bytes) only on every 4th tick
+# realtime: one solve may take at most this fraction of the control period (then the fallback flies)
+REALTIME_SOLVE_BUDGET = 0.5
 WORLD_SILENT_S = 3.0  # no states for this long (a hung world): stop commanding
 # a crashed world is noticed sooner, by its liveliness token (milliseconds after the process dies)
 
 
-def pilot_config(scenario: Scenario) -> PilotConfig:
+def pilot_config(scenario: Scenario, clock: str | None = None) -> PilotConfig:
+    """The pilot a scenario asks for; clock: the run's (the world's word), else the scenario's."""
     m = scenario.mpc
     q = (m.q_position,) * 3 + (m.q_other,) * 9
     # Neighbour slots are fixed when the QP is built: room for every scenario drone plus two that may
     # join later, up to the scenario's cap (empty slots still cost solver time).
     slots = min(m.max_neighbours, max(len(scenario.drones) - 1, 0) + 2)
+    realtime = (clock or scenario.world.clock) == "realtime"
     mpc = MpcSettings(horizon=m.horizon, constraints=m.constraints, max_neighbours=slots,
                       slack_weight=m.slack_weight, slack_linear_weight=0.1 * m.slack_weight,
-                      q_diag=q, r_diag=(m.r_input,) * 4)
+                      q_diag=q, r_diag=(m.r_input,) * 4,
+                      time_limit_s=REALTIME_SOLVE_BUDGET * scenario.world.control_dt_s if realtime else None)
     planes = PlaneSettings(safety_radius_m=m.safety_radius_m, vertical_scale=m.vertical_scale)
     return PilotConfig(dt_s=scenario.world.control_dt_s, mpc=mpc, planes=planes,
                        cruise_speed_mps=scenario.planner.max_speed_mps)
@@ -77,6 +83,8 @@ class AgentNode:
         self.scenario: Scenario | None = None
         self.pilot: Pilot | None = None
         self.clock = "lockstep"
+        # realtime: how late the commands reach the world, so the pilot plans for when they are flown
+        self.latency = LatencyEstimator()
 
     # ---- bus callbacks -------------------------------------------------------------------------
 
@@ -128,7 +136,7 @@ class AgentNode:
             raise RuntimeError(f"the world refused drone {self.drone_id}: {reply.reason}")
         self.scenario = scenario_from_toml_text(reply.scenario_toml, source=f"run {self.run_id}")
         self.clock = reply.clock
-        self.pilot = Pilot(self.drone_id, self.start_m, self.goal_m, pilot_config(self.scenario))
+        self.pilot = Pilot(self.drone_id, self.start_m, self.goal_m, pilot_config(self.scenario, reply.clock))
         self.request_path()
         # only now can it answer every tick: the world holds the drone and does not wait for it until then
         self._events_pub.put(wire.Event(sim_time_s=0.0, tick=reply.tick, kind="ready", drone_id=self.drone_id,
@@ -315,8 +323,12 @@ class AgentNode:
             x0 = states.state_vector(self.drone_id)
             t0 = time.perf_counter()
             neighbours = self._neighbours(states)
+            delay_ticks = 0
+            if self.clock == "realtime" and len(states.command_lag_ticks):
+                self.latency.observe(int(states.command_lag_ticks[rows[0]]))
+                delay_ticks = self.latency.ticks
             t1 = time.perf_counter()
-            step = self.pilot.step(states.tick, x0, neighbours)
+            step = self.pilot.step(states.tick, x0, neighbours, delay_ticks)
             self.maybe_replan(x0)
             t2 = time.perf_counter()
             self._publish(states, step)
@@ -332,10 +344,11 @@ class AgentNode:
         world waits for it; then the full plan for the recorder and the supervisor."""
         result = step.result
         tick, dt_s = int(states.tick), self.pilot.config.dt_s
-        positions = result.states[:, POS]
+        positions = result.states[:, POS]  # from the aimed tick on
         self._seq += 1
-        self._cmd_pub.put(wire.MotorCommand.pack_fields(drone_id=self.drone_id, tick=tick, rpm=step.rpm, seq=self._seq,
-                                                        trajectory_m=positions))
+        self._cmd_pub.put(wire.MotorCommand.pack_fields(
+            drone_id=self.drone_id, tick=tick, rpm=step.rpm, seq=self._seq, trajectory_m=step.trajectory_m,
+            aim_tick=step.aim_tick, rpm_ahead=step.rpm_ahead))
         if tick % PLANES_EVERY_TICKS:
             stage = slot = np.zeros(0, dtype=np.int64)
             coef, offsets = np.zeros((0, 3)), np.zeros(0)
@@ -352,7 +365,7 @@ class AgentNode:
             plane_stage=stage, plane_neighbour=step.planes.neighbour_ids[slot],
             slack_m=result.slack[stage - 1, slot] if len(stage) else np.zeros(0),
             solve_ms=float(result.solve_ms), qp_iterations=int(result.iterations), status=status[:64],
-            goal_m=self.pilot.goal_m, reference_m=step.reference_m))
+            goal_m=self.pilot.goal_m, reference_m=step.reference_m, lead_ticks=step.lead_ticks))
 
     def leave(self) -> None:
         ev = wire.Event(sim_time_s=0.0, tick=0, kind="leave", drone_id=self.drone_id,

@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.model import CF2X, POS, DroneParams, LinearModel
+from agents.delay import MAX_DELAY_TICKS, InputSchedule, predict_ahead
+from agents.model import CF2X, N_STATES, POS, DroneParams, LinearModel
 from agents.mpc import MpcResult, MpcSettings, OutputMpc
 from agents.observer import DisturbanceObserver
 from agents.planes import NeighbourTrack, PlaneBuilder, PlaneSet, PlaneSettings
@@ -23,6 +24,7 @@ class PilotConfig:
     cruise_accel_mps2: float = 1.0
     max_lag_m: float = 0.3
     observer_gain: float | None = 0.2  # offset-free tracking of constant disturbances; None: off
+    rpm_ahead_ticks: int = 4  # planned motor speeds sent beyond the aimed tick, flown if a command is late
 
 
 @dataclass
@@ -30,7 +32,16 @@ class PilotStep:
     result: MpcResult
     rpm: np.ndarray  # (4,)
     planes: PlaneSet
-    reference_m: np.ndarray  # (N+1, 3) the position reference window used
+    reference_m: np.ndarray  # (N+1, 3) the position reference window used (stage 0 = aim_tick)
+    aim_tick: int = 0  # the tick the plan starts at and rpm are for: the state's tick + the command delay
+    rpm_ahead: np.ndarray | None = None  # (K, 4) the planned rpm for aim_tick + 1 .. aim_tick + K
+    trajectory_m: np.ndarray | None = None  # (N+1, 3) predicted positions from the state's tick on
+    tick: int = 0  # the state's tick
+
+    @property
+    def lead_ticks(self) -> int:
+        """How many ticks after the state's own tick the plan starts (0 without command delay)."""
+        return self.aim_tick - self.tick
 
 
 class Pilot:
@@ -44,6 +55,10 @@ class Pilot:
         self.goal_m = np.asarray(goal_m, float)
         self._ego_guess = np.zeros((self.n + 1, 3))
         self.observer = None if config.observer_gain is None else DisturbanceObserver(self.model, config.observer_gain)
+        self.schedule = InputSchedule(self.n + MAX_DELAY_TICKS + 2)
+        self._ahead = np.zeros((MAX_DELAY_TICKS + 1, N_STATES))
+        self._trajectory = np.zeros((self.n + 1, 3))
+        self._du_plan = np.zeros((self.n, 4))
         self.set_path(np.vstack([np.asarray(start_m, float), self.goal_m]))
 
     def set_path(self, waypoints_m: np.ndarray) -> None:
@@ -58,18 +73,37 @@ class Pilot:
         self.goal_m = reference.goal_m.copy()
         self.tracker = ReferenceTracker(reference, self.config.max_lag_m)
 
-    def step(self, tick: int, state: np.ndarray, neighbours: list[NeighbourTrack]) -> PilotStep:
-        """state: (12,) measured; neighbours: what is known of the others at this tick."""
+    def step(self, tick: int, state: np.ndarray, neighbours: list[NeighbourTrack], delay_ticks: int = 0) -> PilotStep:
+        """state: (12,) measured at `tick`; neighbours: what is known of the others at this tick;
+        delay_ticks: how many ticks late the command will be flown (agents.delay). With a delay the
+        MPC plans from the state predicted for tick + delay_ticks (with the inputs already sent)."""
         mpc = self.controller.mpc
-        y_ref, v_ref = self.tracker.window(state[POS], self.n)
-        ego = mpc.ego_guess(state, self._ego_guess)
-        planes = self.planes.build(self.drone_id, ego, tick, neighbours)
+        d = min(max(int(delay_ticks), 0), MAX_DELAY_TICKS, self.n - 1)
         disturbance = None
         if self.observer is not None:
             self.observer.update(state)
             disturbance = self.observer.step_term
-        result = self.controller.step(state, y_ref, v_ref, planes, disturbance)
+        y_all, v_all = self.tracker.window(state[POS], self.n + d)
+        x_plan = state
+        if d:
+            ahead = predict_ahead(self.model, state, self.schedule, tick, d, disturbance, out=self._ahead)
+            x_plan = ahead[d]
+        ego = mpc.ego_guess(x_plan, self._ego_guess)
+        planes = self.planes.build(self.drone_id, ego, tick + d, neighbours, lead_ticks=d)
+        result = self.controller.step(x_plan, y_all[d:], v_all[d:], planes, disturbance)
+        hover = self.model.params.hover_input
+        du_plan = self._du_plan
+        du_plan[:] = result.inputs
+        du_plan[0] = result.wrench - hover  # a fallback's wrench is what gets flown
+        self.schedule.store(tick + d, du_plan)
         if self.observer is not None:
-            self.observer.predict(state, result.wrench - self.model.params.hover_input)
+            self.observer.predict(state, self.schedule.at(tick))
         rpm = self.model.mixer.rpm(result.wrench)
-        return PilotStep(result=result, rpm=rpm, planes=planes, reference_m=y_ref)
+        k = min(self.config.rpm_ahead_ticks, self.n - 1)
+        rpm_ahead = self.model.mixer.rpm((hover[None, :] + du_plan[1:k + 1]).T).T
+        trajectory = self._trajectory
+        if d:
+            trajectory[:d] = ahead[:d, POS]
+        trajectory[d:] = result.states[: self.n + 1 - d, POS]
+        return PilotStep(result=result, rpm=rpm, planes=planes, reference_m=y_all[d:], aim_tick=tick + d,
+                         rpm_ahead=rpm_ahead, trajectory_m=trajectory, tick=tick)

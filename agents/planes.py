@@ -33,18 +33,20 @@ class NeighbourTrack:
     state_tick: int
     plan_positions_m: np.ndarray | None = None
     plan_tick: int = -1
-    plan_fresh_ticks: int = 3  # a plan older than this is not used (neighbour treated as uncooperative)
+    plan_fresh_ticks: int = 6  # a plan older than this is not used (neighbour treated as uncooperative)
 
-    def predicted_positions(self, tick_now: int, n_stages: int, dt_s: float, out: np.ndarray) -> bool:
-        """Fill out (n_stages+1, 3) with positions at ticks tick_now..tick_now+n_stages.
+    def predicted_positions(self, tick_now: int, n_stages: int, dt_s: float, out: np.ndarray,
+                            lead_ticks: int = 0) -> bool:
+        """Fill out (n_stages+1, 3) with positions at ticks tick_now..tick_now+n_stages; tick_now is
+        lead_ticks past the tick the caller stands at (it plans ahead, see agents.delay).
 
         Returns True when they came from the neighbour's own fresh plan (it is cooperative).
         """
         plan = self.plan_positions_m
-        age_ticks = tick_now - self.plan_tick
+        age_ticks = tick_now - lead_ticks - self.plan_tick
         if plan is not None and 0 <= age_ticks <= self.plan_fresh_ticks and len(plan) >= 2:
             last = len(plan) - 1
-            idx = age_ticks + np.arange(n_stages + 1)
+            idx = age_ticks + lead_ticks + np.arange(n_stages + 1)
             inside = np.minimum(idx, last)
             out[:] = plan[inside]
             beyond = idx - inside
@@ -124,8 +126,10 @@ class PlaneBuilder:
         ego_predicted_m: np.ndarray,
         tick_now: int,
         neighbours: list[NeighbourTrack],
+        lead_ticks: int = 0,
     ) -> PlaneSet:
-        """ego_predicted_m: (N+1, 3) the ego drone's own best guess of its positions (e.g. last plan shifted)."""
+        """ego_predicted_m: (N+1, 3) the ego drone's own best guess of its positions at ticks tick_now..;
+        lead_ticks: how far tick_now lies past the caller's present (planning ahead is no data age)."""
         st = self.settings
         planes = PlaneSet.empty(self.n_stages, self.n_slots, self.scale)
         if not neighbours:
@@ -144,9 +148,9 @@ class PlaneBuilder:
         sees_us = self._sees_us(ego_now, now, [int(i) for i in order])
         for slot, idx in enumerate(order):
             nb = neighbours[idx]
-            has_plan = nb.predicted_positions(tick_now, self.n_stages, self.dt_s, paths[:, slot])
+            has_plan = nb.predicted_positions(tick_now, self.n_stages, self.dt_s, paths[:, slot], lead_ticks)
             cooperative[slot] = has_plan and sees_us[slot]
-            age_ticks[slot] = tick_now - (nb.plan_tick if cooperative[slot] else nb.state_tick)
+            age_ticks[slot] = tick_now - lead_ticks - (nb.plan_tick if cooperative[slot] else nb.state_tick)
             planes.neighbour_ids[slot] = nb.drone_id
         others = paths[1:] * self.scale
         ego = (ego_predicted_m[1:] * self.scale)[:, None, :]

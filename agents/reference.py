@@ -91,7 +91,8 @@ class ReferenceTracker:
         self._velocities = np.empty((0, 3))
 
     def window(self, position_m: np.ndarray, n_stages: int) -> tuple[np.ndarray, np.ndarray]:
-        """(n_stages+1, 3) reference positions and velocities from the current progress on."""
+        """(n_stages+1, 3) reference positions and velocities from the current progress on (one call
+        per control tick: progress moves at most one sample per call)."""
         ref = self.reference
         last = len(ref.positions_m) - 1
         if self.index < last and self._advances(position_m):

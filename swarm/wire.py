@@ -93,6 +93,7 @@ MAX_REFERENCE_POINTS = 4096
 MAX_WAYPOINTS = 4096
 MAX_TEXT_CHARS = 4096
 MAX_SCENARIO_CHARS = 256 * 1024
+MAX_LEAD_TICKS = 64  # how far past the answered tick a command may aim, and its planned rpm reach
 _MAX_NAME_CHARS = 64  # short tags: status, algorithm, clock, run id, ...
 _MAX_INT32 = 2**31 - 1
 _MAX_INT64 = 2**63 - 1
@@ -141,6 +142,8 @@ _N_REFERENCE = _Dim("n_reference", 0, MAX_REFERENCE_POINTS)
 _N_WAYPOINTS = _Dim("n_waypoints", 0, MAX_WAYPOINTS)
 _N_TRAJECTORY = _Dim("n_trajectory", 0, MAX_HORIZON + 1)
 _N_RELAYED = _Dim("n_relayed", 0, MAX_DRONES)
+_N_LAGGED = _Dim("n_lagged", 0, MAX_DRONES)
+_N_AHEAD = _Dim("n_ahead", 0, MAX_LEAD_TICKS)
 
 _F64 = np.dtype("<f8")
 _I32 = np.dtype("<i4")
@@ -513,10 +516,16 @@ class DroneStates(Message):
                                        default_factory=_empty(0, 0, 3))  # (n, T, 3) world
     trajectory_tick: np.ndarray = _wire(_Array(_I32, (_N_RELAYED,), lo=-1),
                                         default_factory=_empty(0, dtype=_I32))  # (n,)
+    # How late each drone's latest command arrived: the world tick it came in for minus the tick it
+    # answers (0: in time for its own tick; -1: none yet). Agents plan this many ticks ahead.
+    command_lag_ticks: np.ndarray = _wire(_Array(_I32, (_N_LAGGED,), lo=-1),
+                                          default_factory=_empty(0, dtype=_I32))  # (n,) or none
 
     def _check(self) -> None:
         if self.trajectories_m.shape[0] not in (0, self.ids.shape[0]):
             raise WireError("shape", "trajectories_m: needs one row per drone, or none")
+        if self.command_lag_ticks.shape[0] not in (0, self.ids.shape[0]):
+            raise WireError("shape", "command_lag_ticks: needs one entry per drone, or none")
         if len(np.unique(self.ids)) != len(self.ids):
             raise WireError("range", "ids: duplicate drone ids")
 
@@ -558,6 +567,22 @@ class MotorCommand(Message):
     seq: int = _wire(_Int(0))  # per-agent sequence number
     # (T, 3) the agent's predicted positions, stage 0 = tick; the world relays them to every agent
     trajectory_m: np.ndarray = _wire(_Array(_F64, (_N_TRAJECTORY, 3)), default_factory=_empty(0, 3))
+    # The tick whose step rpm are for (-1: tick itself). An agent whose commands arrive d ticks late
+    # aims at tick + d; the world never flies them before that tick.
+    aim_tick: int = _wire(_Int(-1, _MAX_INT64), default=-1)
+    # (K, 4) the planned motor speeds for the K ticks after the aimed one, rev/min: the world flies
+    # them while the next command is late or lost
+    rpm_ahead: np.ndarray = _wire(_Array(_F64, (_N_AHEAD, 4), lo=0.0), default_factory=_empty(0, 4))
+
+    def _check(self) -> None:
+        if self.aim_tick != -1 and not self.tick <= self.aim_tick <= self.tick + MAX_LEAD_TICKS:
+            raise WireError("range", f"aim_tick={self.aim_tick} must be -1 or within {MAX_LEAD_TICKS} ticks "
+                                     f"from tick={self.tick} on")
+
+    @property
+    def first_tick(self) -> int:
+        """The tick at whose step rpm are flown."""
+        return self.tick if self.aim_tick < 0 else self.aim_tick
 
 
 @dataclass(frozen=True, eq=False)
@@ -589,6 +614,9 @@ class Plan(Message):
     reference_m: np.ndarray = _wire(
         _Array(_F64, (_N_REFERENCE, 3)), default_factory=_empty(0, 3)
     )  # (R,3) world, may be empty
+    # stage 0 of positions/velocities/reference is tick + lead_ticks: an agent whose commands arrive
+    # late plans from the state it predicts for the tick they will be flown
+    lead_ticks: int = _wire(_Int(0, MAX_LEAD_TICKS), default=0)
 
     def _check(self) -> None:
         if self.dt_s <= 0.0:

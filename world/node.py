@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.delay import CommandBuffer
 from swarm import keys, wire
 from swarm.bus import Bus, BusConfig
 from swarm.runtime import OncePerKind, RunDir, setup_logging, stop_on_signals, write_json_atomic
@@ -46,8 +47,10 @@ class Slot:
     start_m: np.ndarray
     goal_m: np.ndarray
     mode: int = WAITING  # until its agent says "ready": held in place, not waited for
-    rpm: np.ndarray | None = None
-    command_tick: int = -1
+    # the motor speeds of the last few commands: rpm for their first tick and the planned ones after
+    rpm_plans: CommandBuffer = field(default_factory=CommandBuffer)
+    command_tick: int = -1  # the state tick the latest command answers
+    command_lag_ticks: int = -1  # how late it came (world tick it arrived for - command_tick)
     command_wall_s: float = 0.0
     agent_alive: bool = True
     hold_position_m: np.ndarray | None = None
@@ -99,6 +102,7 @@ class WorldNode:
         self.stop = threading.Event()
         self.stop_reason = ""
         self.tick = 0
+        self._open_tick = 0  # the tick whose step has not taken its commands yet
         self.stats = WorldStats()
         self.rejected = OncePerKind(log, "message")
         self.link_faults = LinkFaults.from_scenario(scenario)
@@ -141,7 +145,9 @@ class WorldNode:
                 slot.command_wall_s = time.monotonic()
                 slot.misses_in_row = 0
                 # nothing of the previous agent is applied or relayed for the new one
-                slot.rpm, slot.trajectory_m, slot.trajectory_tick = None, None, -1
+                slot.trajectory_m, slot.trajectory_tick = None, -1
+                slot.rpm_plans.clear()
+                slot.command_lag_ticks = -1
                 self._event("rejoin", req.drone_id, f"agent pid {req.pid} on {req.host} took drone {req.drone_id} back")
             else:
                 self.pending.append(Slot(req.drone_id, req.start_m.copy(), req.goal_m.copy(), pid=req.pid))
@@ -197,7 +203,9 @@ class WorldNode:
             if cmd.tick < slot.command_tick:
                 return  # older than what we have: out of order
             if take_rpm:
-                slot.rpm = cmd.rpm
+                rows = np.vstack((cmd.rpm, cmd.rpm_ahead)) if len(cmd.rpm_ahead) else cmd.rpm[None, :]
+                slot.rpm_plans.add(cmd.first_tick, rows)
+                slot.command_lag_ticks = max(self._open_tick - cmd.tick, 0)
             if take_trajectory and len(cmd.trajectory_m):
                 slot.trajectory_m, slot.trajectory_tick = cmd.trajectory_m, cmd.tick
             slot.command_tick = cmd.tick
@@ -310,6 +318,7 @@ class WorldNode:
         ticks = np.full(len(st.ids), -1, dtype=np.int32)
         with self.lock:
             modes = np.array([self.slots[i].mode for i in st.ids], dtype=np.int32)
+            lags = np.array([self.slots[i].command_lag_ticks for i in st.ids], dtype=np.int32)
             if trajectories.shape[0] != len(st.ids):
                 self._trajectories = trajectories = np.zeros((len(st.ids), self._trajectory_len, 3))
             for row, drone_id in enumerate(st.ids):
@@ -323,7 +332,8 @@ class WorldNode:
         self._states_pub.put(wire.DroneStates.pack_fields(
             tick=self.tick, sim_time_s=self.tick * self.control_dt_s, ids=st.ids, position_m=st.position,
             quaternion_xyzw=st.quaternion, euler_rad=st.euler, velocity_mps=st.velocity,
-            body_rates_radps=st.body_rates, mode=modes, trajectories_m=trajectories, trajectory_tick=ticks))
+            body_rates_radps=st.body_rates, mode=modes, trajectories_m=trajectories, trajectory_tick=ticks,
+            command_lag_ticks=lags))
         return st.state12
 
     def _waiting_on(self) -> list[Slot]:
@@ -376,13 +386,20 @@ class WorldNode:
                 self._hold(slot, "agent_silent", f"no command from drone {slot.drone_id}'s agent for "
                                                  f"{now - slot.command_wall_s:.2f} s")
 
+    def _late(self) -> list[Slot]:
+        """Realtime: flown drones with no command aimed at this tick (it was late, lost or not sent)."""
+        return [s for s in self.slots.values()
+                if s.mode == FLOWN and s.agent_alive and not s.rpm_plans.row_for(self.tick)[1]]
+
     def _apply_commands(self, state12: np.ndarray, ids: np.ndarray) -> None:
         with self.lock:
+            self._open_tick = self.tick + 1  # what arrives from now on is for the next step
             for row, drone_id in enumerate(ids):
                 slot = self.slots[int(drone_id)]
-                if slot.mode == FLOWN and slot.rpm is not None and slot.command_tick >= self.tick - 1:
-                    self.physics.set_rpm(slot.drone_id, slot.rpm)
-                    slot.misses_in_row = 0 if slot.command_tick == self.tick else slot.misses_in_row
+                rpm, fresh = slot.rpm_plans.row_for(self.tick) if slot.mode == FLOWN else (None, False)
+                if rpm is not None:
+                    self.physics.set_rpm(slot.drone_id, rpm)
+                    slot.misses_in_row = 0 if fresh else slot.misses_in_row
                 else:
                     hold = slot.hold_position_m if slot.hold_position_m is not None else slot.start_m
                     self.physics.set_rpm(slot.drone_id, self.hover_hold.rpm(state12[row], hold, slot.hold_yaw_rad))
@@ -428,8 +445,7 @@ class WorldNode:
                 target = wall_start + (self.tick + 1) * self.control_dt_s
                 with self.lock:
                     self.commands_changed.wait_for(self.stop.is_set, timeout=max(0.0, target - time.monotonic()))
-                    late = [s for s in self.slots.values() if s.mode == FLOWN and s.agent_alive and s.command_tick < self.tick]
-                    self._count_misses(late)
+                    self._count_misses(self._late())
             if self.stop.is_set():
                 break
             self._apply_commands(state12, ids)
