@@ -98,6 +98,7 @@ class CommandBuffer:
         self._commands: list[tuple[int, np.ndarray]] = []
 
     def add(self, first_tick: int, rows: np.ndarray) -> None:
+        """In the order the commands were computed (the world drops one older than what it has)."""
         self._commands.append((int(first_tick), rows))
         del self._commands[:-self.kept]
 

@@ -30,6 +30,8 @@ class DroneTrack:
     tracking_max_m: float = 0.0
     tracking_samples: int = 0
     slack_max_m: float = 0.0
+    lead_max_ticks: int = 0  # how far ahead of its states it planned, for the command delay
+    lead_sum_ticks: int = 0
     plans: int = 0
     failures: int = 0
     fallbacks: int = 0
@@ -107,8 +109,11 @@ class RunMetrics:
                 self.min_separation_pair = (int(ids[iu[0][k]]), int(ids[iu[1][k]]))
 
     def add_plan(self, drone_id: int, solve_ms: float, ok: bool, fallback: bool, goal_m=None,
-                 tracking_error_m: float | None = None, slack_max_m: float = 0.0, tick: int = -1) -> None:
+                 tracking_error_m: float | None = None, slack_max_m: float = 0.0, tick: int = -1,
+                 lead_ticks: int = 0) -> None:
         tr = self.track(drone_id)
+        tr.lead_max_ticks = max(tr.lead_max_ticks, lead_ticks)
+        tr.lead_sum_ticks += lead_ticks
         self._plan_rows.append((tick, drone_id, solve_ms, float(ok), np.nan if tracking_error_m is None else tracking_error_m))
         tr.plans += 1
         tr.failures += not ok
@@ -156,6 +161,9 @@ class RunMetrics:
                 if tr[i].tracking_samples else None,
                 "max": round(tr[i].tracking_max_m, 4) if tr[i].tracking_samples else None} for i in ids},
             "slack_max_m": {key(i): round(tr[i].slack_max_m, 4) for i in ids},
+            "planned_ahead_ticks": {key(i): {
+                "mean": round(tr[i].lead_sum_ticks / tr[i].plans, 3) if tr[i].plans else None,
+                "max": tr[i].lead_max_ticks} for i in ids},
             "solve_ms": percentiles_ms(self.solve_ms),
             "qp_failures": int(sum(t.failures for t in tr.values())),
             "fallbacks": int(sum(t.fallbacks for t in tr.values())),

@@ -285,14 +285,16 @@ class Supervisor:
         with self.view.lock:
             self.view.solve_ms[plan.drone_id] = plan.solve_ms
             self.view.status[plan.drone_id] = plan.status
-        # stage 0 of the prediction is the measured position the plan was made from: the tracking
-        # error of that very tick, whatever order the messages arrive in
+        # stage 0 of the prediction is the measured position the plan was made from (with a command
+        # delay: the position predicted for the tick it is flown): the tracking error of that very
+        # tick, whatever order the messages arrive in
         tracking = None
         if len(plan.reference_m):
             tracking = float(np.linalg.norm(plan.positions_m[0] - plan.reference_m[0]))
         with self._metrics_lock:
             self.metrics.add_plan(plan.drone_id, plan.solve_ms, ok, not ok, plan.goal_m, tracking,
-                                  float(plan.slack_m.max()) if len(plan.slack_m) else 0.0, tick=plan.tick)
+                                  float(plan.slack_m.max()) if len(plan.slack_m) else 0.0, tick=plan.tick,
+                                  lead_ticks=plan.lead_ticks)
 
     def _on_event(self, _key: str, payload: bytes) -> None:
         try:
@@ -546,7 +548,8 @@ class Supervisor:
             "collisions": len(collisions),
             "contacts": collisions,
             **{k: m[k] for k in ("min_separation_m", "min_separation_pair", "reached_goal", "time_to_goal_s",
-                                 "path_length_m", "final_position_m", "tracking_error_m", "slack_max_m", "solve_ms", "qp_failures",
+                                 "path_length_m", "final_position_m", "tracking_error_m", "slack_max_m",
+                                 "planned_ahead_ticks", "solve_ms", "qp_failures",
                                  "fallbacks", "plans")},
             "deadline_misses": world.get("deadline_misses"),
             "faults": faults,

@@ -510,6 +510,26 @@ def test_a_swap_over_a_lossy_slow_bus_ends_without_collision_and_counts_the_loss
     assert s["losses"]["commands"]["messages"] == 0
 
 
+def test_a_realtime_swap_over_a_lossy_slow_bus_plans_ahead_for_the_delay_and_ends_without_collision(swarm_run, tmp_path):
+    """Realtime: the 20 ms make every answer miss its own tick, and a one-tick delay alone unsettles an
+    MPC that plans from the state it measured. The agents plan for when their commands are flown."""
+    path = tmp_path / "lossy-realtime.toml"
+    path.write_text(SWAP4.format(duration_s=30.0).replace("[world]\n", '[world]\nclock = "realtime"\n') + LOSSY)
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--scenario", str(path), "--until-done", "--run-dir", str(run_dir))
+    assert proc.wait(90) == 0, proc.output()[-3000:]
+    s = load_summary(run_dir)
+    assert s["clock"] == "realtime"
+    assert s["success"] is True and s["collisions"] == 0 and s["min_separation_m"] >= 0.18, (s["reason"], s["contacts"])
+    ahead = s["planned_ahead_ticks"]
+    assert all(1 <= ahead[str(i)]["max"] <= 6 and ahead[str(i)]["mean"] >= 0.9 for i in range(4)), ahead
+    for link in ("states", "plans"):
+        counts = s["losses"][link]
+        assert 0.05 < counts["dropped"] / counts["messages"] < 0.15, s["losses"]
+    for drone_id in range(4):
+        assert "Traceback" not in (run_dir / "logs" / f"agent-{drone_id}.log").read_text()
+
+
 def test_scenario_faults_kill_and_stop_agents_at_their_sim_times(swarm_run, tmp_path):
     path = tmp_path / "signalled.toml"
     path.write_text(SWAP4.format(duration_s=6.0) + SIGNALLED)

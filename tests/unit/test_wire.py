@@ -61,6 +61,10 @@ def all_messages() -> list[wire.Message]:
         make_plan(),
         make_plan(horizon=0, planes=0, reference=0),
         wire.MotorCommand(drone_id=4, tick=11, rpm=[15000.0] * 4, seq=8, trajectory_m=RNG.normal(size=(21, 3))),
+        wire.MotorCommand(drone_id=4, tick=12, rpm=[15000.0] * 4, seq=9, aim_tick=14,
+                          rpm_ahead=np.abs(RNG.normal(size=(4, 4))) * 1e4),
+        dataclasses.replace(make_states(3), command_lag_ticks=[0, 2, -1]),
+        dataclasses.replace(make_plan(), lead_ticks=2),
         wire.JoinRequest(drone_id=2, start_m=[0, 0, 0.1], goal_m=[3, 4, 1], pid=4242, host="h1"),
         wire.JoinReply(
             ok=True, reason="", run_id="run-1", physics_hz=240.0, control_hz=48.0,
@@ -478,3 +482,33 @@ def test_relayed_trajectories_need_one_row_per_drone():
     with pytest.raises(wire.WireError) as err:
         dataclasses.replace(make_states(3), trajectories_m=np.zeros((2, 21, 3)), trajectory_tick=[0, 0])
     assert err.value.kind == "shape"
+
+
+def test_commands_aim_at_their_own_tick_or_a_bounded_lead():
+    base = dict(drone_id=1, tick=100, rpm=[1.0] * 4, seq=1)
+    assert wire.MotorCommand(**base).first_tick == 100  # no aim: the answered tick itself
+    assert wire.MotorCommand(**base, aim_tick=103).first_tick == 103
+    assert wire.MotorCommand(**base, aim_tick=100 + wire.MAX_LEAD_TICKS).first_tick == 164
+    for aim in (99, 0, 100 + wire.MAX_LEAD_TICKS + 1, -2):
+        with pytest.raises(wire.WireError) as err:
+            wire.MotorCommand.unpack(wire.MotorCommand.pack_fields(**base, aim_tick=aim))
+        assert err.value.kind in ("range",), aim
+    with pytest.raises(wire.WireError) as err:  # planned speeds are speeds: never negative
+        wire.MotorCommand(**base, rpm_ahead=[[1.0, 1.0, -1.0, 1.0]])
+    assert err.value.kind == "range"
+    with pytest.raises(wire.WireError) as err:
+        wire.MotorCommand(**base, rpm_ahead=np.ones((wire.MAX_LEAD_TICKS + 1, 4)))
+    assert err.value.kind == "too_large"
+
+
+def test_command_lags_need_one_entry_per_drone_and_plans_a_bounded_lead():
+    with pytest.raises(wire.WireError) as err:
+        dataclasses.replace(make_states(3), command_lag_ticks=[0, 1])
+    assert err.value.kind == "shape"
+    with pytest.raises(wire.WireError) as err:
+        dataclasses.replace(make_states(3), command_lag_ticks=[0, 1, -2])
+    assert err.value.kind == "range"
+    for lead in (-1, wire.MAX_LEAD_TICKS + 1):
+        with pytest.raises(wire.WireError) as err:
+            dataclasses.replace(make_plan(), lead_ticks=lead)
+        assert err.value.kind == "range"

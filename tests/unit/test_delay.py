@@ -1,0 +1,155 @@
+"""agents.delay and the delay-aware pilot: latency estimate, input schedule, prediction to the tick a
+command is flown, the actuator end's rule, and swaps over a slow, lossy in-process link."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents.delay import CommandBuffer, InputSchedule, LatencyEstimator, predict_ahead
+from agents.local_swarm import Link, circle_swap_points, fly
+from agents.model import ANG, POS, RATE, LinearModel
+from agents.mpc import Mpc, MpcSettings, steady_reference
+from agents.pilot import Pilot
+
+DT = 1.0 / 48.0
+
+
+def test_latency_is_the_largest_recent_lag_capped_and_forgotten_after_the_window():
+    est = LatencyEstimator(window_ticks=4, max_ticks=3)
+    assert est.ticks == 0
+    est.observe(-1)  # nothing arrived yet: no information
+    assert est.ticks == 0
+    for lag in (0, 2, 0, 1):
+        est.observe(lag)
+    assert est.ticks == 2
+    est.observe(9)
+    assert est.ticks == 3  # capped
+    for _ in range(4):
+        est.observe(1)
+    assert est.ticks == 1  # the old lags left the window
+    with pytest.raises(ValueError):
+        LatencyEstimator(window_ticks=0)
+
+
+def test_the_schedule_keeps_the_newest_plan_for_each_tick_and_reads_zero_where_none():
+    sched = InputSchedule(8)
+    sched.store(10, np.arange(12.0).reshape(3, 4))  # ticks 10, 11, 12
+    sched.store(11, -np.ones((2, 4)))  # a newer solve covers 11 and 12
+    np.testing.assert_array_equal(sched.at(10), [0, 1, 2, 3])
+    np.testing.assert_array_equal(sched.at(11), -np.ones(4))
+    np.testing.assert_array_equal(sched.at(12), -np.ones(4))
+    np.testing.assert_array_equal(sched.at(13), np.zeros(4))
+    np.testing.assert_array_equal(sched.at(18), np.zeros(4))  # same slot as 10, another tick
+    sched.store(17, np.ones((20, 4)))  # longer than the ring: only what fits
+    np.testing.assert_array_equal(sched.at(24), np.ones(4))
+
+
+def test_prediction_ahead_is_the_linear_model_stepped_with_the_scheduled_inputs():
+    model = LinearModel.hover(DT)
+    rng = np.random.default_rng(3)
+    x = rng.normal(scale=0.1, size=12)
+    du = rng.normal(scale=0.01, size=(3, 4))
+    sched = InputSchedule(10)
+    sched.store(5, du)
+    w = rng.normal(scale=1e-3, size=12)
+    out = predict_ahead(model, x, sched, 5, 3, w)
+    expected = x.copy()
+    np.testing.assert_array_equal(out[0], x)
+    for k in range(3):
+        expected = model.a @ expected + model.b @ du[k] + w
+        np.testing.assert_allclose(out[k + 1], expected, atol=1e-12)
+    assert predict_ahead(model, x, sched, 5, 0).shape == (1, 12)
+
+
+def test_the_actuator_flies_the_newest_command_covering_a_tick_at_the_row_planned_for_it():
+    buf = CommandBuffer()
+    assert buf.row_for(0) == (None, False)
+    rows = np.arange(12.0).reshape(3, 4)  # ticks 10, 11, 12 (+ 13 holding the last row)
+
+    def flown(tick):
+        row, fresh = buf.row_for(tick)
+        return (None if row is None else float(row[0])), fresh
+
+    buf.add(10, rows)
+    assert flown(9) == (None, False)  # never before the tick it aims at
+    assert flown(10) == (0.0, True)
+    assert [flown(t) for t in (11, 12, 13)] == [(4.0, False), (8.0, False), (8.0, False)]
+    assert flown(14) == (None, False)  # used up: the world holds
+    buf.add(13, np.full((1, 4), 7.0))  # arrived early for 13: 11 and 12 still fly the older plan
+    assert flown(12) == (8.0, False)
+    assert flown(13) == (7.0, True) and flown(14) == (7.0, False)  # a plain command covers the next tick too
+    for tick in range(20, 24):  # only the last few are kept
+        buf.add(tick, np.full((1, 4), float(tick)))
+    assert flown(24) == (23.0, False) and flown(19) == (None, False)
+    buf.clear()
+    assert flown(13) == (None, False)
+
+
+def test_a_delayed_pilot_plans_from_the_predicted_state_and_reports_from_the_measured_one():
+    pilot = Pilot(0, [0.0, 0.0, 1.0], [1.0, 0.0, 1.0])
+    state = np.zeros(12)
+    state[POS] = [0.0, 0.0, 1.0]
+    first = pilot.step(0, state, [], delay_ticks=0)
+    assert first.aim_tick == 0 and first.lead_ticks == 0
+    np.testing.assert_allclose(first.trajectory_m, first.result.states[:, POS])
+    state[3] = 0.5  # moving at 0.5 m/s: two ticks ahead it is 2 cm further
+    step = pilot.step(1, state, [], delay_ticks=2)
+    assert step.aim_tick == 3 and step.lead_ticks == 2
+    np.testing.assert_array_equal(step.trajectory_m[0], state[POS])  # stage 0 = the state's tick
+    assert 0.015 < step.result.states[0, 0] - state[0] < 0.03
+    np.testing.assert_allclose(step.trajectory_m[2:], step.result.states[:-2, POS])
+    assert step.rpm_ahead.shape == (4, 4) and np.all(step.rpm_ahead >= 0)
+    # what it expects to be flown at its own aim tick is what it sends as rpm
+    np.testing.assert_allclose(pilot.model.mixer.rpm(pilot.model.params.hover_input + pilot.schedule.at(3)),
+                               step.rpm, rtol=1e-9)
+
+
+def test_a_one_tick_command_delay_loses_an_uncompensated_swap_and_not_a_compensated_one():
+    starts, goals = circle_swap_points(2)
+    blind = fly(starts, goals, seconds=5.0, link=Link(delay_ticks=1, compensate=False))
+    assert not blind.reached(goals).any()  # rocking ever harder, neither gets there
+    aware = fly(starts, goals, seconds=5.0, link=Link(delay_ticks=1))
+    assert aware.reached(goals, tol_m=0.05).all() and aware.failures == 0
+    assert aware.min_separation_m >= 0.19
+
+
+def test_four_drones_swap_over_a_two_tick_lossy_link():
+    starts, goals = circle_swap_points(4)
+    run = fly(starts, goals, seconds=8.0, link=Link(delay_ticks=2, loss=0.1, seed=5))
+    assert run.reached(goals).all(), run.positions_m[-1]
+    assert run.min_separation_m >= 0.19, run.min_separation_m
+    assert run.failures == 0
+
+
+def knocked_over_state() -> np.ndarray:
+    """Beyond the box: rolled past 0.5 rad and still turning fast, flying faster than 2 m/s."""
+    x = np.zeros(12)
+    x[POS] = [0.0, 0.0, 1.0]
+    x[3] = 2.4
+    x[ANG] = [0.55, 0.0, 0.0]
+    x[RATE] = [6.0, 0.0, 0.0]
+    return x
+
+
+def test_soft_constraints_bring_a_drone_back_into_the_box_where_the_hard_box_is_infeasible():
+    model = LinearModel.hover(DT)
+    x0 = knocked_over_state()
+    ref = steady_reference(20, np.array([0.0, 0.0, 1.0]))
+    soft = Mpc(model, MpcSettings(constraints="soft")).solve(x0, ref)
+    assert soft.ok, soft.status
+    assert soft.box_slack[0] > 0.05  # it cannot be inside at once ...
+    assert np.all(soft.box_slack[10:] < 1e-3)  # ... but is back inside well within the horizon
+    assert np.abs(soft.states[10:, ANG]).max() <= 0.5 + 1e-3
+    hard = Mpc(model, MpcSettings(constraints="hard")).solve(x0, ref)
+    assert not hard.ok and np.all(np.isfinite(hard.wrench))
+
+
+def test_the_soft_box_is_not_used_in_ordinary_flight():
+    model = LinearModel.hover(DT)
+    mpc = Mpc(model, MpcSettings(constraints="soft"))
+    x0 = np.zeros(12)
+    x0[POS] = [0.0, 0.0, 1.0]
+    result = mpc.solve(x0, steady_reference(20, np.array([1.0, -1.0, 1.5])))  # a 1.8 m step
+    assert result.ok and result.box_slack.max() < 1e-3
+    assert np.abs(result.states[:, ANG]).max() <= 0.5 + 1e-3
