@@ -15,7 +15,9 @@ import numpy as np
 
 from agents.model import N_INPUTS, N_STATES, LinearModel
 
-MAX_DELAY_TICKS = 6  # planning further ahead than this (125 ms at 48 Hz) is no longer compensation
+# Planning further ahead than this (62.5 ms at 48 Hz) is no longer compensation: a command later than
+# that is not flown at all (the world holds the drone until one comes in time; see world.node).
+MAX_DELAY_TICKS = 3
 
 
 class LatencyEstimator:

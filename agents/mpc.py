@@ -30,7 +30,8 @@ from agents.ots import TargetSelector
 from agents.planes import PlaneSet
 
 CONSTRAINT_MODES = ("soft", "hard", "none")
-_ACCEPTED = {"solved", "solved inaccurate"}
+_ACCEPTED = {"solved", "solved inaccurate", "budget reached"}
+_BUDGET_STATUSES = {"maximum iterations reached", "run time limit reached"}
 _NO_TIME_LIMIT_S = 1e10  # OSQP's own default
 
 
@@ -68,10 +69,15 @@ class MpcSettings:
     # started where it stopped, up to max_iter_extended.
     max_iter: int = 100
     max_iter_extended: int = 2000
-    # Wall-clock budget of one solve, extension included [s] (None: none). Realtime agents set it
-    # below their control period: a late plan is worse than the fallback. Lockstep leaves it off,
-    # which keeps runs deterministic.
+    # Wall-clock budget [s] for extending a solve past max_iter (None: none). Realtime agents set it
+    # below their control period: a late plan is worse than the fallback. The first max_iter are
+    # always run (cheap; on a busy machine the wall clock also counts the waits for a core). Lockstep
+    # leaves it off, which keeps runs deterministic.
     time_limit_s: float | None = None
+    # A solve stopped by a budget (iterations or time) is still flown when its primal residual is
+    # this small (metres, m/s, rad: the predicted trajectory is that close to consistent), reported
+    # as "budget reached": a nearly converged plan beats the fallback.
+    budget_prim_res: float = 1e-2
 
     def __post_init__(self):
         if self.horizon < 1:
@@ -138,7 +144,13 @@ class Mpc:
         self._last_states: np.ndarray | None = None
         self._last_inputs: np.ndarray | None = None
         self._affine = False
-        self._steps_since_plan = 0
+        self._steps_since_plan = 0  # stages (control ticks) since the last solved plan's stage 0
+        self._advance = 1  # stages from the previous solve's stage 0 to the next one's
+
+    def set_advance(self, stages: int) -> None:
+        """How many control ticks the next solve's stage 0 lies after the previous one's (1 unless a
+        realtime agent skipped ticks or changed how far ahead it plans); before `ego_guess`/`solve`."""
+        self._advance = min(max(int(stages), 1), self.n)
 
     # ---- construction -------------------------------------------------------------------------
 
@@ -285,7 +297,6 @@ class Mpc:
             eps_abs=s.eps_abs,
             eps_rel=s.eps_rel,
             max_iter=s.max_iter,
-            time_limit=s.time_limit_s or _NO_TIME_LIMIT_S,
             rho=s.rho,
             check_termination=s.check_termination,
             adaptive_rho_interval=s.adaptive_rho_interval,
@@ -307,9 +318,11 @@ class Mpc:
     def ego_guess(self, x0: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """(N+1, 3) where this drone expects to be: the last plan shifted, else constant velocity."""
         out = np.empty((self.n + 1, 3)) if out is None else out
-        if self._last_states is not None and self._steps_since_plan == 0:
-            out[:-1] = self._last_states[1:, POS]
-            out[-1] = 2 * self._last_states[-1, POS] - self._last_states[-2, POS]
+        a = self._advance
+        if self._last_states is not None and self._steps_since_plan == 0 and a < self.n:
+            out[: self.n + 1 - a] = self._last_states[a:, POS]
+            step = self._last_states[-1, POS] - self._last_states[-2, POS]
+            out[self.n + 1 - a :] = self._last_states[-1, POS] + np.arange(1, a + 1)[:, None] * step
             out[0] = x0[POS]
         else:
             lead = np.arange(self.n + 1) * self.model.dt_s
@@ -380,9 +393,11 @@ class Mpc:
         if status == "maximum iterations reached" and left_s > 1e-4:
             self.solver.update_settings(max_iter=self.settings.max_iter_extended, time_limit=left_s)
             res = self.solver.solve(raise_error=False)
-            self.solver.update_settings(max_iter=self.settings.max_iter, time_limit=limit_s or _NO_TIME_LIMIT_S)
+            self.solver.update_settings(max_iter=self.settings.max_iter, time_limit=_NO_TIME_LIMIT_S)
             status = str(res.info.status)
             iterations += int(res.info.iter)
+        if status in _BUDGET_STATUSES and res.x is not None and float(res.info.prim_res) <= self.settings.budget_prim_res:
+            status = "budget reached"
         self.counters.solves += 1
         self.counters.by_status[status] = self.counters.by_status.get(status, 0) + 1
         z = res.x
@@ -418,7 +433,7 @@ class Mpc:
     def _fallback(self, x0: np.ndarray, status: str, t0: float, iterations: int, refactored: bool) -> MpcResult:
         """A safe command when the QP gave nothing usable: the previous plan shifted, else LQR hold."""
         self.counters.fallbacks += 1
-        self._steps_since_plan += 1
+        self._steps_since_plan += self._advance
         age = self._steps_since_plan
         n = self.n
         if self._last_inputs is not None and age < n and np.all(np.isfinite(x0)):

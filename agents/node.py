@@ -422,6 +422,8 @@ def main(argv: list[str] | None = None) -> int:
         if ticks:
             log.info("per tick: %.3f ms neighbour tracks, %.3f ms pilot step, %.3f ms publishing (%d ticks)",
                      1e3 * wait_s / ticks, 1e3 * step_s / ticks, 1e3 * pub_s / ticks, ticks)
+        if node.pilot is not None:
+            log.info("solver statuses: %s", dict(node.pilot.controller.mpc.counters.by_status))
         log.info("agent %d exits: %s", args.id, node.exit_reason or "stopped")
         return code
 

@@ -59,6 +59,7 @@ class Pilot:
         self._ahead = np.zeros((MAX_DELAY_TICKS + 1, N_STATES))
         self._trajectory = np.zeros((self.n + 1, 3))
         self._du_plan = np.zeros((self.n, 4))
+        self._last_aim_tick: int | None = None
         self.set_path(np.vstack([np.asarray(start_m, float), self.goal_m]))
 
     def set_path(self, waypoints_m: np.ndarray) -> None:
@@ -88,6 +89,9 @@ class Pilot:
         if d:
             ahead = predict_ahead(self.model, state, self.schedule, tick, d, disturbance, out=self._ahead)
             x_plan = ahead[d]
+        # stage 0 moved on by one tick, unless ticks were skipped (a busy realtime agent) or d changed
+        mpc.set_advance(1 if self._last_aim_tick is None else tick + d - self._last_aim_tick)
+        self._last_aim_tick = tick + d
         ego = mpc.ego_guess(x_plan, self._ego_guess)
         planes = self.planes.build(self.drone_id, ego, tick + d, neighbours, lead_ticks=d)
         result = self.controller.step(x_plan, y_all[d:], v_all[d:], planes, disturbance)

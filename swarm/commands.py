@@ -105,6 +105,10 @@ def _print_summary(console, s: dict, run_dir: RunDir) -> None:
     restarts = ", ".join(f"{r['process']} ({r['exit']})" for r in s.get("restarts", []))
     if restarts:
         console.print(f"restarted: {restarts}")
+    late = sorted({f["id"] for f in s.get("faults", []) if f.get("kind") == "agent_late"})
+    if late:
+        console.print(f"[yellow]realtime: the agents of drone(s) {', '.join(map(str, late))} could not keep up on this "
+                      f"machine and the world held their drones for a while; try --clock lockstep or fewer drones[/]")
     console.print(f"summary: {run_dir.summary}  recording: {' + '.join(s['recording'])}  (swarm view {run_dir.path})")
 
 

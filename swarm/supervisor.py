@@ -552,6 +552,7 @@ class Supervisor:
                                  "planned_ahead_ticks", "solve_ms", "qp_failures",
                                  "fallbacks", "plans")},
             "deadline_misses": world.get("deadline_misses"),
+            "too_late_commands": world.get("too_late_commands"),
             "faults": faults,
             "rejected_messages": world.get("rejected_messages", {}),
             "losses": world.get("losses", {}),

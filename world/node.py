@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.delay import CommandBuffer
+from agents.delay import MAX_DELAY_TICKS, CommandBuffer
 from swarm import keys, wire
 from swarm.bus import Bus, BusConfig
 from swarm.runtime import OncePerKind, RunDir, setup_logging, stop_on_signals, write_json_atomic
@@ -32,9 +32,18 @@ log = logging.getLogger("world")
 # An agent whose last command is older than this goes to hover-hold (and is no longer waited for):
 # a stopped agent is held within HANG_TIMEOUT_S of its stop, and so within half a second.
 HANG_TIMEOUT_S = 0.4
+LOSS_CONFIRM_S = 0.1  # a lost agent is reported this long after it is held (unless the run is stopping)
 # ... but every agent gets at least this long to answer a tick, however old its last command (after a
 # tick that waited for a slow neighbour, the fast ones' last commands are old already)
 ANSWER_GRACE_S = 0.25
+
+# Realtime: an agent whose commands came in time for fewer than LATE_HOLD_FRACTION of the last
+# LATE_WINDOW_TICKS ticks cannot fly its drone (an overloaded machine: it answers late and rarely,
+# and the gaps between are flown by stale plans and holds); the world holds the drone until its
+# commands come in time for LATE_RESUME_FRACTION of the ticks again.
+LATE_WINDOW_TICKS = 48
+LATE_HOLD_FRACTION = 0.5
+LATE_RESUME_FRACTION = 0.8
 
 FLOWN, HOVER_HOLD, WAITING = int(wire.DroneMode.FLOWN), int(wire.DroneMode.HOVER_HOLD), int(wire.DroneMode.WAITING)
 
@@ -60,6 +69,12 @@ class Slot:
     misses_in_row: int = 0
     ready: bool = False
     trajectory_m: np.ndarray | None = None  # the agent's last predicted positions, relayed to all
+    gap_hold_m: np.ndarray | None = None  # flown, but no command covers the tick: held here meanwhile
+    gap_yaw_rad: float = 0.0
+    hold_kind: str = ""  # why it is in hover-hold (agent_lost, agent_silent, agent_late)
+    # realtime: the first tick of each recent command that came in time for it, by tick % LATE_WINDOW
+    in_time_ticks: np.ndarray = field(default_factory=lambda: np.full(LATE_WINDOW_TICKS, -1, dtype=np.int64))
+    flown_since_tick: int = 0
     trajectory_tick: int = -1
 
 
@@ -67,6 +82,7 @@ class Slot:
 class WorldStats:
     ticks: int = 0
     deadline_misses: int = 0
+    too_late: int = 0  # commands not flown: more than MAX_DELAY_TICKS late
     collisions: int = 0
     contacts: list = field(default_factory=list)
     faults: list = field(default_factory=list)
@@ -147,6 +163,7 @@ class WorldNode:
                 # nothing of the previous agent is applied or relayed for the new one
                 slot.trajectory_m, slot.trajectory_tick = None, -1
                 slot.rpm_plans.clear()
+                slot.in_time_ticks.fill(-1)
                 slot.command_lag_ticks = -1
                 self._event("rejoin", req.drone_id, f"agent pid {req.pid} on {req.host} took drone {req.drone_id} back")
             else:
@@ -203,15 +220,23 @@ class WorldNode:
             if cmd.tick < slot.command_tick:
                 return  # older than what we have: out of order
             if take_rpm:
-                rows = np.vstack((cmd.rpm, cmd.rpm_ahead)) if len(cmd.rpm_ahead) else cmd.rpm[None, :]
-                slot.rpm_plans.add(cmd.first_tick, rows)
                 slot.command_lag_ticks = max(self._open_tick - cmd.tick, 0)
+                # one that came later than an agent can plan ahead for is not flown: an overloaded
+                # machine or a slow link is better served by the hover-hold than by stale plans
+                if slot.command_lag_ticks <= MAX_DELAY_TICKS:
+                    rows = np.vstack((cmd.rpm, cmd.rpm_ahead)) if len(cmd.rpm_ahead) else cmd.rpm[None, :]
+                    slot.rpm_plans.add(cmd.first_tick, rows)
+                else:
+                    self.stats.too_late += 1
             if take_trajectory and len(cmd.trajectory_m):
                 slot.trajectory_m, slot.trajectory_tick = cmd.trajectory_m, cmd.tick
             slot.command_tick = cmd.tick
             slot.command_wall_s = time.monotonic()
-            if slot.mode == HOVER_HOLD:  # a hung agent that speaks again takes its drone back
-                slot.mode = FLOWN
+            if take_rpm and self._open_tick <= cmd.first_tick and slot.command_lag_ticks <= MAX_DELAY_TICKS:
+                slot.in_time_ticks[cmd.first_tick % LATE_WINDOW_TICKS] = cmd.first_tick
+            # a hung agent that speaks again takes its drone back (a late one must be in time again)
+            if slot.mode == HOVER_HOLD and slot.hold_kind != "agent_late":
+                slot.mode, slot.hold_kind, slot.flown_since_tick = FLOWN, "", self.tick
                 self._record_fault(slot.drone_id, "resume")
                 self._event("resume", slot.drone_id, f"agent of drone {slot.drone_id} answers again")
             self.commands_changed.notify_all()
@@ -262,26 +287,41 @@ class WorldNode:
                 return
             slot.agent_alive = False
             if slot.mode != -1:
-                self._hold(slot, "agent_lost", f"agent of drone {drone_id} is gone (liveliness lost)")
+                # held at once; reported a moment later unless a shutdown came meanwhile (the agents
+                # hear it too and may be gone before the world's own copy of it is handled)
+                self._hold(slot, "agent_lost", "", report=False)
+                timer = threading.Timer(LOSS_CONFIRM_S, self._report_loss, args=(drone_id, time.time()))
+                timer.daemon = True
+                timer.start()
             self.commands_changed.notify_all()
+
+    def _report_loss(self, drone_id: int, noticed_wall_unix_s: float) -> None:
+        if self.stop.is_set():
+            return
+        with self.lock:
+            self._record_fault(drone_id, "agent_lost", noticed_wall_unix_s)
+            self._event("agent_lost", drone_id, f"agent of drone {drone_id} is gone (liveliness lost)")
 
     # ---- helpers (called with the lock held where they touch slots) --------------------------------
 
-    def _hold(self, slot: Slot, kind: str, text: str) -> None:
+    def _hold(self, slot: Slot, kind: str, text: str, report: bool = True) -> None:
         slot.mode = HOVER_HOLD
+        slot.hold_kind = kind
         try:
             state = self.physics.state_vector(slot.drone_id)
             slot.hold_position_m = state[:3].copy()
             slot.hold_yaw_rad = float(state[8])
         except KeyError:
             slot.hold_position_m = slot.start_m.copy()
-        self._record_fault(slot.drone_id, kind)
-        self._event(kind, slot.drone_id, text)
+        if report:
+            self._record_fault(slot.drone_id, kind)
+            self._event(kind, slot.drone_id, text)
 
-    def _record_fault(self, drone_id: int, kind: str) -> None:
+    def _record_fault(self, drone_id: int, kind: str, noticed_wall_unix_s: float | None = None) -> None:
         """A fault (or the recovery from one) as the world saw it, with the wall time it noticed it."""
         self.stats.faults.append({"t": round(self.tick * self.control_dt_s, 4), "id": drone_id, "kind": kind,
-                                  "source": "world", "detected_wall_unix_s": time.time()})
+                                  "source": "world",
+                                  "detected_wall_unix_s": noticed_wall_unix_s or time.time()})
 
     def _event(self, kind: str, drone_id: int, text: str) -> None:
         log.info("event %s drone %s: %s", kind, drone_id, text)
@@ -302,7 +342,7 @@ class WorldNode:
                 self._event("join", slot.drone_id, f"drone {slot.drone_id} spawned at {np.round(slot.start_m, 3).tolist()}")
             for slot in self.slots.values():
                 if slot.mode == WAITING and slot.ready:
-                    slot.mode = FLOWN
+                    slot.mode, slot.hold_kind, slot.flown_since_tick = FLOWN, "", self.tick
                     slot.command_wall_s = time.monotonic()
                     slot.command_tick = self.tick - 1
             for drone_id in [i for i, s in self.slots.items() if s.mode == -1]:
@@ -386,6 +426,24 @@ class WorldNode:
                 self._hold(slot, "agent_silent", f"no command from drone {slot.drone_id}'s agent for "
                                                  f"{now - slot.command_wall_s:.2f} s")
 
+    def _judge_lateness(self) -> None:
+        """Realtime, once a tick: hold the drones whose agents cannot keep up; give them back once
+        they do again."""
+        window_start = self.tick - LATE_WINDOW_TICKS
+        for slot in self.slots.values():
+            if not slot.agent_alive or slot.mode not in (FLOWN, HOVER_HOLD):
+                continue
+            in_time = int(np.count_nonzero(slot.in_time_ticks > window_start))
+            fraction = in_time / LATE_WINDOW_TICKS
+            if slot.mode == FLOWN and self.tick - slot.flown_since_tick >= LATE_WINDOW_TICKS \
+                    and fraction < LATE_HOLD_FRACTION:
+                self._hold(slot, "agent_late", f"drone {slot.drone_id}'s agent answered only {100 * fraction:.0f} % "
+                                               f"of the last {LATE_WINDOW_TICKS} ticks in time: held")
+            elif slot.mode == HOVER_HOLD and slot.hold_kind == "agent_late" and fraction >= LATE_RESUME_FRACTION:
+                slot.mode, slot.hold_kind, slot.flown_since_tick = FLOWN, "", self.tick
+                self._record_fault(slot.drone_id, "resume")
+                self._event("resume", slot.drone_id, f"drone {slot.drone_id}'s agent is in time again")
+
     def _late(self) -> list[Slot]:
         """Realtime: flown drones with no command aimed at this tick (it was late, lost or not sent)."""
         return [s for s in self.slots.values()
@@ -400,9 +458,16 @@ class WorldNode:
                 if rpm is not None:
                     self.physics.set_rpm(slot.drone_id, rpm)
                     slot.misses_in_row = 0 if fresh else slot.misses_in_row
+                    slot.gap_hold_m = None
+                    continue
+                if slot.mode == FLOWN:  # a gap in its commands: stop where the gap began, not at the start
+                    if slot.gap_hold_m is None:
+                        slot.gap_hold_m, slot.gap_yaw_rad = state12[row, :3].copy(), float(state12[row, 8])
+                    hold, yaw = slot.gap_hold_m, slot.gap_yaw_rad
                 else:
                     hold = slot.hold_position_m if slot.hold_position_m is not None else slot.start_m
-                    self.physics.set_rpm(slot.drone_id, self.hover_hold.rpm(state12[row], hold, slot.hold_yaw_rad))
+                    yaw = slot.hold_yaw_rad
+                self.physics.set_rpm(slot.drone_id, self.hover_hold.rpm(state12[row], hold, yaw))
 
     def _check_contacts(self) -> None:
         touching = set()
@@ -446,6 +511,7 @@ class WorldNode:
                 with self.lock:
                     self.commands_changed.wait_for(self.stop.is_set, timeout=max(0.0, target - time.monotonic()))
                     self._count_misses(self._late())
+                    self._judge_lateness()
             if self.stop.is_set():
                 break
             self._apply_commands(state12, ids)
@@ -484,7 +550,8 @@ class WorldNode:
 
     def summary(self) -> dict:
         return {"ticks": self.tick, "sim_time_s": self.tick * self.control_dt_s,
-                "deadline_misses": self.stats.deadline_misses, "collisions": self.stats.collisions,
+                "deadline_misses": self.stats.deadline_misses, "too_late_commands": self.stats.too_late,
+                "collisions": self.stats.collisions,
                 "contacts": self.stats.contacts, "faults": self.stats.faults, "joins": self.stats.joins,
                 "leaves": self.stats.leaves, "rejected_messages": dict(self.rejected.counts),
                 "losses": self._loss_counts(),

@@ -549,3 +549,44 @@ def test_scenario_faults_kill_and_stop_agents_at_their_sim_times(swarm_run, tmp_
     assert (modes[modes[:, 0] > lost[0]["t"] + 0.1, 1] == HOLD).all()  # held to the end
     assert s["reached_goal"]["0"] and s["reached_goal"]["1"] and s["reached_goal"]["3"], s["reached_goal"]
     assert s["collisions"] == 0, s["contacts"]
+
+
+SLOW_LINK = """name = "slow-link"
+description = "Two drones in real time; drone 0's commands take 120 ms (six ticks) for two seconds"
+[world]
+clock = "realtime"
+duration_s = 12.0
+[[drones]]
+id = 0
+start = [-1.0, -0.4, 1.0]
+goal = [1.0, -0.4, 1.0]
+[[drones]]
+id = 1
+start = [1.0, 0.4, 1.0]
+goal = [-1.0, 0.4, 1.0]
+[[faults]]
+at_s = 1.0
+kind = "delay"
+key = "commands"
+drone_id = 0
+delay_ms = 120.0
+duration_s = 2.0
+"""
+
+
+def test_an_agent_whose_commands_come_too_late_to_fly_has_its_drone_held_until_they_are_in_time(swarm_run, tmp_path):
+    (tmp_path / "slow.toml").write_text(SLOW_LINK)
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--scenario", str(tmp_path / "slow.toml"), "--until-done", "--run-dir", str(run_dir))
+    assert proc.wait(90) == 0, proc.output()[-3000:]
+    s = load_summary(run_dir)
+    assert s["success"] is True and s["collisions"] == 0, (s["reason"], s["contacts"])
+    late, resume = faults_of(s, "agent_late", 0), faults_of(s, "resume", 0)
+    assert len(late) == 1 and 1.0 < late[0]["t"] <= 2.2, s["faults"]  # within a window of the fault
+    assert len(resume) == 1 and 3.0 < resume[0]["t"] <= 4.2, s["faults"]  # once it is in time again
+    assert not faults_of(s, "agent_late", 1)
+    assert s["too_late_commands"] >= 48, s["too_late_commands"]  # 2 s of commands 6 ticks late
+    modes = modes_of(run_dir, 0)
+    held = modes[(modes[:, 0] > late[0]["t"] + 0.05) & (modes[:, 0] < resume[0]["t"] - 0.05), 1]
+    assert len(held) > 20 and (held == HOLD).all()
+    assert "could not keep up" in proc.output()

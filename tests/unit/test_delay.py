@@ -153,3 +153,43 @@ def test_the_soft_box_is_not_used_in_ordinary_flight():
     result = mpc.solve(x0, steady_reference(20, np.array([1.0, -1.0, 1.5])))  # a 1.8 m step
     assert result.ok and result.box_slack.max() < 1e-3
     assert np.abs(result.states[:, ANG]).max() <= 0.5 + 1e-3
+
+
+def test_after_skipped_ticks_the_guess_and_the_fallback_take_the_plan_from_where_time_has_got_to():
+    model = LinearModel.hover(DT)
+    mpc = Mpc(model, MpcSettings(max_neighbours=0))
+    x0 = np.zeros(12)
+    x0[POS] = [0.0, 0.0, 1.0]
+    ref = steady_reference(20, np.array([1.0, 0.0, 1.0]))
+    plan = mpc.solve(x0, ref)
+    assert plan.ok
+    mpc.set_advance(3)  # a busy agent answers three ticks later
+    guess = mpc.ego_guess(plan.states[3])
+    np.testing.assert_allclose(guess[1:18], plan.states[4:21, POS])
+    far_off = plan.states[3].copy()
+    far_off[6] += 0.05  # rolled 0.05 rad more than planned
+    broken_ref = ref.copy()
+    broken_ref[5, 0] = np.nan  # the solve fails: the fallback flies the plan three stages on, with feedback
+    shifted = mpc.solve(far_off, broken_ref)
+    assert not shifted.ok and shifted.fallback == "shifted"
+    expected = model.params.hover_input + plan.inputs[3] - mpc.lqr.k @ (far_off - plan.states[3])
+    thrust = np.clip(model.mixer.motor_thrusts(expected), 0, model.params.max_motor_thrust_n)
+    np.testing.assert_allclose(shifted.wrench, model.mixer.wrench(thrust), atol=1e-12)
+    assert shifted.wrench[1] < plan.inputs[3][1] + model.params.hover_input[1]  # it rolls back
+
+
+def test_a_solve_stopped_by_its_budget_is_flown_only_when_nearly_converged():
+    model = LinearModel.hover(DT)
+    x0 = np.zeros(12)
+    x0[POS] = [0.0, 0.0, 1.0]
+    ref = steady_reference(20, np.array([2.0, -2.0, 2.0]))  # a cold start far off: many iterations
+    tight = dict(max_neighbours=0, max_iter=10, max_iter_extended=10, check_termination=5)
+    loose = Mpc(model, MpcSettings(**tight, budget_prim_res=10.0)).solve(x0, ref)
+    assert loose.ok and loose.status == "budget reached"
+    strict = Mpc(model, MpcSettings(**tight, budget_prim_res=1e-12)).solve(x0, ref)
+    assert not strict.ok and strict.status == "maximum iterations reached"
+    timed = Mpc(model, MpcSettings(max_neighbours=0, max_iter=10, time_limit_s=1e-6, budget_prim_res=1e-12))
+    result = timed.solve(x0, ref)  # no time left for the extension: the first 10 iterations only
+    assert not result.ok and result.iterations == 10
+    with pytest.raises(ValueError):
+        MpcSettings(time_limit_s=0.0)
