@@ -21,29 +21,41 @@ MAX_DELAY_TICKS = 3
 
 
 class LatencyEstimator:
-    """The command delay d [ticks] to plan for: the largest lag the world reported over a short window.
+    """The command delay d [ticks] to plan for: the largest lag the world reported over a short window,
+    or none while this agent is itself falling behind.
 
     A lag is the world tick at which a command arrived minus the state tick it answers (0: in time for
     its own tick). The largest recent lag rather than a mean: planning a tick too far ahead costs a
     little prediction error, a tick too short costs a command that misses the tick it was planned for.
+    But an agent that skips states (its machine is too busy to answer every tick) has lags that are
+    jitter, not a delay of the link: predicting across them made every plan start from a wrong guess
+    and, measured with 8 agents on 2 cores, put drones on the ground. It then plans from the state it
+    measured, and the world bridges what it misses.
     """
 
     def __init__(self, window_ticks: int = 24, max_ticks: int = MAX_DELAY_TICKS):
         if window_ticks < 1 or max_ticks < 0:
             raise ValueError("window_ticks must be >= 1 and max_ticks >= 0")
         self.max_ticks = max_ticks
+        self.window_ticks = window_ticks
         self._lags = np.zeros(window_ticks, dtype=np.int64)
         self._next = 0
+        self._busy_for = 0  # observations left before skipped states are forgotten
 
-    def observe(self, lag_ticks: int) -> None:
-        """One reported lag; negative means "no command arrived yet" and is ignored."""
+    def observe(self, lag_ticks: int, skipped_ticks: int = 0) -> None:
+        """One reported lag (negative: no command arrived yet, ignored) and how many state ticks this
+        agent skipped before the one it is answering."""
+        if skipped_ticks > 0:
+            self._busy_for = self.window_ticks
+        elif self._busy_for:
+            self._busy_for -= 1
         if lag_ticks >= 0:
             self._lags[self._next] = min(int(lag_ticks), self.max_ticks)
             self._next = (self._next + 1) % len(self._lags)
 
     @property
     def ticks(self) -> int:
-        return int(self._lags.max())
+        return 0 if self._busy_for else int(self._lags.max())
 
 
 class InputSchedule:

@@ -61,8 +61,9 @@ def fly(
     """Fly every drone from its start to its goal; returns trajectories and solver statistics.
 
     on_step(tick, drone_index, pilot, step, state) is called after each solve (for benchmarks).
-    With a link delay the plant flies each command by the world's rule (agents.delay.CommandBuffer),
-    a drone nothing covers keeps its last wrench.
+    With a link delay the plant flies each command by the world's rule (agents.delay.CommandBuffer:
+    its wrench, and the planned ones after it when the pilot sends them); a drone nothing covers
+    keeps its last wrench (the world would bridge it closed loop).
     """
     n = len(starts_m)
     plant = plant or NonlinearQuadrotor()
@@ -111,7 +112,7 @@ def fly(
             hover = pilots[0].model.params.hover_input
             for i, step in enumerate(outs):
                 if rng.random() >= link.loss:
-                    rows = np.vstack((step.result.wrench, hover + step.result.inputs[1:5]))
+                    rows = np.vstack((step.result.wrench, hover[None, :] + step.result.inputs[1 : 1 + len(step.rpm_ahead)]))
                     in_flight.append((tick + link.delay_ticks, i, step.aim_tick, rows, step.trajectory_m.copy()))
             arrived = [m for m in in_flight if m[0] <= tick]
             in_flight = [m for m in in_flight if m[0] > tick]

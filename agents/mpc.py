@@ -50,9 +50,10 @@ class MpcSettings:
     max_neighbours: int = 8
     slack_weight: float = 5e4
     slack_linear_weight: float = 5e3
-    # With soft constraints the state box (speed, angles, position) is soft too, one slack per stage:
-    # a drone knocked outside it (a late command, a collision, a gust) gets a plan back into it
-    # instead of an infeasible QP. Heavy enough that it is never used when the box can be kept.
+    # With soft constraints a solve the state box (speed, angles, position) makes infeasible is
+    # repeated with the box soft, one slack per stage: a drone knocked outside it (a late command, a
+    # collision, a gust) gets a plan back into it instead of no plan. (Always soft, the box would
+    # let a neighbour's plane push a drone past its tilt limit.)
     box_slack_weight: float = 1e5
     box_slack_linear_weight: float = 1e4
     normal_refresh_rad: float = 0.1
@@ -115,6 +116,7 @@ class MpcCounters:
     failures: int = 0
     fallbacks: int = 0
     refactorisations: int = 0
+    box_relaxed: int = 0  # solves repeated with the state box soft
     by_status: dict = field(default_factory=dict)
 
 
@@ -267,10 +269,11 @@ class Mpc:
         pos_hi = np.full(3, big) if s.position_upper_m is None else np.array(s.position_upper_m)
         box_lo = np.concatenate([pos_lo, np.full(3, -s.max_speed_mps), np.full(3, -s.max_angle_rad)])
         box_hi = np.concatenate([pos_hi, np.full(3, s.max_speed_mps), np.full(3, s.max_angle_rad)])
+        self._box_index, self._box_lo, self._box_hi = bounded, box_lo[bounded], box_hi[bounded]
         lower[self._rows_state] = np.tile(np.r_[box_lo[bounded], np.full(len(bounded), -big)], n)
         upper[self._rows_state] = np.tile(np.r_[np.full(len(bounded), big), box_hi[bounded]], n)
         lower[self._rows_box_slack] = 0.0
-        upper[self._rows_box_slack] = big if s.constraints == "soft" else 0.0  # hard: the paper's box
+        upper[self._rows_box_slack] = 0.0  # the box is hard unless a solve cannot keep it (soft mode)
         hover_motor = p.weight_n / 4.0
         in_lo = np.r_[np.full(4, -hover_motor), (s.thrust_min_weights - 1.0) * p.weight_n]
         in_hi = np.r_[np.full(4, p.max_motor_thrust_n - hover_motor), (s.thrust_max_weights - 1.0) * p.weight_n]
@@ -384,18 +387,22 @@ class Mpc:
         refactored = self._set_planes(planes)
         if self.terminal_set is not None:
             self._upper[self._rows_terminal] = self.terminal_set.b + self.terminal_set.h @ x_ref[n]
+        # With soft planes only the state box can make the problem infeasible: when the drone is (or,
+        # coasting one step, would be) outside it, the box is soft for this solve. Proving the
+        # infeasibility first would cost up to max_iter_extended iterations.
+        soft = self.settings.constraints == "soft"
+        relaxed = soft and self._leaving_box(x0)
+        self._upper[self._rows_box_slack] = np.inf if relaxed else 0.0
         self.solver.update(q=q, l=self._lower, u=self._upper)
-        res = self.solver.solve(raise_error=False)
-        status = str(res.info.status)
-        iterations = int(res.info.iter)
-        limit_s = self.settings.time_limit_s
-        left_s = _NO_TIME_LIMIT_S if limit_s is None else limit_s - (time.perf_counter() - t0)
-        if status == "maximum iterations reached" and left_s > 1e-4:
-            self.solver.update_settings(max_iter=self.settings.max_iter_extended, time_limit=left_s)
-            res = self.solver.solve(raise_error=False)
-            self.solver.update_settings(max_iter=self.settings.max_iter, time_limit=_NO_TIME_LIMIT_S)
-            status = str(res.info.status)
-            iterations += int(res.info.iter)
+        res, status, iterations = self._run_osqp(t0)
+        if soft and not relaxed and "infeasible" in status:
+            relaxed = True
+            self._upper[self._rows_box_slack] = np.inf
+            self.solver.update(u=self._upper)
+            self.solver.warm_start(x=np.zeros(self.n_var), y=np.zeros(self.n_con))
+            res, status, more = self._run_osqp(t0)
+            iterations += more
+        self.counters.box_relaxed += relaxed
         if status in _BUDGET_STATUSES and res.x is not None and float(res.info.prim_res) <= self.settings.budget_prim_res:
             status = "budget reached"
         self.counters.solves += 1
@@ -403,7 +410,9 @@ class Mpc:
         z = res.x
         if status not in _ACCEPTED or z is None or not np.all(np.isfinite(z)):
             self.counters.failures += 1
-            return self._fallback(x0, status, t0, iterations, refactored)
+            result = self._fallback(x0, status, t0, iterations, refactored)
+            self._warm_start_from(result)
+            return result
         states = z[:nx].reshape(n + 1, N_STATES)
         inputs = z[nx : nx + self.nu].reshape(n, N_INPUTS) * self.input_scale
         slack = z[nx + self.nu : nx + self.nu + self.ns].reshape(n, self.k_slots) * self.slack_scale_m
@@ -424,6 +433,34 @@ class Mpc:
             refactored=refactored,
             box_slack=box_slack,
         )
+
+    def _leaving_box(self, x0: np.ndarray) -> bool:
+        """Whether the state, or where it coasts in one step, is outside the state box."""
+        coast = (self.model.a @ x0)[self._box_index]
+        return bool(np.any(coast < self._box_lo) or np.any(coast > self._box_hi))
+
+    def _run_osqp(self, t0: float):
+        """(result, status, iterations): max_iter iterations, extended when still unfinished."""
+        res = self.solver.solve(raise_error=False)
+        status = str(res.info.status)
+        iterations = int(res.info.iter)
+        limit_s = self.settings.time_limit_s
+        left_s = _NO_TIME_LIMIT_S if limit_s is None else limit_s - (time.perf_counter() - t0)
+        if status == "maximum iterations reached" and left_s > 1e-4:
+            self.solver.update_settings(max_iter=self.settings.max_iter_extended, time_limit=left_s)
+            res = self.solver.solve(raise_error=False)
+            self.solver.update_settings(max_iter=self.settings.max_iter, time_limit=_NO_TIME_LIMIT_S)
+            status = str(res.info.status)
+            iterations += int(res.info.iter)
+        return res, status, iterations
+
+    def _warm_start_from(self, result: MpcResult) -> None:
+        """After a failed solve the solver's own iterate (e.g. an infeasibility certificate, or one cut
+        short) is a poor start: start the next solve from the fallback's trajectory, duals zero."""
+        z = np.zeros(self.n_var)
+        z[: self.nx] = result.states.reshape(-1)
+        z[self.nx : self.nx + self.nu] = (result.inputs / self.input_scale).reshape(-1)
+        self.solver.warm_start(x=z, y=np.zeros(self.n_con))
 
     def _saturated_wrench(self, du: np.ndarray) -> np.ndarray:
         p = self.model.params

@@ -33,24 +33,19 @@ from swarm.scenario import Scenario, scenario_from_toml_text
 log = logging.getLogger("agent")
 
 PLANES_EVERY_TICKS = 4  # plans carry their planes (most of their bytes) only on every 4th tick
-# realtime: one solve may take at most this fraction of the control period (then the fallback flies)
-REALTIME_SOLVE_BUDGET = 0.5
 WORLD_SILENT_S = 3.0  # no states for this long (a hung world): stop commanding
 # a crashed world is noticed sooner, by its liveliness token (milliseconds after the process dies)
 
 
-def pilot_config(scenario: Scenario, clock: str | None = None) -> PilotConfig:
-    """The pilot a scenario asks for; clock: the run's (the world's word), else the scenario's."""
+def pilot_config(scenario: Scenario) -> PilotConfig:
     m = scenario.mpc
     q = (m.q_position,) * 3 + (m.q_other,) * 9
     # Neighbour slots are fixed when the QP is built: room for every scenario drone plus two that may
     # join later, up to the scenario's cap (empty slots still cost solver time).
     slots = min(m.max_neighbours, max(len(scenario.drones) - 1, 0) + 2)
-    realtime = (clock or scenario.world.clock) == "realtime"
     mpc = MpcSettings(horizon=m.horizon, constraints=m.constraints, max_neighbours=slots,
                       slack_weight=m.slack_weight, slack_linear_weight=0.1 * m.slack_weight,
-                      q_diag=q, r_diag=(m.r_input,) * 4,
-                      time_limit_s=REALTIME_SOLVE_BUDGET * scenario.world.control_dt_s if realtime else None)
+                      q_diag=q, r_diag=(m.r_input,) * 4)
     planes = PlaneSettings(safety_radius_m=m.safety_radius_m, vertical_scale=m.vertical_scale)
     return PilotConfig(dt_s=scenario.world.control_dt_s, mpc=mpc, planes=planes,
                        cruise_speed_mps=scenario.planner.max_speed_mps)
@@ -136,7 +131,8 @@ class AgentNode:
             raise RuntimeError(f"the world refused drone {self.drone_id}: {reply.reason}")
         self.scenario = scenario_from_toml_text(reply.scenario_toml, source=f"run {self.run_id}")
         self.clock = reply.clock
-        self.pilot = Pilot(self.drone_id, self.start_m, self.goal_m, pilot_config(self.scenario, reply.clock))
+        self.pilot = Pilot(self.drone_id, self.start_m, self.goal_m, pilot_config(self.scenario))
+        self.mixer = self.pilot.model.mixer
         self.request_path()
         # only now can it answer every tick: the world holds the drone and does not wait for it until then
         self._events_pub.put(wire.Event(sim_time_s=0.0, tick=reply.tick, kind="ready", drone_id=self.drone_id,
@@ -314,6 +310,7 @@ class AgentNode:
                     return 3
                 continue
             had_states = True
+            skipped_ticks = states.tick - last_tick - 1 if last_tick >= 0 else 0
             last_tick = states.tick
             rows = np.flatnonzero(states.ids == self.drone_id)
             # not spawned yet, or waiting to take off: nothing to answer. Held by the world (this agent
@@ -325,10 +322,11 @@ class AgentNode:
             neighbours = self._neighbours(states)
             delay_ticks = 0
             if self.clock == "realtime" and len(states.command_lag_ticks):
-                self.latency.observe(int(states.command_lag_ticks[rows[0]]))
+                self.latency.observe(int(states.command_lag_ticks[rows[0]]), skipped_ticks=skipped_ticks)
                 delay_ticks = self.latency.ticks
+            flown_wrench = self.mixer.wrench_from_rpm(states.rpm_flown[rows[0]]) if len(states.rpm_flown) else None
             t1 = time.perf_counter()
-            step = self.pilot.step(states.tick, x0, neighbours, delay_ticks)
+            step = self.pilot.step(states.tick, x0, neighbours, delay_ticks, flown_wrench)
             self.maybe_replan(x0)
             t2 = time.perf_counter()
             self._publish(states, step)

@@ -42,6 +42,10 @@ class DisturbanceObserver:
                                          -self.max_accel_mps2, self.max_accel_mps2)
         return self.estimate_mps2
 
+    def forget(self) -> None:
+        """Drop the last prediction (the next state is not one step after it): no correction then."""
+        self._predicted = None
+
     def predict(self, state: np.ndarray, du_applied: np.ndarray) -> None:
         """Remember where the model expects the drone one step after applying du (deviation input)."""
         self._predicted = self.a @ state + self.b @ du_applied + self.bd @ self.estimate_mps2

@@ -24,7 +24,7 @@ class PilotConfig:
     cruise_accel_mps2: float = 1.0
     max_lag_m: float = 0.3
     observer_gain: float | None = 0.2  # offset-free tracking of constant disturbances; None: off
-    rpm_ahead_ticks: int = 4  # planned motor speeds sent beyond the aimed tick, flown if a command is late
+    rpm_ahead_ticks: int = 0  # planned rpm sent beyond the aimed tick, flown if a command is late
 
 
 @dataclass
@@ -60,6 +60,8 @@ class Pilot:
         self._trajectory = np.zeros((self.n + 1, 3))
         self._du_plan = np.zeros((self.n, 4))
         self._last_aim_tick: int | None = None
+        self._prev_state = np.zeros(N_STATES)
+        self._prev_tick = -2
         self.set_path(np.vstack([np.asarray(start_m, float), self.goal_m]))
 
     def set_path(self, waypoints_m: np.ndarray) -> None:
@@ -74,14 +76,21 @@ class Pilot:
         self.goal_m = reference.goal_m.copy()
         self.tracker = ReferenceTracker(reference, self.config.max_lag_m)
 
-    def step(self, tick: int, state: np.ndarray, neighbours: list[NeighbourTrack], delay_ticks: int = 0) -> PilotStep:
+    def step(self, tick: int, state: np.ndarray, neighbours: list[NeighbourTrack], delay_ticks: int = 0,
+             flown_wrench: np.ndarray | None = None) -> PilotStep:
         """state: (12,) measured at `tick`; neighbours: what is known of the others at this tick;
         delay_ticks: how many ticks late the command will be flown (agents.delay). With a delay the
-        MPC plans from the state predicted for tick + delay_ticks (with the inputs already sent)."""
+        MPC plans from the state predicted for tick + delay_ticks (with the inputs already sent).
+        flown_wrench: (4,) what was really flown from tick - 1 to tick, if the plant says (the
+        disturbance estimate must not take a late command or a hold for a disturbance)."""
         mpc = self.controller.mpc
         d = min(max(int(delay_ticks), 0), MAX_DELAY_TICKS, self.n - 1)
         disturbance = None
         if self.observer is not None:
+            if self._prev_tick != tick - 1:
+                self.observer.forget()  # ticks were skipped: its one-step prediction is not for this one
+            elif flown_wrench is not None:
+                self.observer.predict(self._prev_state, flown_wrench - self.model.params.hover_input)
             self.observer.update(state)
             disturbance = self.observer.step_term
         y_all, v_all = self.tracker.window(state[POS], self.n + d)
@@ -101,9 +110,12 @@ class Pilot:
         du_plan[0] = result.wrench - hover  # a fallback's wrench is what gets flown
         self.schedule.store(tick + d, du_plan)
         if self.observer is not None:
-            self.observer.predict(state, self.schedule.at(tick))
+            self.observer.predict(state, self.schedule.at(tick))  # unless the plant says otherwise
+            self._prev_state[:] = state
+            self._prev_tick = tick
         rpm = self.model.mixer.rpm(result.wrench)
-        k = min(self.config.rpm_ahead_ticks, self.n - 1)
+        # a failed solve has no plan worth flying open loop: the world's own hold bridges its gaps
+        k = min(self.config.rpm_ahead_ticks, self.n - 1) if result.ok else 0
         rpm_ahead = self.model.mixer.rpm((hover[None, :] + du_plan[1:k + 1]).T).T
         trajectory = self._trajectory
         if d:

@@ -143,6 +143,7 @@ _N_WAYPOINTS = _Dim("n_waypoints", 0, MAX_WAYPOINTS)
 _N_TRAJECTORY = _Dim("n_trajectory", 0, MAX_HORIZON + 1)
 _N_RELAYED = _Dim("n_relayed", 0, MAX_DRONES)
 _N_LAGGED = _Dim("n_lagged", 0, MAX_DRONES)
+_N_FLOWN = _Dim("n_flown", 0, MAX_DRONES)
 _N_AHEAD = _Dim("n_ahead", 0, MAX_LEAD_TICKS)
 
 _F64 = np.dtype("<f8")
@@ -520,12 +521,17 @@ class DroneStates(Message):
     # answers (0: in time for its own tick; -1: none yet). Agents plan this many ticks ahead.
     command_lag_ticks: np.ndarray = _wire(_Array(_I32, (_N_LAGGED,), lo=-1),
                                           default_factory=_empty(0, dtype=_I32))  # (n,) or none
+    # (n, 4) or none: the motor speeds the world flew in the step that led to these states, rev/min
+    # (the command's, a planned row, or the hover-hold's): what an agent's estimator should assume
+    rpm_flown: np.ndarray = _wire(_Array(_F64, (_N_FLOWN, 4), lo=0.0), default_factory=_empty(0, 4))
 
     def _check(self) -> None:
         if self.trajectories_m.shape[0] not in (0, self.ids.shape[0]):
             raise WireError("shape", "trajectories_m: needs one row per drone, or none")
         if self.command_lag_ticks.shape[0] not in (0, self.ids.shape[0]):
             raise WireError("shape", "command_lag_ticks: needs one entry per drone, or none")
+        if self.rpm_flown.shape[0] not in (0, self.ids.shape[0]):
+            raise WireError("shape", "rpm_flown: needs one row per drone, or none")
         if len(np.unique(self.ids)) != len(self.ids):
             raise WireError("range", "ids: duplicate drone ids")
 

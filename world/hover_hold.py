@@ -46,8 +46,10 @@ class HoverHold:
         self.max_position_error_m = float(max_position_error_m)
         self.max_tilt_rad = float(max_tilt_rad)
 
-    def error(self, state12: np.ndarray, hold_position, yaw_rad: float | None = None) -> np.ndarray:
-        """(12,) state error in the heading frame, position error clipped to max_position_error_m per axis."""
+    def error(self, state12: np.ndarray, hold_position, yaw_rad: float | None = None,
+              velocity_mps: np.ndarray | None = None) -> np.ndarray:
+        """(12,) state error in the heading frame, position error clipped to max_position_error_m per axis;
+        velocity_mps: the velocity wanted at hold_position (a point moving along a plan), else zero."""
         x = np.asarray(state12, float)
         yaw = x[8]
         c, s = np.cos(yaw), np.sin(yaw)
@@ -57,16 +59,17 @@ class HoverHold:
         limit = self.max_position_error_m
         pos_err = np.clip(x[POS] - np.asarray(hold_position, float), -limit, limit)
         dx[POS] = to_heading @ pos_err
-        dx[VEL] = to_heading @ x[VEL]
+        dx[VEL] = to_heading @ (x[VEL] if velocity_mps is None else x[VEL] - velocity_mps)
         dx[ANG] = x[ANG]
         dx[8] = 0.0 if yaw_rad is None else wrap_angle(yaw - yaw_rad)
         dx[RATE] = x[RATE]
         return dx
 
-    def wrench(self, state12: np.ndarray, hold_position, yaw_rad: float | None = None) -> np.ndarray:
+    def wrench(self, state12: np.ndarray, hold_position, yaw_rad: float | None = None,
+               velocity_mps: np.ndarray | None = None) -> np.ndarray:
         """(4,) [T N, tau_x, tau_y, tau_z N m]: hover + LQR correction; yaw_rad None keeps the current heading."""
         x = np.asarray(state12, float)
-        du = -self.k @ self.error(x, hold_position, yaw_rad)
+        du = -self.k @ self.error(x, hold_position, yaw_rad, velocity_mps)
         u = self.params.hover_input + du
         # Thrust acts along the tilted body z; scale so its vertical part still carries the weight.
         tilt_cos = np.cos(np.clip(x[6], -self.max_tilt_rad, self.max_tilt_rad)) * np.cos(
@@ -75,6 +78,7 @@ class HoverHold:
         u[0] = u[0] / tilt_cos
         return u
 
-    def rpm(self, state12: np.ndarray, hold_position, yaw_rad: float | None = None) -> np.ndarray:
+    def rpm(self, state12: np.ndarray, hold_position, yaw_rad: float | None = None,
+            velocity_mps: np.ndarray | None = None) -> np.ndarray:
         """(4,) motor rpm, clipped to [0, max_rpm] by the mixer."""
-        return self.mixer.rpm(self.wrench(state12, hold_position, yaw_rad))
+        return self.mixer.rpm(self.wrench(state12, hold_position, yaw_rad, velocity_mps))

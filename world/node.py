@@ -32,6 +32,10 @@ log = logging.getLogger("world")
 # An agent whose last command is older than this goes to hover-hold (and is no longer waited for):
 # a stopped agent is held within HANG_TIMEOUT_S of its stop, and so within half a second.
 HANG_TIMEOUT_S = 0.4
+# A gap in a drone's commands (late, lost) is bridged by the hover-hold controller following the
+# agent's own predicted trajectory, closed loop on the true state, for at most this many ticks past
+# the tick the trajectory was made at; after that it stops where the plan got to.
+BRIDGE_TICKS = 12
 LOSS_CONFIRM_S = 0.1  # a lost agent is reported this long after it is held (unless the run is stopping)
 # ... but every agent gets at least this long to answer a tick, however old its last command (after a
 # tick that waited for a slow neighbour, the fast ones' last commands are old already)
@@ -373,7 +377,7 @@ class WorldNode:
             tick=self.tick, sim_time_s=self.tick * self.control_dt_s, ids=st.ids, position_m=st.position,
             quaternion_xyzw=st.quaternion, euler_rad=st.euler, velocity_mps=st.velocity,
             body_rates_radps=st.body_rates, mode=modes, trajectories_m=trajectories, trajectory_tick=ticks,
-            command_lag_ticks=lags))
+            command_lag_ticks=lags, rpm_flown=self.physics.all_rpm()))
         return st.state12
 
     def _waiting_on(self) -> list[Slot]:
@@ -449,6 +453,17 @@ class WorldNode:
         return [s for s in self.slots.values()
                 if s.mode == FLOWN and s.agent_alive and not s.rpm_plans.row_for(self.tick)[1]]
 
+    def _planned_point(self, slot: Slot) -> tuple[np.ndarray, np.ndarray] | None:
+        """Where the agent's latest predicted trajectory puts its drone at this tick, and how fast it
+        moves there; None when there is none covering the tick (or it is older than BRIDGE_TICKS)."""
+        trajectory = slot.trajectory_m
+        if trajectory is None or slot.trajectory_tick < 0:
+            return None
+        k = self.tick - slot.trajectory_tick
+        if not 0 <= k <= min(BRIDGE_TICKS, len(trajectory) - 2):
+            return None
+        return trajectory[k], (trajectory[k + 1] - trajectory[k]) / self.control_dt_s
+
     def _apply_commands(self, state12: np.ndarray, ids: np.ndarray) -> None:
         with self.lock:
             self._open_tick = self.tick + 1  # what arrives from now on is for the next step
@@ -460,14 +475,19 @@ class WorldNode:
                     slot.misses_in_row = 0 if fresh else slot.misses_in_row
                     slot.gap_hold_m = None
                     continue
-                if slot.mode == FLOWN:  # a gap in its commands: stop where the gap began, not at the start
+                velocity = None
+                if slot.mode == FLOWN:  # a gap in its commands: follow its plan closed loop, else stop
                     if slot.gap_hold_m is None:
                         slot.gap_hold_m, slot.gap_yaw_rad = state12[row, :3].copy(), float(state12[row, 8])
                     hold, yaw = slot.gap_hold_m, slot.gap_yaw_rad
+                    planned = self._planned_point(slot)
+                    if planned is not None:
+                        hold, velocity = planned
+                        slot.gap_hold_m = hold  # where it stops if the plan runs out
                 else:
                     hold = slot.hold_position_m if slot.hold_position_m is not None else slot.start_m
                     yaw = slot.hold_yaw_rad
-                self.physics.set_rpm(slot.drone_id, self.hover_hold.rpm(state12[row], hold, yaw))
+                self.physics.set_rpm(slot.drone_id, self.hover_hold.rpm(state12[row], hold, yaw, velocity))
 
     def _check_contacts(self) -> None:
         touching = set()

@@ -259,6 +259,10 @@ class PhysicsWorld:
         """Copy of the commanded (clipped) rpm (4,)."""
         return self._rpm_of[int(drone_id)].copy()
 
+    def all_rpm(self) -> np.ndarray:
+        """(n, 4) copy of every drone's commanded (clipped) rpm, rows in `drone_ids` order."""
+        return self._rpm.copy()
+
     def step(self, n_substeps: int = 1) -> None:
         """Advance n_substeps physics steps, applying motor (and aero) forces before each one."""
         cid = self._cid

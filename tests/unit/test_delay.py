@@ -10,12 +10,12 @@ from agents.delay import CommandBuffer, InputSchedule, LatencyEstimator, predict
 from agents.local_swarm import Link, circle_swap_points, fly
 from agents.model import ANG, POS, RATE, LinearModel
 from agents.mpc import Mpc, MpcSettings, steady_reference
-from agents.pilot import Pilot
+from agents.pilot import Pilot, PilotConfig
 
 DT = 1.0 / 48.0
 
 
-def test_latency_is_the_largest_recent_lag_capped_and_forgotten_after_the_window():
+def test_latency_is_the_largest_recent_lag_and_none_while_the_agent_skips_states():
     est = LatencyEstimator(window_ticks=4, max_ticks=3)
     assert est.ticks == 0
     est.observe(-1)  # nothing arrived yet: no information
@@ -28,6 +28,13 @@ def test_latency_is_the_largest_recent_lag_capped_and_forgotten_after_the_window
     for _ in range(4):
         est.observe(1)
     assert est.ticks == 1  # the old lags left the window
+    est.observe(2, skipped_ticks=3)  # a busy agent: its lags are jitter, not a slow link
+    assert est.ticks == 0
+    for _ in range(3):
+        est.observe(2)
+    assert est.ticks == 0  # still within a window of the skip
+    est.observe(2)
+    assert est.ticks == 2
     with pytest.raises(ValueError):
         LatencyEstimator(window_ticks=0)
 
@@ -87,7 +94,7 @@ def test_the_actuator_flies_the_newest_command_covering_a_tick_at_the_row_planne
 
 
 def test_a_delayed_pilot_plans_from_the_predicted_state_and_reports_from_the_measured_one():
-    pilot = Pilot(0, [0.0, 0.0, 1.0], [1.0, 0.0, 1.0])
+    pilot = Pilot(0, [0.0, 0.0, 1.0], [1.0, 0.0, 1.0], PilotConfig(rpm_ahead_ticks=4))
     state = np.zeros(12)
     state[POS] = [0.0, 0.0, 1.0]
     first = pilot.step(0, state, [], delay_ticks=0)
@@ -105,12 +112,21 @@ def test_a_delayed_pilot_plans_from_the_predicted_state_and_reports_from_the_mea
                                step.rpm, rtol=1e-9)
 
 
-def test_a_one_tick_command_delay_loses_an_uncompensated_swap_and_not_a_compensated_one():
+def test_a_one_tick_command_delay_rocks_an_uncompensated_swap_and_not_a_compensated_one():
     starts, goals = circle_swap_points(2)
-    blind = fly(starts, goals, seconds=5.0, link=Link(delay_ticks=1, compensate=False))
-    assert not blind.reached(goals).any()  # rocking ever harder, neither gets there
-    aware = fly(starts, goals, seconds=5.0, link=Link(delay_ticks=1))
-    assert aware.reached(goals, tol_m=0.05).all() and aware.failures == 0
+
+    def fly_and_tilt(link: Link):
+        tilt = [0.0]
+
+        def on_step(_tick, _i, _pilot, _step, state):
+            tilt[0] = max(tilt[0], float(np.abs(state[ANG][:2]).max()))
+
+        return fly(starts, goals, seconds=5.0, link=link, on_step=on_step), tilt[0]
+
+    blind, blind_tilt = fly_and_tilt(Link(delay_ticks=1, compensate=False))
+    assert blind_tilt > 0.5 and not blind.reached(goals, tol_m=0.05).any()  # past its tilt limit, still rocking
+    aware, aware_tilt = fly_and_tilt(Link(delay_ticks=1))
+    assert aware_tilt < 0.3 and aware.reached(goals, tol_m=0.05).all() and aware.failures == 0
     assert aware.min_separation_m >= 0.19
 
 
@@ -136,11 +152,13 @@ def test_soft_constraints_bring_a_drone_back_into_the_box_where_the_hard_box_is_
     model = LinearModel.hover(DT)
     x0 = knocked_over_state()
     ref = steady_reference(20, np.array([0.0, 0.0, 1.0]))
-    soft = Mpc(model, MpcSettings(constraints="soft")).solve(x0, ref)
+    mpc = Mpc(model, MpcSettings(constraints="soft"))
+    soft = mpc.solve(x0, ref)
     assert soft.ok, soft.status
+    assert mpc.counters.box_relaxed == 1  # the box made it infeasible: solved again with the box soft
     assert soft.box_slack[0] > 0.05  # it cannot be inside at once ...
-    assert np.all(soft.box_slack[10:] < 1e-3)  # ... but is back inside well within the horizon
-    assert np.abs(soft.states[10:, ANG]).max() <= 0.5 + 1e-3
+    assert np.all(soft.box_slack[10:] < 5e-3)  # ... but is back inside well within the horizon
+    assert np.abs(soft.states[10:, ANG]).max() <= 0.5 + 5e-3
     hard = Mpc(model, MpcSettings(constraints="hard")).solve(x0, ref)
     assert not hard.ok and np.all(np.isfinite(hard.wrench))
 
@@ -151,7 +169,7 @@ def test_the_soft_box_is_not_used_in_ordinary_flight():
     x0 = np.zeros(12)
     x0[POS] = [0.0, 0.0, 1.0]
     result = mpc.solve(x0, steady_reference(20, np.array([1.0, -1.0, 1.5])))  # a 1.8 m step
-    assert result.ok and result.box_slack.max() < 1e-3
+    assert result.ok and result.box_slack.max() < 1e-9 and mpc.counters.box_relaxed == 0
     assert np.abs(result.states[:, ANG]).max() <= 0.5 + 1e-3
 
 

@@ -97,3 +97,21 @@ def test_far_displacement_stays_gentle():
         tilts.append(abs(x[7]))
     assert max(speeds) < 1.0 and max(tilts) < 0.3
     assert np.linalg.norm(x[:3] - HOLD) < 0.02
+
+
+def test_following_a_moving_point_keeps_the_drone_moving_with_it():
+    """The world bridges a gap in a drone's commands by following its agent's predicted trajectory."""
+    hold = HoverHold(1.0 / 48.0)
+    plant = NonlinearQuadrotor()
+    x = np.zeros(12)
+    x[:3] = [0.0, 0.0, 1.0]
+    x[3] = 0.5  # flying +x at 0.5 m/s, exactly on the moving point
+    point = x[:3].copy()
+    for _ in range(48):
+        x = plant.step(x, hold.wrench(x, point, 0.0, velocity_mps=np.array([0.5, 0.0, 0.0])), 1.0 / 48.0)
+        point = point + np.array([0.5, 0.0, 0.0]) / 48.0
+    assert np.linalg.norm(x[:3] - point) < 0.01 and abs(x[3] - 0.5) < 0.01
+    stopped = np.zeros(12)
+    stopped[:3], stopped[3] = [0.0, 0.0, 1.0], 0.5
+    braking = hold.wrench(stopped, stopped[:3])  # no velocity given: the point stands still
+    assert braking[2] < 0  # pitch back (negative tau_y) to brake the +x motion
