@@ -522,7 +522,7 @@ def test_a_realtime_swap_over_a_lossy_slow_bus_plans_ahead_for_the_delay_and_end
     assert s["clock"] == "realtime"
     assert s["success"] is True and s["collisions"] == 0 and s["min_separation_m"] >= 0.18, (s["reason"], s["contacts"])
     ahead = s["planned_ahead_ticks"]
-    assert all(1 <= ahead[str(i)]["max"] <= 6 and ahead[str(i)]["mean"] >= 0.9 for i in range(4)), ahead
+    assert all(1 <= ahead[str(i)]["max"] <= 3 and ahead[str(i)]["mean"] >= 0.5 for i in range(4)), ahead
     for link in ("states", "plans"):
         counts = s["losses"][link]
         assert 0.05 < counts["dropped"] / counts["messages"] < 0.15, s["losses"]
