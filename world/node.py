@@ -41,10 +41,10 @@ LOSS_CONFIRM_S = 0.1  # a lost agent is reported this long after it is held (unl
 # tick that waited for a slow neighbour, the fast ones' last commands are old already)
 ANSWER_GRACE_S = 0.25
 
-# Realtime: an agent whose commands came in time for fewer than LATE_HOLD_FRACTION of the last
-# LATE_WINDOW_TICKS ticks cannot fly its drone (an overloaded machine: it answers late and rarely,
-# and the gaps between are flown by stale plans and holds); the world holds the drone until its
-# commands come in time for LATE_RESUME_FRACTION of the ticks again.
+# Realtime: an agent whose commands came in time to be flown (for their tick or the one after) for
+# fewer than LATE_HOLD_FRACTION of the last LATE_WINDOW_TICKS ticks cannot fly its drone (an
+# overloaded machine: it answers late and rarely, the gaps between are bridged); the world holds the
+# drone until its commands come in time for LATE_RESUME_FRACTION of the ticks again.
 LATE_WINDOW_TICKS = 48
 LATE_HOLD_FRACTION = 0.5
 LATE_RESUME_FRACTION = 0.8
@@ -76,7 +76,7 @@ class Slot:
     gap_hold_m: np.ndarray | None = None  # flown, but no command covers the tick: held here meanwhile
     gap_yaw_rad: float = 0.0
     hold_kind: str = ""  # why it is in hover-hold (agent_lost, agent_silent, agent_late)
-    # realtime: the first tick of each recent command that came in time for it, by tick % LATE_WINDOW
+    # realtime: the first tick of each recent command that came in time to be flown, by tick % LATE_WINDOW
     in_time_ticks: np.ndarray = field(default_factory=lambda: np.full(LATE_WINDOW_TICKS, -1, dtype=np.int64))
     flown_since_tick: int = 0
     trajectory_tick: int = -1
@@ -236,7 +236,8 @@ class WorldNode:
                 slot.trajectory_m, slot.trajectory_tick = cmd.trajectory_m, cmd.tick
             slot.command_tick = cmd.tick
             slot.command_wall_s = time.monotonic()
-            if take_rpm and self._open_tick <= cmd.first_tick and slot.command_lag_ticks <= MAX_DELAY_TICKS:
+            # flown at all: in time for its tick, or the one after (a command covers that one too)
+            if take_rpm and self._open_tick <= cmd.first_tick + 1 and slot.command_lag_ticks <= MAX_DELAY_TICKS:
                 slot.in_time_ticks[cmd.first_tick % LATE_WINDOW_TICKS] = cmd.first_tick
             # a hung agent that speaks again takes its drone back (a late one must be in time again)
             if slot.mode == HOVER_HOLD and slot.hold_kind != "agent_late":
