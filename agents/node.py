@@ -373,7 +373,8 @@ class AgentNode:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="swarm agent", description="run one drone's agent in the foreground")
-    parser.add_argument("--connect", required=True, help="Zenoh endpoint of the run, e.g. tcp/127.0.0.1:7447")
+    parser.add_argument("--connect", default=None, help="Zenoh endpoint of the run, e.g. tcp/127.0.0.1:7447")
+    parser.add_argument("--zenoh-config", default=None, help="zenoh JSON5 configuration file (deploy/zenoh)")
     parser.add_argument("--run", required=True, help="run id")
     parser.add_argument("--id", type=int, required=True)
     parser.add_argument("--start", type=parse_vec3, required=True)
@@ -390,10 +391,16 @@ def main(argv: list[str] | None = None) -> int:
     sys.setswitchinterval(float(os.environ.get("SWARM_SWITCH_INTERVAL_S", "0.0002")))
     if args.run_dir:
         RunDir(Path(args.run_dir)).register("agent", args.id)
+    if not args.connect and not args.zenoh_config:
+        print("swarm agent: give --connect ENDPOINT or --zenoh-config FILE", file=sys.stderr)
+        return 2
     try:
-        bus = Bus(BusConfig.client(args.connect), name=f"agent-{args.id}")
+        config = BusConfig(mode="client", connect=(args.connect,) if args.connect else (),
+                           config_file=args.zenoh_config)
+        bus = Bus(config, name=f"agent-{args.id}")
     except BusError as err:
-        log.error("cannot reach the run at %s: %s", args.connect, err)
+        log.error("cannot reach the run at %s: %s", args.connect or args.zenoh_config, err)
+        print(f"swarm agent: {err}", file=sys.stderr)
         return 2
     with bus:
         node = AgentNode(bus, args.run, args.id, args.start, args.goal)

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import socket
 import threading
 import time
@@ -120,6 +121,9 @@ class BusConfig:
         lease_s: link lease: how long a silent but connected link survives. None =
             zenoh default (10 s). A killed process is detected at once anyway when its
             TCP socket closes; the lease only matters for hung hosts or cables.
+        config_file: a zenoh JSON5 configuration to start from (e.g. deploy/zenoh/*.json5:
+            TLS, another transport, scouting). It decides everything but the mode and,
+            when given here, the connect endpoints; a client then needs no ``connect``.
     """
 
     mode: str = "client"
@@ -128,6 +132,7 @@ class BusConfig:
     gossip: bool | None = None
     connect_timeout_s: float | None = None
     lease_s: float | None = None
+    config_file: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in _MODES:
@@ -140,7 +145,7 @@ class BusConfig:
         if self.mode == "router" and not self.listen:
             raise ValueError("a router needs at least one listen endpoint")
         if self.mode == "client":
-            if not self.connect:
+            if not self.connect and self.config_file is None:
                 raise ValueError("a client needs at least one connect endpoint")
             if self.listen:
                 raise ValueError("a client cannot listen; use mode='peer' or 'router'")
@@ -165,6 +170,12 @@ class BusConfig:
 
     def to_zenoh(self) -> zenoh.Config:
         """The equivalent zenoh.Config."""
+        if self.config_file is not None:
+            config = load_config_file(self.config_file)
+            overrides = [("mode", self.mode)] + ([("connect/endpoints", list(self.connect))] if self.connect else [])
+            for key, value in overrides:
+                config.insert_json5(key, json.dumps(value))
+            return config
         listen = list(self.listen)
         if self.mode == "peer" and not listen:
             # zenoh's own peer default is tcp/[::]:0 (all interfaces); stay on loopback.
@@ -194,6 +205,22 @@ class BusConfig:
             except zenoh.ZError as exc:
                 raise BusError(f"bad zenoh setting {key}={value!r}: {exc}") from None
         return config
+
+
+def load_config_file(path: str) -> zenoh.Config:
+    """A zenoh JSON5 configuration file; BusError (one line) if it cannot be read or is not valid."""
+    if not os.path.isfile(path):
+        raise BusError(f"no zenoh configuration file {path}")
+    try:
+        return zenoh.Config.from_file(path)
+    except zenoh.ZError as exc:
+        # zenoh's message spans lines (a source excerpt): keep the position and the reason
+        lines = [line.strip() for line in str(exc).splitlines()]
+        where = next((line[3:].strip() for line in lines if line.startswith("-->")), "")
+        reason = next((line[1:].strip() for line in lines if line.startswith("=")), " ".join(lines))
+        reason = reason.split(" at /")[0]  # drop the path into zenoh's own sources
+        raise BusError(f"bad zenoh configuration {path}" + (f" at line:column {where}" if where else "")
+                       + f": {reason or 'invalid'}") from None
 
 
 # --------------------------------------------------------------------------- handles

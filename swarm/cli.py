@@ -66,6 +66,16 @@ def _endpoint(text: str) -> str:
     return text
 
 
+def _zenoh_config(text: str) -> str:
+    from swarm.bus import BusError, load_config_file
+
+    try:
+        load_config_file(text)
+    except BusError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="swarm", description="A distributed quadrotor swarm flown by one MPC per drone.")
     commands = parser.add_subparsers(dest="command", parser_class=_Parser, required=True, metavar="COMMAND")
@@ -88,7 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
     add.add_argument("--goal", type=_vec3, required=True)
 
     agent = commands.add_parser("agent", help="run one agent in the foreground (e.g. from another host)")
-    agent.add_argument("--connect", type=_endpoint, required=True)
+    agent.add_argument("--connect", type=_endpoint, default=None, help="Zenoh endpoint of the run")
+    agent.add_argument("--zenoh-config", type=_zenoh_config, default=None,
+                       help="zenoh JSON5 configuration (see deploy/); its endpoints unless --connect is given")
     agent.add_argument("--run", required=True, help="run id")
     agent.add_argument("--id", type=_drone_id, required=True)
     agent.add_argument("--start", type=_vec3, required=True)

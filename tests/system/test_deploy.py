@@ -1,0 +1,87 @@
+"""deploy/: the Zenoh configuration files and the multi-host launcher, against a real run on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from swarm.bus import Bus, BusConfig, BusError, free_tcp_endpoint, load_config_file
+
+from .conftest import REPO, load_summary, swarm_cmd, wait_for
+
+DEPLOY = REPO / "deploy"
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (DEPLOY / "zenoh").glob("*.json5")))
+def test_every_zenoh_configuration_in_deploy_is_valid(name):
+    load_config_file(str(DEPLOY / "zenoh" / name))
+
+
+def test_a_client_from_the_one_host_file_reaches_a_router_and_a_bad_file_is_one_clear_error(tmp_path):
+    endpoint = free_tcp_endpoint()
+    client_file = tmp_path / "client.json5"
+    client_file.write_text((DEPLOY / "zenoh" / "one-host-client.json5").read_text().replace("tcp/127.0.0.1:7447", endpoint))
+    with Bus(BusConfig.router(endpoint), name="router") as router:
+        got = []
+        router.subscribe("deploy/test", lambda _key, payload: got.append(bytes(payload)))
+        with Bus(BusConfig(mode="client", config_file=str(client_file)), name="client") as client:
+            wait_for(lambda: (client.put("deploy/test", b"hello"), got)[1], 5, "a message through the file's endpoint")
+    assert got[0] == b"hello"
+    (tmp_path / "bad.json5").write_text("{ mode: 'client', connect: { endpoints: [ }")
+    with pytest.raises(BusError) as err:
+        load_config_file(str(tmp_path / "bad.json5"))
+    assert "bad.json5" in str(err.value) and "\n" not in str(err.value)
+
+
+def _realtime_run(swarm_run, tmp_path: Path):
+    endpoint = free_tcp_endpoint()
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--drones", "1", "--clock", "realtime", "--duration", "12", "--listen", endpoint,
+                     "--run-dir", str(run_dir))
+    wait_for(lambda: (run_dir / "run.json").exists(), 30, "run.json")
+    run_id = json.loads((run_dir / "run.json").read_text())["run_id"]
+    world_log = run_dir / "logs" / "world.log"
+    wait_for(lambda: world_log.exists() and "event world_started" in world_log.read_text(), 30, "the world ticking")
+    return proc, run_dir, run_id, endpoint
+
+
+def test_launch_agents_starts_each_line_s_agent_and_they_fly(swarm_run, tmp_path):
+    proc, run_dir, run_id, endpoint = _realtime_run(swarm_run, tmp_path)
+    agents = tmp_path / "agents.txt"
+    agents.write_text("# two drones from 'other hosts'\nhost-a 10 0,1.2,1.2 0,-1.2,1.2\n\nhost-b 11 1.2,0,0.8 -1.2,0,0.8\n")
+    env = dict(os.environ, SWARM_SSH="local", SWARM_REMOTE_CMD=f"{sys.executable} -m swarm.cli",
+               SWARM_LOG_DIR=str(tmp_path / "agent-logs"))
+    launched = subprocess.run([str(DEPLOY / "launch-agents.sh"), endpoint, run_id, str(agents)], env=env,
+                              capture_output=True, text=True, timeout=60)
+    assert launched.returncode == 0, launched.stdout + launched.stderr
+    assert proc.wait(60) == 0, proc.output()[-3000:]
+    s = load_summary(run_dir)
+    assert s["reached_goal"].get("10") and s["reached_goal"].get("11"), s["reached_goal"]
+    assert s["collisions"] == 0
+    assert "exits: shutdown" in (tmp_path / "agent-logs" / "agent-10.log").read_text()
+
+
+def test_an_agent_joins_through_a_configuration_file(swarm_run, tmp_path):
+    proc, run_dir, run_id, endpoint = _realtime_run(swarm_run, tmp_path)
+    client_file = tmp_path / "client.json5"
+    client_file.write_text((DEPLOY / "zenoh" / "many-hosts-client.json5").read_text().replace("tcp/world-host:7447", endpoint))
+    joined = subprocess.run(swarm_cmd("agent", "--zenoh-config", str(client_file), "--run", run_id, "--id", "7",
+                                      "--start=0,1.2,1.2", "--goal=0,-1.2,1.2"),
+                            cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert joined.returncode == 0, joined.stderr[-2000:]
+    assert proc.wait(60) == 0, proc.output()[-3000:]
+    assert load_summary(run_dir)["reached_goal"].get("7"), load_summary(run_dir)["reached_goal"]
+
+
+def test_the_launcher_refuses_a_bad_line_in_one_line(tmp_path):
+    agents = tmp_path / "agents.txt"
+    agents.write_text("host-a 10 0,1,1\n")
+    result = subprocess.run([str(DEPLOY / "launch-agents.sh"), "tcp/127.0.0.1:1", "run", str(agents)],
+                            capture_output=True, text=True, timeout=30, env=dict(os.environ, SWARM_SSH="local"))
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert "expected '<host> <id> <start x,y,z> <goal x,y,z>'" in result.stderr
