@@ -78,6 +78,9 @@ def test_a_drone_added_during_a_run_is_flown_to_its_goal_and_avoided(swarm_run, 
     (["kill", "abc"], "id"),
     (["bench", "mpc", "--horizon", "0"], "--horizon"),
     (["frobnicate"], "frobnicate"),
+    (["agent", "--run", "r", "--id", "1", "--start=0,0,1", "--goal=1,0,1"], "--connect"),
+    (["agent", "--zenoh-config", "no-such.json5", "--run", "r", "--id", "1", "--start=0,0,1", "--goal=1,0,1"],
+     "no-such.json5"),
 ])
 def test_bad_input_is_one_line_exit_2_and_starts_nothing(tmp_path, args, needle):
     result = subprocess.run(swarm_cmd(*args), cwd=tmp_path, capture_output=True, text=True, timeout=60)
