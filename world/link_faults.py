@@ -6,15 +6,16 @@ It emulates each link at the end it owns instead, on the command that answers a 
 
 - "states": an agent that did not hear tick t cannot answer it, so the rpm and the trajectory that
   answer tick t are lost together; heard late, it answers late;
-- "commands": the rpm of a command are lost (the last delivered ones stay in effect) or arrive late;
+- "commands": the rpm of a command are lost (the previous command is flown one tick more, then the
+  world follows the agent's predicted trajectory) or arrive late;
 - "plans": the agent's predicted trajectory is not relayed (the others keep the older one, whose age
   grows their margins) or arrives late.
 
 A delay is wall-clock time: the message is handled delay_ms after it came. In lockstep the world
 waits for commands (sim time stands still), so delayed states and commands only slow the run down;
 a delayed trajectory misses the next states and is relayed one tick older. In realtime a late
-command misses its tick and the previous one is flown meanwhile. A lost message never stalls the
-world: it knows the agent did answer (lockstep goes on with the last delivered rpm). Which messages
+command misses its tick and the world bridges the gap (see world.node). A lost message never stalls
+the world: it knows the agent did answer (lockstep goes on without it). Which messages
 are lost is seeded by (fault, drone, tick): the same ones every run.
 """
 
