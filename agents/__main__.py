@@ -1,5 +1,11 @@
+import logging
 import sys
 
 from agents.node import main
+from swarm.runtime import UsageError
 
-sys.exit(main())
+try:
+    sys.exit(main())
+except UsageError as err:  # a child of `swarm up`/`swarm add`: its stderr is its log
+    logging.getLogger("agent").error("%s", err)
+    sys.exit(2)

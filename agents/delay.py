@@ -69,12 +69,16 @@ class InputSchedule:
     def __init__(self, capacity_ticks: int):
         self._inputs = np.zeros((capacity_ticks, N_INPUTS))
         self._ticks = np.full(capacity_ticks, -1, dtype=np.int64)
+        self._offsets = np.arange(capacity_ticks)
+        self._covered = np.empty(capacity_ticks, dtype=np.int64)  # scratch: the ticks one store covers
 
     def store(self, aim_tick: int, du_sequence: np.ndarray) -> None:
+        """Called every control tick (the index arrays are kept, not rebuilt)."""
         count = min(len(du_sequence), len(self._ticks))
-        rows = (aim_tick + np.arange(count)) % len(self._ticks)
+        covered = np.add(self._offsets[:count], aim_tick, out=self._covered[:count])
+        rows = covered % len(self._ticks)
         self._inputs[rows] = du_sequence[:count]
-        self._ticks[rows] = aim_tick + np.arange(count)
+        self._ticks[rows] = covered
 
     def at(self, tick: int) -> np.ndarray:
         """(4,) the input expected at `tick` (a view; zero if nothing covers it)."""

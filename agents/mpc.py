@@ -31,8 +31,6 @@ from agents.planes import PlaneSet
 
 CONSTRAINT_MODES = ("soft", "hard", "none")
 _ACCEPTED = {"solved", "solved inaccurate", "budget reached"}
-_BUDGET_STATUSES = {"maximum iterations reached", "run time limit reached"}
-_NO_TIME_LIMIT_S = 1e10  # OSQP's own default
 
 
 @dataclass(frozen=True)
@@ -70,12 +68,7 @@ class MpcSettings:
     # started where it stopped, up to max_iter_extended.
     max_iter: int = 100
     max_iter_extended: int = 2000
-    # Wall-clock budget [s] for extending a solve past max_iter (None: none). Realtime agents set it
-    # below their control period: a late plan is worse than the fallback. The first max_iter are
-    # always run (cheap; on a busy machine the wall clock also counts the waits for a core). Lockstep
-    # leaves it off, which keeps runs deterministic.
-    time_limit_s: float | None = None
-    # A solve stopped by a budget (iterations or time) is still flown when its primal residual is
+    # A solve stopped by its iteration budget is still flown when its primal residual is
     # this small (metres, m/s, rad: the predicted trajectory is that close to consistent), reported
     # as "budget reached": a nearly converged plan beats the fallback.
     budget_prim_res: float = 1e-2
@@ -89,8 +82,6 @@ class MpcSettings:
             raise ValueError("q_diag needs 12 entries and r_diag 4")
         if self.max_neighbours < 0:
             raise ValueError("max_neighbours must be >= 0")
-        if self.time_limit_s is not None and not self.time_limit_s > 0:
-            raise ValueError(f"time_limit_s must be positive or None, got {self.time_limit_s}")
 
 
 @dataclass
@@ -394,16 +385,16 @@ class Mpc:
         relaxed = soft and self._leaving_box(x0)
         self._upper[self._rows_box_slack] = np.inf if relaxed else 0.0
         self.solver.update(q=q, l=self._lower, u=self._upper)
-        res, status, iterations = self._run_osqp(t0)
+        res, status, iterations = self._run_osqp()
         if soft and not relaxed and "infeasible" in status:
             relaxed = True
             self._upper[self._rows_box_slack] = np.inf
             self.solver.update(u=self._upper)
             self.solver.warm_start(x=np.zeros(self.n_var), y=np.zeros(self.n_con))
-            res, status, more = self._run_osqp(t0)
+            res, status, more = self._run_osqp()
             iterations += more
         self.counters.box_relaxed += relaxed
-        if status in _BUDGET_STATUSES and res.x is not None and float(res.info.prim_res) <= self.settings.budget_prim_res:
+        if status == "maximum iterations reached" and res.x is not None and float(res.info.prim_res) <= self.settings.budget_prim_res:
             status = "budget reached"
         self.counters.solves += 1
         self.counters.by_status[status] = self.counters.by_status.get(status, 0) + 1
@@ -439,17 +430,15 @@ class Mpc:
         coast = (self.model.a @ x0)[self._box_index]
         return bool(np.any(coast < self._box_lo) or np.any(coast > self._box_hi))
 
-    def _run_osqp(self, t0: float):
+    def _run_osqp(self):
         """(result, status, iterations): max_iter iterations, extended when still unfinished."""
         res = self.solver.solve(raise_error=False)
         status = str(res.info.status)
         iterations = int(res.info.iter)
-        limit_s = self.settings.time_limit_s
-        left_s = _NO_TIME_LIMIT_S if limit_s is None else limit_s - (time.perf_counter() - t0)
-        if status == "maximum iterations reached" and left_s > 1e-4:
-            self.solver.update_settings(max_iter=self.settings.max_iter_extended, time_limit=left_s)
+        if status == "maximum iterations reached":
+            self.solver.update_settings(max_iter=self.settings.max_iter_extended)
             res = self.solver.solve(raise_error=False)
-            self.solver.update_settings(max_iter=self.settings.max_iter, time_limit=_NO_TIME_LIMIT_S)
+            self.solver.update_settings(max_iter=self.settings.max_iter)
             status = str(res.info.status)
             iterations += int(res.info.iter)
         return res, status, iterations

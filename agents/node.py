@@ -27,7 +27,7 @@ from agents.planner import spacetime_reference
 from agents.reference import Reference
 from swarm import keys, wire
 from swarm.bus import Bus, BusConfig, BusError
-from swarm.runtime import OncePerKind, RunDir, parse_vec3, setup_logging, stop_on_signals
+from swarm.runtime import OncePerKind, RunDir, UsageError, parse_vec3, setup_logging, stop_on_signals
 from swarm.scenario import Scenario, scenario_from_toml_text
 
 log = logging.getLogger("agent")
@@ -384,6 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one agent; a start-up failure (no endpoint, no run there, refused join) raises UsageError
+    with one line for the caller to report (`swarm agent` prints it, `python -m agents` logs it)."""
     args = build_parser().parse_args(argv)
     setup_logging(f"agent-{args.id}")
     # zenoh callback threads and the control loop share the GIL: hand it over quickly, so that a
@@ -392,25 +394,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.run_dir:
         RunDir(Path(args.run_dir)).register("agent", args.id)
     if not args.connect and not args.zenoh_config:
-        print("swarm agent: give --connect ENDPOINT or --zenoh-config FILE", file=sys.stderr)
-        return 2
+        raise UsageError("swarm agent: give --connect ENDPOINT or --zenoh-config FILE")
     try:
         config = BusConfig(mode="client", connect=(args.connect,) if args.connect else (),
                            config_file=args.zenoh_config)
         bus = Bus(config, name=f"agent-{args.id}")
     except BusError as err:
-        log.error("cannot reach the run at %s: %s", args.connect or args.zenoh_config, err)
-        print(f"swarm agent: {err}", file=sys.stderr)
-        return 2
+        raise UsageError(f"swarm agent: cannot reach the run: {err}") from None
     with bus:
         node = AgentNode(bus, args.run, args.id, args.start, args.goal)
         stop_on_signals(node.stop)
         try:
             node.join()
         except RuntimeError as err:
-            log.error("%s", err)
-            print(f"swarm agent: {err}", file=sys.stderr)
-            return 2
+            raise UsageError(f"swarm agent: {err}") from None
         log.info("drone %d joined run %s (%s clock)", args.id, args.run, node.clock)
         profile_dir = os.environ.get("SWARM_PROFILE_DIR")  # developer aid: cProfile of the control loop
         if profile_dir:

@@ -15,6 +15,9 @@ from agents.planes import NeighbourTrack, PlaneBuilder, PlaneSet, PlaneSettings
 from agents.reference import Reference, ReferenceTracker, polyline_reference
 
 
+_NO_RPM_AHEAD = np.zeros((0, 4))
+
+
 @dataclass(frozen=True)
 class PilotConfig:
     dt_s: float = 1.0 / 48.0
@@ -116,7 +119,7 @@ class Pilot:
         rpm = self.model.mixer.rpm(result.wrench)
         # a failed solve has no plan worth flying open loop: the world's own hold bridges its gaps
         k = min(self.config.rpm_ahead_ticks, self.n - 1) if result.ok else 0
-        rpm_ahead = self.model.mixer.rpm((hover[None, :] + du_plan[1:k + 1]).T).T
+        rpm_ahead = self.model.mixer.rpm((hover[None, :] + du_plan[1:k + 1]).T).T if k else _NO_RPM_AHEAD
         trajectory = self._trajectory
         if d:
             trajectory[:d] = ahead[:d, POS]

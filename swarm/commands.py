@@ -182,8 +182,6 @@ def add(args) -> int:
 def agent(args) -> int:
     from agents.node import main as agent_main
 
-    if not args.connect and not args.zenoh_config:
-        raise UsageError("swarm agent: give --connect ENDPOINT or --zenoh-config FILE")
     argv = ["--run", args.run, "--id", str(args.id),
             "--start=" + ",".join(map(str, args.start)), "--goal=" + ",".join(map(str, args.goal))]
     argv += ["--connect", args.connect] if args.connect else []

@@ -206,8 +206,3 @@ def test_a_solve_stopped_by_its_budget_is_flown_only_when_nearly_converged():
     assert loose.ok and loose.status == "budget reached"
     strict = Mpc(model, MpcSettings(**tight, budget_prim_res=1e-12)).solve(x0, ref)
     assert not strict.ok and strict.status == "maximum iterations reached"
-    timed = Mpc(model, MpcSettings(max_neighbours=0, max_iter=10, time_limit_s=1e-6, budget_prim_res=1e-12))
-    result = timed.solve(x0, ref)  # no time left for the extension: the first 10 iterations only
-    assert not result.ok and result.iterations == 10
-    with pytest.raises(ValueError):
-        MpcSettings(time_limit_s=0.0)
