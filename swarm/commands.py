@@ -244,6 +244,9 @@ def view(args) -> int:
     paths = RunDir(target).recording_parts() if target.is_dir() else [target]
     if not paths or not paths[0].exists():
         raise UsageError(f"swarm view: no recording at {paths[0] if paths else RunDir(target).recording}")
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise UsageError(f"swarm view: no display here (DISPLAY and WAYLAND_DISPLAY are unset); open "
+                         f"{' '.join(map(str, paths))} with `rerun` where there is one, or run `swarm report`")
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     return subprocess.call([exe, *map(str, paths)])  # the parts of a restarted recorder merge: one recording id
 

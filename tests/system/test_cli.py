@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 
 import pytest
@@ -27,6 +28,16 @@ def test_view_without_a_recording_is_a_one_line_error(tmp_path):
     result = run(tmp_path, "view", str(tmp_path / "nothing.rrd"))
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert "nothing.rrd" in result.stderr
+
+
+def test_view_without_a_display_says_so_in_one_line_instead_of_the_viewer_s_crash(tmp_path):
+    recording = tmp_path / "some.rrd"
+    recording.write_bytes(b"")  # not opened: the display is checked first
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    result = subprocess.run(swarm_cmd("view", str(recording)), cwd=tmp_path, capture_output=True, text=True,
+                            timeout=60, env=env)
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert "no display" in result.stderr and "some.rrd" in result.stderr
 
 
 def test_commands_that_need_a_run_say_so_when_there_is_none(tmp_path):
