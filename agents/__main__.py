@@ -2,7 +2,7 @@ import logging
 import sys
 
 from agents.node import main
-from swarm.runtime import UsageError
+from swarm.shell.runtime import UsageError
 
 try:
     sys.exit(main())

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm.scenario import FAULT_KEYS, FaultSpec, Scenario
+from swarm.core.scenario import FAULT_KEYS, FaultSpec, Scenario
 
 
 def _empty_counts() -> dict[str, dict[str, int]]:

@@ -1,6 +1,6 @@
 """The world process: steps PyBullet, publishes drone states every control tick, applies motor commands.
 
-Run as `python -m world.node --run-dir DIR --run-id RUN --listen ENDPOINT`. It hosts the run's Zenoh
+Run as `python -m world --run-dir DIR --run-id RUN --listen ENDPOINT`. It hosts the run's Zenoh
 router (every other process connects to its endpoint), answers join requests, watches the agents'
 liveliness, and holds any drone whose agent died or went silent with an on-board hover-hold.
 """
@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.delay import MAX_DELAY_TICKS, CommandBuffer
-from swarm import keys, wire
-from swarm.bus import Bus, BusConfig
-from swarm.runtime import OncePerKind, RunDir, setup_logging, stop_on_signals, write_json_atomic
-from swarm.scenario import Scenario, load_scenario, to_toml
-from world.hover_hold import HoverHold
+from swarm.core.command_buffer import MAX_DELAY_TICKS, CommandBuffer
+from swarm.protocol import keys, wire
+from swarm.protocol.bus import Bus, BusConfig
+from swarm.shell.runtime import OncePerKind, RunDir, setup_logging, stop_on_signals, write_json_atomic
+from swarm.core.scenario import Scenario, load_scenario, to_toml
+from swarm.core.hold import HoverHold
 from world.link_faults import DelayLine, LinkFaults
 from world.physics import PhysicsWorld
 

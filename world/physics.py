@@ -1,9 +1,9 @@
 """PyBullet rigid-body world for the swarm: the only module in the project that imports pybullet.
 
 Frames: world is z-up, gravity -z. Each drone is a single rigid base link whose frame is the body frame
-of agents.model (x forward, y left, z up, origin at the centre of mass). Motors are driven by rpm; each
+of swarm.core.vehicle (x forward, y left, z up, origin at the centre of mass). Motors are driven by rpm; each
 substep applies per-motor thrust KF rpm^2 along body z at the motor position and the rotor drag
-torque KM sum(sign_i rpm_i^2) about body z, i.e. exactly the wrench agents.model.Mixer predicts.
+torque KM sum(sign_i rpm_i^2) about body z, i.e. exactly the wrench swarm.core.vehicle.Mixer predicts.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-from agents.model import CF2X, DroneParams
+from swarm.core.vehicle import CF2X, DroneParams
 from world import aero as aero_model
 from world.urdf import default_urdf_path
 
@@ -58,7 +58,7 @@ class DroneStates:
 
     @property
     def state12(self) -> np.ndarray:
-        """(n, 12) rows in agents.model layout [pos, vel, euler, body rates]."""
+        """(n, 12) rows in swarm.core.vehicle layout [pos, vel, euler, body rates]."""
         return np.hstack([self.position, self.velocity, self.euler, self.body_rates])
 
     def index(self, drone_id: int) -> int:
@@ -343,7 +343,7 @@ class PhysicsWorld:
         )
 
     def state_vector(self, drone_id: int) -> np.ndarray:
-        """(12,) state of one drone in agents.model layout [pos, vel, euler, body rates]."""
+        """(12,) state of one drone in swarm.core.vehicle layout [pos, vel, euler, body rates]."""
         cid = self._cid
         body = self._body_of[int(drone_id)]
         pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)

@@ -1,4 +1,4 @@
-"""swarm.bus against real zenoh sessions on 127.0.0.1 (multicast scouting off).
+"""swarm.protocol.bus against real zenoh sessions on 127.0.0.1 (multicast scouting off).
 
 One router per module listens on a free port; every test uses its own run id, so
 tests never see each other's traffic. All waits are on conditions with deadlines.
@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm import keys, wire
-from swarm.bus import Bus, BusConfig, BusError, free_tcp_endpoint
+from swarm.protocol import keys, wire
+from swarm.protocol.bus import Bus, BusConfig, BusError, free_tcp_endpoint
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -244,14 +244,14 @@ def test_raising_callback_does_not_stop_deliveries(open_bus, run_id, caplog):
     receiver.subscribe(key, flaky)
     pub = sender.publisher(key)
     prime(pub, good)
-    with caplog.at_level(logging.ERROR, logger="swarm.bus"):
+    with caplog.at_level(logging.ERROR, logger="swarm.protocol.bus"):
         for i in range(20):
             pub.put(str(i).encode())
         evens = [0, 2, 6, 8, 10, 12, 14, 16, 18]  # 4 raises KeyError
         good.wait_for(lambda xs: [v for _, v in xs if v != PROBE] == evens, 5.0, "evens")
         wait_until(lambda: receiver.callback_error_count == 11, 5.0, "11 counted errors")
     assert receiver.callback_errors == {f"{key}: ValueError": 10, f"{key}: KeyError": 1}
-    logged = [r for r in caplog.records if r.name == "swarm.bus" and r.levelno == logging.ERROR]
+    logged = [r for r in caplog.records if r.name == "swarm.protocol.bus" and r.levelno == logging.ERROR]
     assert len(logged) == 2  # once per exception type, not once per failure
     assert any("ValueError" in r.getMessage() and "odd 1" in r.getMessage() for r in logged)
 
@@ -369,7 +369,7 @@ def test_liveliness_token_seen_and_lost_on_close(open_bus, run_id):
 
 _CHILD = r"""
 import sys
-from swarm.bus import Bus, BusConfig
+from swarm.protocol.bus import Bus, BusConfig
 bus = Bus(BusConfig.client(sys.argv[1]), name="child")
 bus.token(sys.argv[2])
 print("ready", flush=True)

@@ -1,4 +1,4 @@
-"""The planner process for real: `python -m swarm.planner_node` as a subprocess on a Zenoh router hosted
+"""The planner process for real: `python -m swarm.services.planner` as a subprocess on a Zenoh router hosted
 by the test, answering PathRequests on its queryable with the real planners.
 
 One planner per module (start-up imports take a second); the space-time requests use drone ids of
@@ -22,11 +22,11 @@ import numpy as np
 import pytest
 
 from agents.node import AgentNode, pilot_config
-from agents.pilot import Pilot
-from agents.planner import obstacle_distance, spacetime_reference
-from swarm import keys, wire
-from swarm.bus import Bus, BusConfig, free_tcp_endpoint
-from swarm.scenario import scenario_from_toml_text
+from agents.control.pilot import Pilot
+from agents.planning import obstacle_distance, spacetime_reference
+from swarm.protocol import keys, wire
+from swarm.protocol.bus import Bus, BusConfig, free_tcp_endpoint
+from swarm.core.scenario import scenario_from_toml_text
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -100,7 +100,7 @@ def planner(tmp_path_factory):
     endpoint = free_tcp_endpoint()
     with Bus(BusConfig.router([endpoint]), name="router") as bus, open(log_path, "wb") as log_file:
         child = subprocess.Popen(
-            [sys.executable, "-m", "swarm.planner_node", "--run-dir", str(run_dir), "--run-id", run_id,
+            [sys.executable, "-m", "swarm.services.planner", "--run-dir", str(run_dir), "--run-id", run_id,
              "--connect", endpoint],
             cwd=REPO_ROOT, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,
             start_new_session=True)

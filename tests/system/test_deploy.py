@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.bus import Bus, BusConfig, BusError, free_tcp_endpoint, load_config_file
+from swarm.protocol.bus import Bus, BusConfig, BusError, free_tcp_endpoint, load_config_file
 
 from .conftest import REPO, load_summary, swarm_cmd, wait_for
 

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm import keys, wire
-from swarm.bus import Bus, BusConfig
-from swarm.recording_read import read_component, verify
+from swarm.protocol import keys, wire
+from swarm.protocol.bus import Bus, BusConfig
+from swarm.recording.reader import read_component, verify
 
 from .conftest import load_states, load_summary, swarm_cmd, wait_for
 
@@ -136,7 +136,7 @@ def test_a_crashed_agent_is_held_at_once_and_a_new_agent_takes_the_drone_back(sw
 
 
 def _antipode(run_dir: Path, drone_id: int) -> str:
-    from swarm.scenario import load_scenario
+    from swarm.core.scenario import load_scenario
 
     goal = load_scenario(str(run_dir / "scenario.toml")).drone(drone_id).goal
     return ",".join(f"{v:.6f}" for v in goal)

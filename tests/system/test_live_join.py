@@ -9,8 +9,8 @@ import threading
 import numpy as np
 import pytest
 
-from swarm import keys, wire
-from swarm.bus import Bus, BusConfig
+from swarm.protocol import keys, wire
+from swarm.protocol.bus import Bus, BusConfig
 
 from .conftest import load_states, load_summary, swarm_cmd, wait_for
 

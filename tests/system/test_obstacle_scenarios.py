@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.planner import obstacle_distance
-from swarm.recording_read import entity_paths
-from swarm.scenario import load_scenario
+from agents.planning import obstacle_distance
+from swarm.recording.reader import entity_paths
+from swarm.core.scenario import load_scenario
 
 from .conftest import load_states, load_summary
 

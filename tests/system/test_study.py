@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from swarm import study
+from swarm.analysis import study
 from tests.system.conftest import _kill_run_processes, swarm_cmd
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

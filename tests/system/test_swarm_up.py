@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarm.recording_read import entity_paths, verify
+from swarm.recording.reader import entity_paths, verify
 
 from .conftest import load_states, load_summary
 

@@ -1,4 +1,4 @@
-"""agents.delay and the delay-aware pilot: latency estimate, input schedule, prediction to the tick a
+"""agents.control.delay and the delay-aware pilot: latency estimate, input schedule, prediction to the tick a
 command is flown, the actuator end's rule, and swaps over a slow, lossy in-process link."""
 
 from __future__ import annotations
@@ -6,11 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.delay import CommandBuffer, InputSchedule, LatencyEstimator, predict_ahead
-from agents.local_swarm import Link, circle_swap_points, fly
-from agents.model import ANG, POS, RATE, LinearModel
-from agents.mpc import Mpc, MpcSettings, steady_reference
-from agents.pilot import Pilot, PilotConfig
+from agents.control.delay import InputSchedule, LatencyEstimator, predict_ahead
+from swarm.core.command_buffer import CommandBuffer
+from agents.control.local_swarm import Link, circle_swap_points, fly
+from swarm.core.vehicle import ANG, POS, RATE, LinearModel
+from agents.control.mpc import Mpc, MpcSettings, steady_reference
+from agents.control.pilot import Pilot, PilotConfig
 
 DT = 1.0 / 48.0
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from swarm.scenario import FaultSpec, ScenarioError, scenario_from_dict, scenario_from_toml_text, to_toml, with_overrides
+from swarm.core.scenario import FaultSpec, ScenarioError, scenario_from_dict, scenario_from_toml_text, to_toml, with_overrides
 
 DRONES = [{"id": 0, "start": [-1.0, 0, 1], "goal": [1.0, 0, 1]}, {"id": 3, "start": [1.0, 0, 1], "goal": [-1.0, 0, 1]}]
 

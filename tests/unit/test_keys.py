@@ -1,9 +1,9 @@
-"""Key layout and validation (swarm.keys)."""
+"""Key layout and validation (swarm.protocol.keys)."""
 
 import pytest
 
-from swarm import keys
-from swarm.keys import KeyFormatError
+from swarm.protocol import keys
+from swarm.protocol.keys import KeyFormatError
 
 
 def test_layout():

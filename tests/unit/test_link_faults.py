@@ -1,4 +1,4 @@
-"""world.link_faults and swarm.fault_injection without processes: loss fractions, delays,
+"""world.link_faults and swarm.services.fault_injection without processes: loss fractions, delays,
 determinism, the delay line; the supervisor's signal schedule."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import threading
 import time
 
-from swarm.fault_injection import SignalFault, signal_schedule
-from swarm.scenario import FaultSpec
+from swarm.services.fault_injection import SignalFault, signal_schedule
+from swarm.core.scenario import FaultSpec
 from world.link_faults import DelayLine, LinkFaults
 
 DT_S = 1 / 48

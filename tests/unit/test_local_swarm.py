@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from agents.local_swarm import circle_swap_points, fly
-from agents.mpc import MpcSettings
-from agents.pilot import PilotConfig
+from agents.control.local_swarm import circle_swap_points, fly
+from agents.control.mpc import MpcSettings
+from agents.control.pilot import PilotConfig
 
 RADIUS_M = 0.2
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from swarm.metrics import RunMetrics
+from swarm.services.metrics import RunMetrics
 
 DT = 1 / 48
 

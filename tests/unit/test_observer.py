@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from agents.model import CF2X, LinearModel, NonlinearQuadrotor
-from agents.observer import DisturbanceObserver, disturbance_input
-from agents.pilot import Pilot, PilotConfig
+from swarm.core.vehicle import CF2X, LinearModel, NonlinearQuadrotor
+from agents.control.observer import DisturbanceObserver, disturbance_input
+from agents.control.pilot import Pilot, PilotConfig
 
 DT = 1 / 48
 

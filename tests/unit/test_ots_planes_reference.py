@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from agents.model import POS, VEL, ANG, LinearModel
-from agents.mpc import MpcSettings, OutputMpc
-from agents.planes import NeighbourTrack, PlaneBuilder, PlaneSettings
-from agents.reference import ReferenceTracker, polyline_reference
+from swarm.core.vehicle import POS, VEL, ANG, LinearModel
+from agents.control.mpc import MpcSettings, OutputMpc
+from agents.control.planes import NeighbourTrack, PlaneBuilder, PlaneSettings
+from agents.planning.reference import ReferenceTracker, polyline_reference
 
 DT = 1 / 48
 

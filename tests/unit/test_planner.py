@@ -1,4 +1,4 @@
-"""agents.planner: voxel map, A*, RRT*, space-time A* and timed references (pure, no sockets)."""
+"""agents.planning: voxel map, A*, RRT*, space-time A* and timed references (pure, no sockets)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from agents.planner import (
+from agents.planning import (
     OccupancyGrid,
     OutOfBounds,
     PlanResult,
@@ -432,7 +432,7 @@ def test_spacetime_reference_keeps_separation_at_the_control_rate():
     np.testing.assert_allclose(pos[k[exact]], a.waypoints_m[exact], atol=1e-12)
     ref = result_reference(a, control_dt, 1.0, 2.0)
     np.testing.assert_allclose(ref.positions_m, pos)
-    # Untimed results go through agents.reference.polyline_reference.
+    # Untimed results go through agents.planning.reference.polyline_reference.
     straight = astar(EMPTY_01, (0.45, 0.45, 1.05), (2.55, 0.45, 1.05))
     ref2 = result_reference(straight, control_dt, 1.0, 2.0)
     np.testing.assert_allclose(ref2.goal_m, (2.55, 0.45, 1.05))

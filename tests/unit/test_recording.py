@@ -1,4 +1,4 @@
-"""swarm.recording / swarm.recording_read: write a short synthetic recording, read it back.
+"""swarm.recording.writer / swarm.recording.reader: write a short synthetic recording, read it back.
 
 No sockets: file sink only. The cost test measures (does not assert) log_states + log_plan per
 control tick for 16 drones and prints it (run pytest with -s to see it).
@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm import recording_read
-from swarm.recording import DEFAULT_BATCH_TICKS, Recording, plane_quads
+from swarm.recording import reader as recording_read
+from swarm.recording.writer import DEFAULT_BATCH_TICKS, Recording, plane_quads
 
 N_DRONES = 4
 N_TICKS = 50

@@ -1,4 +1,4 @@
-"""swarm.report on a synthetic run directory (no sockets, no processes): files, PNGs, the markdown table."""
+"""swarm.analysis.report on a synthetic run directory (no sockets, no processes): files, PNGs, the markdown table."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm import report
-from swarm.runtime import UsageError
+from swarm.analysis import report
+from swarm.shell.runtime import UsageError
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 MIN_PNG_BYTES = 5_000
@@ -151,7 +151,7 @@ def test_contacts_are_listed():
 
 def test_study_state_error_on_a_known_trajectory(run_dir: Path):
     """A drone that never leaves its start, 2 m from its goal, for 4 s: ∫|p - p_goal| dt = 8 m·s exactly."""
-    from swarm import study
+    from swarm.analysis import study
 
     ticks = np.arange(int(DURATION_S * CONTROL_HZ) + 1)
     t_s = ticks / CONTROL_HZ
@@ -165,7 +165,7 @@ def test_study_state_error_on_a_known_trajectory(run_dir: Path):
 
 
 def test_study_overshoot_along_the_direction_of_travel(run_dir: Path):
-    from swarm import study
+    from swarm.analysis import study
 
     run = report.load_run(run_dir)
     track = run.tracks[0]

@@ -1,4 +1,4 @@
-"""swarm.restarts and the recording parts it leads to: restart with the same arguments (the recorder
+"""swarm.services.restarts and the recording parts it leads to: restart with the same arguments (the recorder
 with the next --part), give up after MAX_RESTARTS, stop when not allowed; repair of a recording whose
 writer died. Real short-lived processes, no sockets."""
 
@@ -12,10 +12,10 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from swarm import recording_read
-from swarm.recording import Recording
-from swarm.restarts import Restarter
-from swarm.runtime import RunDir
+from swarm.recording import reader as recording_read
+from swarm.recording.writer import Recording
+from swarm.services.restarts import Restarter
+from swarm.shell.runtime import RunDir
 
 
 def _exits_at_once(args: list[str]) -> subprocess.Popen:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.scenario import (
+from swarm.core.scenario import (
     DroneSpec,
     MpcConfig,
     Obstacle,
@@ -186,7 +186,7 @@ def test_builtin_loads_and_round_trips(name: str, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("name", sorted(EXPECTED_BUILTINS))
 def test_builtin_has_commented_header_and_fitting_planner(name: str) -> None:
-    text = (Path(__file__).parents[2] / "swarm" / "scenarios" / f"{name}.toml").read_text()
+    text = (Path(__file__).parents[2] / "swarm" / "core" / "scenarios" / f"{name}.toml").read_text()
     assert text.startswith("#")
     scenario = load_scenario(name)
     if not scenario.world.obstacles:

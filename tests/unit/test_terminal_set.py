@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from agents.lqr import PAPER_Q_DIAG, PAPER_R_DIAG, Lqr
-from agents.model import POS, LinearModel, NonlinearQuadrotor
-from agents.mpc import MpcSettings, RegularMpc
-from agents.terminal_set import (
+from swarm.core.lqr import PAPER_Q_DIAG, PAPER_R_DIAG, Lqr
+from swarm.core.vehicle import POS, LinearModel, NonlinearQuadrotor
+from agents.control.mpc import MpcSettings, RegularMpc
+from agents.control.terminal_set import (
     TerminalSetError,
     check_stability,
     closed_loop_constraints,

@@ -1,4 +1,4 @@
-"""swarm.wire: round trips, validation and fuzzing (no sockets)."""
+"""swarm.protocol.wire: round trips, validation and fuzzing (no sockets)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import random
 import numpy as np
 import pytest
 
-from swarm import wire
-from swarm.wire import WireError
+from swarm.protocol import wire
+from swarm.protocol.wire import WireError
 
 RNG = np.random.default_rng(1234)
 

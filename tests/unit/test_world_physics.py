@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from agents.model import CF2X, Mixer, rotation_matrix
+from swarm.core.vehicle import CF2X, Mixer, rotation_matrix
 from world import aero
 from world.physics import GROUND, PhysicsWorld
 from world.urdf import SHIPPED_URDF, default_urdf_path, urdf_text, write_cf2x_urdf

@@ -1,0 +1,560 @@
+"""Linear MPC of one quadrotor on OSQP, built once with a fixed sparsity pattern and updated every step.
+
+Decision vector z = [x_0 .. x_N (12 each), du_0 .. du_{N-1} (4 each), slack (N*K)], inputs in deviation
+coordinates du = u - u_hover. Cost (halved, as OSQP writes it):
+    sum_k (x_k - xr_k)ᵀQ(x_k - xr_k) + (du_k - dur_k)ᵀR(du_k - dur_k) + (x_N - xr_N)ᵀP(x_N - xr_N)
+    + sum slack_weight * s² + slack_linear_weight * s
+Constraint rows, in this order:
+    dynamics    x_0 = x_init;  A x_k + B du_k - x_{k+1} = 0
+    states      position (optional box), |v| <= v_max, |angles| <= angle_max, stages 1..N
+    inputs      0 <= F_i <= F_max per motor (through the mixer), T in [T_min, T_max]
+    planes      a_kjᵀ p_k + s_kj >= b_kj, stages 1..N, K neighbour slots (unused: lower bound -inf)
+    slacks      0 <= s <= inf (soft) or s = 0 (hard, and "none")
+    terminal    H_f (x_N - xr_N) <= h_f (optional terminal set)
+Per step only q, l, u change; plane normals are rewritten (one refactorisation) only when one of them
+has turned by more than `normal_refresh_rad`, otherwise only the plane offsets move.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from swarm.core.lqr import PAPER_Q_DIAG, PAPER_R_DIAG, HoldPosition, Lqr
+from swarm.core.vehicle import ANG, N_INPUTS, N_STATES, POS, VEL, LinearModel
+from agents.control.ots import TargetSelector
+from agents.control.planes import PlaneSet
+
+CONSTRAINT_MODES = ("soft", "hard", "none")
+_ACCEPTED = {"solved", "solved inaccurate", "budget reached"}
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    horizon: int = 20
+    q_diag: tuple[float, ...] = tuple(PAPER_Q_DIAG)
+    r_diag: tuple[float, ...] = tuple(PAPER_R_DIAG)
+    max_speed_mps: float = 2.0
+    max_angle_rad: float = 0.5
+    thrust_min_weights: float = 0.5  # total thrust bounds as multiples of m g
+    thrust_max_weights: float = 1.5
+    position_lower_m: tuple[float, float, float] | None = None
+    position_upper_m: tuple[float, float, float] | None = None
+    constraints: str = "soft"
+    max_neighbours: int = 8
+    slack_weight: float = 5e4
+    slack_linear_weight: float = 5e3
+    # With soft constraints a solve the state box (speed, angles, position) makes infeasible is
+    # repeated with the box soft, one slack per stage: a drone knocked outside it (a late command, a
+    # collision, a gust) gets a plan back into it instead of no plan. (Always soft, the box would
+    # let a neighbour's plane push a drone past its tilt limit.)
+    box_slack_weight: float = 1e5
+    box_slack_linear_weight: float = 1e4
+    normal_refresh_rad: float = 0.1
+    # Measured on head-on swaps: with eps_rel 1e-4 the close encounters took up to 2000 ADMM
+    # iterations; eps_rel 1e-3 with rho 1 keeps them under ~200 with no loss of separation.
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-3
+    rho: float = 1.0
+    check_termination: int = 10
+    adaptive_rho_interval: int = 25
+    # A real-time budget: the hardest close encounters stop here as "solved inaccurate" with primal
+    # residuals of a few mm (measured <= 6e-3), which the next step corrects; it bounds the p99 time.
+    # Only a solve that is still far off (a cold start, a big jump of the target) continues, warm
+    # started where it stopped, up to max_iter_extended.
+    max_iter: int = 100
+    max_iter_extended: int = 2000
+    # A solve stopped by its iteration budget is still flown when its primal residual is
+    # this small (metres, m/s, rad: the predicted trajectory is that close to consistent), reported
+    # as "budget reached": a nearly converged plan beats the fallback.
+    budget_prim_res: float = 1e-2
+
+    def __post_init__(self):
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        if self.constraints not in CONSTRAINT_MODES:
+            raise ValueError(f"constraints must be one of {CONSTRAINT_MODES}, got {self.constraints!r}")
+        if len(self.q_diag) != N_STATES or len(self.r_diag) != N_INPUTS:
+            raise ValueError("q_diag needs 12 entries and r_diag 4")
+        if self.max_neighbours < 0:
+            raise ValueError("max_neighbours must be >= 0")
+
+
+@dataclass
+class MpcResult:
+    """One control step. wrench: (4,) absolute [T, tau_x, tau_y, tau_z] to apply now (always finite)."""
+
+    status: str
+    ok: bool
+    fallback: str | None  # None, "shifted" (previous plan) or "hold" (LQR position hold)
+    wrench: np.ndarray
+    states: np.ndarray  # (N+1, 12) predicted (the fallback's guess when not ok)
+    inputs: np.ndarray  # (N, 4) deviation inputs
+    slack: np.ndarray  # (N, K) metres
+    solve_ms: float
+    iterations: int
+    refactored: bool = False
+    box_slack: np.ndarray | None = None  # (N,) how far each stage leaves the state box (0 inside)
+
+
+@dataclass
+class MpcCounters:
+    solves: int = 0
+    failures: int = 0
+    fallbacks: int = 0
+    refactorisations: int = 0
+    box_relaxed: int = 0  # solves repeated with the state box soft
+    by_status: dict = field(default_factory=dict)
+
+
+class Mpc:
+    """The QP of one drone. Build once; call `solve` every control step."""
+
+    def __init__(self, model: LinearModel, settings: MpcSettings = MpcSettings(), terminal_set=None):
+        self.model = model
+        self.settings = settings
+        self.n = settings.horizon
+        self.k_slots = settings.max_neighbours
+        self.lqr = Lqr.from_model(model, np.array(settings.q_diag), np.array(settings.r_diag))
+        self.hold = HoldPosition(self.lqr, model.mixer)
+        self.terminal_set = terminal_set
+        self.counters = MpcCounters()
+        n, k = self.n, self.k_slots
+        self.nx = N_STATES * (n + 1)
+        self.nu = N_INPUTS * n
+        self.ns = n * k
+        self.n_var = self.nx + self.nu + self.ns + n  # + one state-box slack per stage 1..N
+        self._build()
+        self._plane_normals = np.zeros((n, k, 3))
+        self._plane_normals[..., 0] = 1.0
+        self._plane_ids = np.full(k, -1)
+        self._cos_refresh = np.cos(settings.normal_refresh_rad)
+        self._q = np.zeros(self.n_var)
+        self._last_states: np.ndarray | None = None
+        self._last_inputs: np.ndarray | None = None
+        self._affine = False
+        self._steps_since_plan = 0  # stages (control ticks) since the last solved plan's stage 0
+        self._advance = 1  # stages from the previous solve's stage 0 to the next one's
+
+    def set_advance(self, stages: int) -> None:
+        """How many control ticks the next solve's stage 0 lies after the previous one's (1 unless a
+        realtime agent skipped ticks or changed how far ahead it plans); before `ego_guess`/`solve`."""
+        self._advance = min(max(int(stages), 1), self.n)
+
+    # ---- construction -------------------------------------------------------------------------
+
+    def _build(self):
+        s, n, k = self.settings, self.n, self.k_slots
+        model, p = self.model, self.model.params
+        nx, nu = self.nx, self.nu
+        x_of = lambda i: N_STATES * i  # noqa: E731
+        u_of = lambda i: nx + N_INPUTS * i  # noqa: E731
+        s_of = lambda i, j: nx + nu + i * k + j  # noqa: E731
+        box_of = lambda i: nx + nu + n * k + i  # noqa: E731  (the box slack of stage i + 1)
+
+        q = np.array(s.q_diag)
+        # The QP works in scaled inputs v = du / input_scale (each of order 1), which keeps OSQP well
+        # conditioned: raw torques are ~1e-4 N m while B maps them through 1/I ~ 7e4.
+        max_torque = p.max_motor_thrust_n * p.arm_m / np.sqrt(2.0)
+        self.input_scale = np.array([p.weight_n, max_torque, max_torque, p.max_motor_thrust_n * p.yaw_per_thrust_m])
+        r = np.array(s.r_diag) * self.input_scale**2
+        # slack variables in units of slack_scale_m, for the same reason
+        self.slack_scale_m = 1.0
+        slack_diag = np.full(self.ns, s.slack_weight * self.slack_scale_m**2)
+        box_diag = np.full(n, s.box_slack_weight)
+        diag = np.concatenate([np.tile(q, n), np.zeros(N_STATES), np.tile(r, n), slack_diag, box_diag])
+        pmat = sp.diags(diag).tolil()
+        pmat[x_of(n) : x_of(n) + N_STATES, x_of(n) : x_of(n) + N_STATES] = self.lqr.p
+        self._cost_diag = diag
+        self._p_terminal = self.lqr.p
+        self.P = sp.triu(pmat.tocsc(), format="csc")
+
+        rows, cols, vals = [], [], []
+
+        def put(r0, c0, block):
+            rr, cc = np.nonzero(np.ones_like(block, dtype=bool))
+            rows.extend(r0 + rr)
+            cols.extend(c0 + cc)
+            vals.extend(block[rr, cc])
+
+        row = 0
+        eye = np.eye(N_STATES)
+        # dynamics
+        put(row, x_of(0), eye)
+        row += N_STATES
+        for i in range(n):
+            put(row, x_of(i), model.a)
+            put(row, u_of(i), model.b * self.input_scale)
+            put(row, x_of(i + 1), -eye)
+            row += N_STATES
+        self._rows_dyn = slice(0, row)
+        # state boxes on position, velocity, angles of stages 1..N, soft: for each bounded state of
+        # stage i one row x + sigma_i >= lower and one x - sigma_i <= upper, then sigma_i >= 0
+        start = row
+        has_box = s.position_lower_m is not None or s.position_upper_m is not None
+        bounded = np.arange(0 if has_box else 3, 9)
+        for i in range(1, n + 1):
+            for sign in (1.0, -1.0):
+                for j in bounded:
+                    put(row, x_of(i) + j, np.ones((1, 1)))
+                    put(row, box_of(i - 1), np.full((1, 1), sign))
+                    row += 1
+        self._rows_state = slice(start, row)
+        start = row
+        for i in range(n):
+            put(row, box_of(i), np.ones((1, 1)))
+            row += 1
+        self._rows_box_slack = slice(start, row)
+        # inputs: per-motor thrust via the mixer, then total thrust
+        start = row
+        mix = model.mixer.wrench_to_thrust * self.input_scale
+        for i in range(n):
+            put(row, u_of(i), mix)
+            row += 4
+            put(row, u_of(i), np.array([[self.input_scale[0], 0.0, 0.0, 0.0]]))
+            row += 1
+        self._rows_input = slice(start, row)
+        # planes: coefficient placeholders 1.0 keep the entries structural
+        start = row
+        plane_entries = []
+        for i in range(n):
+            for j in range(k):
+                for d in range(3):
+                    rows.append(row)
+                    cols.append(x_of(i + 1) + d)
+                    vals.append(1.0)
+                    plane_entries.append((row, x_of(i + 1) + d))
+                rows.append(row)
+                cols.append(s_of(i, j))
+                vals.append(self.slack_scale_m)
+                row += 1
+        self._rows_plane = slice(start, row)
+        start = row
+        for i in range(n):
+            for j in range(k):
+                rows.append(row)
+                cols.append(s_of(i, j))
+                vals.append(1.0)
+                row += 1
+        self._rows_slack = slice(start, row)
+        start = row
+        if self.terminal_set is not None:
+            put(row, x_of(n), self.terminal_set.h)
+            row += self.terminal_set.h.shape[0]
+        self._rows_terminal = slice(start, row)
+        self.n_con = row
+
+        a_mat = sp.coo_matrix((vals, (rows, cols)), shape=(self.n_con, self.n_var)).tocsc()
+        a_mat.sort_indices()
+        self.A = a_mat
+        self._plane_data_idx = np.array([self._csc_index(a_mat, rr, cc) for rr, cc in plane_entries], dtype=np.int64)
+
+        lower = np.zeros(self.n_con)
+        upper = np.zeros(self.n_con)
+        big = np.inf
+        pos_lo = np.full(3, -big) if s.position_lower_m is None else np.array(s.position_lower_m)
+        pos_hi = np.full(3, big) if s.position_upper_m is None else np.array(s.position_upper_m)
+        box_lo = np.concatenate([pos_lo, np.full(3, -s.max_speed_mps), np.full(3, -s.max_angle_rad)])
+        box_hi = np.concatenate([pos_hi, np.full(3, s.max_speed_mps), np.full(3, s.max_angle_rad)])
+        self._box_index, self._box_lo, self._box_hi = bounded, box_lo[bounded], box_hi[bounded]
+        lower[self._rows_state] = np.tile(np.r_[box_lo[bounded], np.full(len(bounded), -big)], n)
+        upper[self._rows_state] = np.tile(np.r_[np.full(len(bounded), big), box_hi[bounded]], n)
+        lower[self._rows_box_slack] = 0.0
+        upper[self._rows_box_slack] = 0.0  # the box is hard unless a solve cannot keep it (soft mode)
+        hover_motor = p.weight_n / 4.0
+        in_lo = np.r_[np.full(4, -hover_motor), (s.thrust_min_weights - 1.0) * p.weight_n]
+        in_hi = np.r_[np.full(4, p.max_motor_thrust_n - hover_motor), (s.thrust_max_weights - 1.0) * p.weight_n]
+        lower[self._rows_input] = np.tile(in_lo, n)
+        upper[self._rows_input] = np.tile(in_hi, n)
+        lower[self._rows_plane] = -big
+        upper[self._rows_plane] = big
+        upper[self._rows_slack] = big if s.constraints == "soft" else 0.0
+        if self.terminal_set is not None:
+            lower[self._rows_terminal] = -big
+            upper[self._rows_terminal] = self.terminal_set.b
+        self._lower, self._upper = lower, upper
+        self._q_template = np.zeros(self.n_var)
+        self._q_template[nx + nu : nx + nu + self.ns] = s.slack_linear_weight * self.slack_scale_m
+        self._q_template[nx + nu + self.ns :] = s.box_slack_linear_weight
+
+        self.solver = osqp.OSQP()
+        self.solver.setup(
+            self.P,
+            self._q_template.copy(),
+            self.A,
+            lower,
+            upper,
+            eps_abs=s.eps_abs,
+            eps_rel=s.eps_rel,
+            max_iter=s.max_iter,
+            rho=s.rho,
+            check_termination=s.check_termination,
+            adaptive_rho_interval=s.adaptive_rho_interval,
+            polishing=False,
+            warm_starting=True,
+            verbose=False,
+        )
+
+    @staticmethod
+    def _csc_index(mat: sp.csc_matrix, row: int, col: int) -> int:
+        lo, hi = mat.indptr[col], mat.indptr[col + 1]
+        pos = lo + np.searchsorted(mat.indices[lo:hi], row)
+        if pos >= hi or mat.indices[pos] != row:
+            raise RuntimeError("plane coefficient is not structural")
+        return int(pos)
+
+    # ---- per step --------------------------------------------------------------------------------
+
+    def ego_guess(self, x0: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(N+1, 3) where this drone expects to be: the last plan shifted, else constant velocity."""
+        out = np.empty((self.n + 1, 3)) if out is None else out
+        a = self._advance
+        if self._last_states is not None and self._steps_since_plan == 0 and a < self.n:
+            out[: self.n + 1 - a] = self._last_states[a:, POS]
+            step = self._last_states[-1, POS] - self._last_states[-2, POS]
+            out[self.n + 1 - a :] = self._last_states[-1, POS] + np.arange(1, a + 1)[:, None] * step
+            out[0] = x0[POS]
+        else:
+            lead = np.arange(self.n + 1) * self.model.dt_s
+            out[:] = x0[POS][None, :] + lead[:, None] * x0[VEL][None, :]
+        return out
+
+    def _set_planes(self, planes: PlaneSet | None) -> bool:
+        """Write plane offsets into l (and normals into A when they turned). Returns True if refactored."""
+        lower = self._lower[self._rows_plane]
+        if planes is None or self.settings.constraints == "none" or self.k_slots == 0:
+            lower[:] = -np.inf
+            return False
+        refactor = False
+        active = planes.active
+        if np.any(active):
+            cos = np.einsum("nkd,nkd->nk", planes.normals_scaled, self._plane_normals)
+            if np.any(active & (cos < self._cos_refresh)):
+                self._plane_normals[:] = planes.normals_scaled
+                coef = planes.world_coefficients(self._plane_normals)
+                self.solver.update(Ax=coef.reshape(-1), Ax_idx=self._plane_data_idx)
+                self.counters.refactorisations += 1
+                refactor = True
+        self._plane_ids[:] = planes.neighbour_ids
+        offsets = planes.offsets(self._plane_normals)
+        lower[:] = np.where(active, offsets, -np.inf).reshape(-1)
+        return refactor
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        x_ref: np.ndarray,
+        du_ref: np.ndarray | None = None,
+        planes: PlaneSet | None = None,
+        step_disturbance: np.ndarray | None = None,
+    ) -> MpcResult:
+        """x0: (12,) measured state; x_ref: (N+1, 12) state references; du_ref: (N, 4) input references;
+        step_disturbance: (12,) w of an affine model x+ = A x + B du + w (an estimated disturbance)."""
+        t0 = time.perf_counter()
+        n, nx = self.n, self.nx
+        x0 = np.asarray(x0, float)
+        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(x_ref))):
+            return self._fallback(x0, "bad input", t0, 0, False)
+        q = self._q
+        q[:] = self._q_template
+        q_stage = self._cost_diag[: N_STATES * n].reshape(n, N_STATES)
+        q[: N_STATES * n] = -(q_stage * x_ref[:n]).reshape(-1)
+        q[N_STATES * n : nx] = -self._p_terminal @ x_ref[n]
+        if du_ref is not None:
+            r_stage = self._cost_diag[nx : nx + self.nu].reshape(n, N_INPUTS)
+            q[nx : nx + self.nu] = -(r_stage * (du_ref / self.input_scale)).reshape(-1)
+        self._lower[:N_STATES] = x0
+        self._upper[:N_STATES] = x0
+        if step_disturbance is not None or self._affine:
+            w = np.zeros(N_STATES) if step_disturbance is None else np.asarray(step_disturbance, float)
+            dyn = self._lower[N_STATES : self._rows_dyn.stop].reshape(n, N_STATES)
+            dyn[:] = -w  # A x_k + B du_k - x_{k+1} = -w
+            self._upper[N_STATES : self._rows_dyn.stop] = self._lower[N_STATES : self._rows_dyn.stop]
+            self._affine = step_disturbance is not None
+        refactored = self._set_planes(planes)
+        if self.terminal_set is not None:
+            self._upper[self._rows_terminal] = self.terminal_set.b + self.terminal_set.h @ x_ref[n]
+        # With soft planes only the state box can make the problem infeasible: when the drone is (or,
+        # coasting one step, would be) outside it, the box is soft for this solve. Proving the
+        # infeasibility first would cost up to max_iter_extended iterations.
+        soft = self.settings.constraints == "soft"
+        relaxed = soft and self._leaving_box(x0)
+        self._upper[self._rows_box_slack] = np.inf if relaxed else 0.0
+        self.solver.update(q=q, l=self._lower, u=self._upper)
+        res, status, iterations = self._run_osqp()
+        if soft and not relaxed and "infeasible" in status:
+            relaxed = True
+            self._upper[self._rows_box_slack] = np.inf
+            self.solver.update(u=self._upper)
+            self.solver.warm_start(x=np.zeros(self.n_var), y=np.zeros(self.n_con))
+            res, status, more = self._run_osqp()
+            iterations += more
+        self.counters.box_relaxed += relaxed
+        if status == "maximum iterations reached" and res.x is not None and float(res.info.prim_res) <= self.settings.budget_prim_res:
+            status = "budget reached"
+        self.counters.solves += 1
+        self.counters.by_status[status] = self.counters.by_status.get(status, 0) + 1
+        z = res.x
+        if status not in _ACCEPTED or z is None or not np.all(np.isfinite(z)):
+            self.counters.failures += 1
+            result = self._fallback(x0, status, t0, iterations, refactored)
+            self._warm_start_from(result)
+            return result
+        states = z[:nx].reshape(n + 1, N_STATES)
+        inputs = z[nx : nx + self.nu].reshape(n, N_INPUTS) * self.input_scale
+        slack = z[nx + self.nu : nx + self.nu + self.ns].reshape(n, self.k_slots) * self.slack_scale_m
+        box_slack = np.maximum(z[nx + self.nu + self.ns :], 0.0)
+        self._last_states, self._last_inputs = states, inputs
+        self._steps_since_plan = 0
+        wrench = self._saturated_wrench(inputs[0])
+        return MpcResult(
+            status=status,
+            ok=True,
+            fallback=None,
+            wrench=wrench,
+            states=states,
+            inputs=inputs,
+            slack=np.maximum(slack, 0.0),
+            solve_ms=(time.perf_counter() - t0) * 1e3,
+            iterations=iterations,
+            refactored=refactored,
+            box_slack=box_slack,
+        )
+
+    def _leaving_box(self, x0: np.ndarray) -> bool:
+        """Whether the state, or where it coasts in one step, is outside the state box."""
+        coast = (self.model.a @ x0)[self._box_index]
+        return bool(np.any(coast < self._box_lo) or np.any(coast > self._box_hi))
+
+    def _run_osqp(self):
+        """(result, status, iterations): max_iter iterations, extended when still unfinished."""
+        res = self.solver.solve(raise_error=False)
+        status = str(res.info.status)
+        iterations = int(res.info.iter)
+        if status == "maximum iterations reached":
+            self.solver.update_settings(max_iter=self.settings.max_iter_extended)
+            res = self.solver.solve(raise_error=False)
+            self.solver.update_settings(max_iter=self.settings.max_iter)
+            status = str(res.info.status)
+            iterations += int(res.info.iter)
+        return res, status, iterations
+
+    def _warm_start_from(self, result: MpcResult) -> None:
+        """After a failed solve the solver's own iterate (e.g. an infeasibility certificate, or one cut
+        short) is a poor start: start the next solve from the fallback's trajectory, duals zero."""
+        z = np.zeros(self.n_var)
+        z[: self.nx] = result.states.reshape(-1)
+        z[self.nx : self.nx + self.nu] = (result.inputs / self.input_scale).reshape(-1)
+        self.solver.warm_start(x=z, y=np.zeros(self.n_con))
+
+    def _saturated_wrench(self, du: np.ndarray) -> np.ndarray:
+        p = self.model.params
+        thrust = np.clip(self.model.mixer.motor_thrusts(p.hover_input + du), 0.0, p.max_motor_thrust_n)
+        return self.model.mixer.wrench(thrust)
+
+    def _fallback(self, x0: np.ndarray, status: str, t0: float, iterations: int, refactored: bool) -> MpcResult:
+        """A safe command when the QP gave nothing usable: the previous plan shifted, else LQR hold."""
+        self.counters.fallbacks += 1
+        self._steps_since_plan += self._advance
+        age = self._steps_since_plan
+        n = self.n
+        if self._last_inputs is not None and age < n and np.all(np.isfinite(x0)):
+            # the plan's input for now, corrected by the LQR gain for how far the drone is off the plan:
+            # open loop, an unstable attitude would drift off for the whole rest of the horizon
+            du = self._last_inputs[age] - self.lqr.k @ (x0 - self._last_states[age])
+            states = np.vstack([self._last_states[age:], np.repeat(self._last_states[-1:], age, axis=0)])
+            inputs = np.vstack([self._last_inputs[age:], np.zeros((age, N_INPUTS))])
+            kind = "shifted"
+            wrench = self._saturated_wrench(du)
+        else:
+            safe_x0 = np.where(np.isfinite(x0), x0, 0.0)
+            hold_at = self._last_states[-1, POS] if self._last_states is not None else safe_x0[POS]
+            wrench = self.hold.wrench(safe_x0, hold_at)
+            states = np.repeat(safe_x0[None, :], n + 1, axis=0)
+            inputs = np.zeros((n, N_INPUTS))
+            kind = "hold"
+        return MpcResult(
+            status=status,
+            ok=False,
+            fallback=kind,
+            wrench=wrench,
+            states=states,
+            inputs=inputs,
+            slack=np.zeros((n, self.k_slots)),
+            solve_ms=(time.perf_counter() - t0) * 1e3,
+            iterations=iterations,
+            refactored=refactored,
+        )
+
+    def plane_rows(self, planes: PlaneSet) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The planes the last solve used, for publishing: (stage (M,), slot (M,), coefficients (M,3), b (M,))."""
+        stage, slot = np.nonzero(planes.active)
+        coef = planes.world_coefficients(self._plane_normals)[stage, slot]
+        b = planes.offsets(self._plane_normals)[stage, slot]
+        return stage + 1, slot, coef, b
+
+
+def steady_reference(n: int, position_m: np.ndarray) -> np.ndarray:
+    """(n+1, 12) references of a still hover at position_m."""
+    ref = np.zeros((n + 1, N_STATES))
+    ref[:, POS] = position_m
+    return ref
+
+
+class RegularMpc:
+    """State-feedback MPC to a fixed hover target (paper Sec. III-B)."""
+
+    def __init__(self, model: LinearModel, target_m: np.ndarray, settings: MpcSettings = MpcSettings(), terminal_set=None):
+        self.mpc = Mpc(model, settings, terminal_set)
+        self.x_ref = steady_reference(settings.horizon, np.asarray(target_m, float))
+
+    def step(self, x0: np.ndarray, planes: PlaneSet | None = None) -> MpcResult:
+        return self.mpc.solve(x0, self.x_ref, None, planes)
+
+
+class OutputMpc:
+    """Output MPC with optimal target selection (paper Sec. III-C): tracks a position reference.
+
+    Each stage's position reference goes through OTS to a steady state (x_s, du_s); an optional
+    velocity feed-forward from a time-parametrised path replaces the steady-state velocity.
+    """
+
+    def __init__(self, model: LinearModel, settings: MpcSettings = MpcSettings()):
+        self.mpc = Mpc(model, settings)
+        p = model.params
+        hover_motor = p.weight_n / 4.0
+        x_lo = np.full(N_STATES, -np.inf)
+        x_hi = np.full(N_STATES, np.inf)
+        if settings.position_lower_m is not None:
+            x_lo[POS] = settings.position_lower_m
+        if settings.position_upper_m is not None:
+            x_hi[POS] = settings.position_upper_m
+        x_lo[VEL], x_hi[VEL] = -settings.max_speed_mps, settings.max_speed_mps
+        x_lo[ANG], x_hi[ANG] = -settings.max_angle_rad, settings.max_angle_rad
+        c = np.zeros((3, N_STATES))
+        c[:, POS] = np.eye(3)
+        self.ots = TargetSelector(
+            model, c, x_lo, x_hi, np.full(4, -hover_motor), np.full(4, p.max_motor_thrust_n - hover_motor)
+        )
+        n = settings.horizon
+        self._x_ref = np.zeros((n + 1, N_STATES))
+        self._du_ref = np.zeros((n, N_INPUTS))
+        self.max_speed_mps = settings.max_speed_mps
+
+    def targets(self, y_ref, v_ff=None, disturbance=None):
+        x_s, du_s = self.ots.select(y_ref, disturbance)
+        self._x_ref[:] = x_s
+        if v_ff is not None:
+            self._x_ref[:, VEL] = np.clip(v_ff, -self.max_speed_mps, self.max_speed_mps)
+        self._du_ref[:] = du_s[:-1]
+        return self._x_ref, self._du_ref
+
+    def step(self, x0, y_ref, v_ff=None, planes: PlaneSet | None = None, disturbance=None) -> MpcResult:
+        """y_ref, v_ff: (N+1, 3) position and velocity references for stages 0..N (world frame);
+        disturbance: (12,) estimated per-step disturbance w (offset-free tracking), or None."""
+        x_ref, du_ref = self.targets(y_ref, v_ff, disturbance)
+        return self.mpc.solve(x0, x_ref, du_ref, planes, step_disturbance=disturbance)

@@ -1,0 +1,56 @@
+"""Constant-disturbance estimator for offset-free MPC (the paper's future work, Sec. VI-B).
+
+The model is augmented with an unknown constant acceleration d (m/s², world frame) on the three
+velocity states: x+ = A x + B du + B_d d. A wrong mass, a constant wind or a thrust constant that is
+off all look like such a d. Each step the estimate moves a fraction of the way towards the
+disturbance that explains what the last prediction missed (a Luenberger observer on d with the full
+state measured). The MPC then predicts with d and OTS picks the steady state that cancels it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swarm.core.vehicle import N_STATES, VEL, LinearModel, continuous_hover_model, zero_order_hold
+
+
+def disturbance_input(model: LinearModel) -> np.ndarray:
+    """(12, 3) B_d: how a constant acceleration enters one discrete step."""
+    a_c, _ = continuous_hover_model(model.params)
+    bd_c = np.zeros((N_STATES, 3))
+    bd_c[VEL] = np.eye(3)
+    return zero_order_hold(a_c, bd_c, model.dt_s)[1]
+
+
+class DisturbanceObserver:
+    def __init__(self, model: LinearModel, gain: float = 0.2, max_accel_mps2: float = 5.0):
+        if not 0 < gain <= 1:
+            raise ValueError(f"gain must be in (0, 1], got {gain}")
+        self.a, self.b = model.a, model.b
+        self.bd = disturbance_input(model)
+        self._bd_pinv = np.linalg.pinv(self.bd)
+        self.gain = gain
+        self.max_accel_mps2 = max_accel_mps2
+        self.estimate_mps2 = np.zeros(3)
+        self._predicted: np.ndarray | None = None
+
+    def update(self, state: np.ndarray) -> np.ndarray:
+        """Correct d from the state just measured; returns the (3,) estimate."""
+        if self._predicted is not None and np.all(np.isfinite(state)):
+            missed = self._bd_pinv @ (state - self._predicted)
+            self.estimate_mps2 = np.clip(self.estimate_mps2 + self.gain * missed,
+                                         -self.max_accel_mps2, self.max_accel_mps2)
+        return self.estimate_mps2
+
+    def forget(self) -> None:
+        """Drop the last prediction (the next state is not one step after it): no correction then."""
+        self._predicted = None
+
+    def predict(self, state: np.ndarray, du_applied: np.ndarray) -> None:
+        """Remember where the model expects the drone one step after applying du (deviation input)."""
+        self._predicted = self.a @ state + self.b @ du_applied + self.bd @ self.estimate_mps2
+
+    @property
+    def step_term(self) -> np.ndarray:
+        """(12,) B_d d: the estimated disturbance's effect on one step."""
+        return self.bd @ self.estimate_mps2

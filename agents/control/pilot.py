@@ -1,0 +1,128 @@
+"""Everything one drone's agent computes per control tick, free of any transport: reference window,
+separating planes from what it knows of its neighbours, output MPC, motor speeds."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agents.control.delay import MAX_DELAY_TICKS, InputSchedule, predict_ahead
+from swarm.core.vehicle import CF2X, N_STATES, POS, DroneParams, LinearModel
+from agents.control.mpc import MpcResult, MpcSettings, OutputMpc
+from agents.control.observer import DisturbanceObserver
+from agents.control.planes import NeighbourTrack, PlaneBuilder, PlaneSet, PlaneSettings
+from agents.planning.reference import Reference, ReferenceTracker, polyline_reference
+
+
+_NO_RPM_AHEAD = np.zeros((0, 4))
+
+
+@dataclass(frozen=True)
+class PilotConfig:
+    dt_s: float = 1.0 / 48.0
+    mpc: MpcSettings = field(default_factory=MpcSettings)
+    planes: PlaneSettings = field(default_factory=PlaneSettings)
+    cruise_speed_mps: float = 0.8
+    cruise_accel_mps2: float = 1.0
+    max_lag_m: float = 0.3
+    observer_gain: float | None = 0.2  # offset-free tracking of constant disturbances; None: off
+    rpm_ahead_ticks: int = 0  # planned rpm sent beyond the aimed tick, flown if a command is late
+
+
+@dataclass
+class PilotStep:
+    result: MpcResult
+    rpm: np.ndarray  # (4,)
+    planes: PlaneSet
+    reference_m: np.ndarray  # (N+1, 3) the position reference window used (stage 0 = aim_tick)
+    aim_tick: int = 0  # the tick the plan starts at and rpm are for: the state's tick + the command delay
+    rpm_ahead: np.ndarray | None = None  # (K, 4) the planned rpm for aim_tick + 1 .. aim_tick + K
+    trajectory_m: np.ndarray | None = None  # (N+1, 3) predicted positions from the state's tick on
+    tick: int = 0  # the state's tick
+
+    @property
+    def lead_ticks(self) -> int:
+        """How many ticks after the state's own tick the plan starts (0 without command delay)."""
+        return self.aim_tick - self.tick
+
+
+class Pilot:
+    def __init__(self, drone_id: int, start_m, goal_m, config: PilotConfig = PilotConfig(), params: DroneParams = CF2X):
+        self.drone_id = drone_id
+        self.config = config
+        self.model = LinearModel.hover(config.dt_s, params)
+        self.controller = OutputMpc(self.model, config.mpc)
+        self.n = config.mpc.horizon
+        self.planes = PlaneBuilder(self.n, config.mpc.max_neighbours, config.dt_s, config.planes)
+        self.goal_m = np.asarray(goal_m, float)
+        self._ego_guess = np.zeros((self.n + 1, 3))
+        self.observer = None if config.observer_gain is None else DisturbanceObserver(self.model, config.observer_gain)
+        self.schedule = InputSchedule(self.n + MAX_DELAY_TICKS + 2)
+        self._ahead = np.zeros((MAX_DELAY_TICKS + 1, N_STATES))
+        self._trajectory = np.zeros((self.n + 1, 3))
+        self._du_plan = np.zeros((self.n, 4))
+        self._last_aim_tick: int | None = None
+        self._prev_state = np.zeros(N_STATES)
+        self._prev_tick = -2
+        self.set_path(np.vstack([np.asarray(start_m, float), self.goal_m]))
+
+    def set_path(self, waypoints_m: np.ndarray) -> None:
+        """Follow a new path (W, 3) from its start; its last point becomes the goal."""
+        ref = polyline_reference(waypoints_m, self.config.cruise_speed_mps, self.config.cruise_accel_mps2, self.config.dt_s)
+        self.goal_m = ref.goal_m.copy()
+        self.tracker = ReferenceTracker(ref, self.config.max_lag_m)
+
+    def set_reference(self, reference: Reference) -> None:
+        """Follow a ready-made (e.g. timed, space-time) reference as it is, without re-timing it; its
+        last sample becomes the goal. Progress is still held back while the drone lags (max_lag_m)."""
+        self.goal_m = reference.goal_m.copy()
+        self.tracker = ReferenceTracker(reference, self.config.max_lag_m)
+
+    def step(self, tick: int, state: np.ndarray, neighbours: list[NeighbourTrack], delay_ticks: int = 0,
+             flown_wrench: np.ndarray | None = None) -> PilotStep:
+        """state: (12,) measured at `tick`; neighbours: what is known of the others at this tick;
+        delay_ticks: how many ticks late the command will be flown (agents.control.delay). With a delay the
+        MPC plans from the state predicted for tick + delay_ticks (with the inputs already sent).
+        flown_wrench: (4,) what was really flown from tick - 1 to tick, if the plant says (the
+        disturbance estimate must not take a late command or a hold for a disturbance)."""
+        mpc = self.controller.mpc
+        d = min(max(int(delay_ticks), 0), MAX_DELAY_TICKS, self.n - 1)
+        disturbance = None
+        if self.observer is not None:
+            if self._prev_tick != tick - 1:
+                self.observer.forget()  # ticks were skipped: its one-step prediction is not for this one
+            elif flown_wrench is not None:
+                self.observer.predict(self._prev_state, flown_wrench - self.model.params.hover_input)
+            self.observer.update(state)
+            disturbance = self.observer.step_term
+        y_all, v_all = self.tracker.window(state[POS], self.n + d)
+        x_plan = state
+        if d:
+            ahead = predict_ahead(self.model, state, self.schedule, tick, d, disturbance, out=self._ahead)
+            x_plan = ahead[d]
+        # stage 0 moved on by one tick, unless ticks were skipped (a busy realtime agent) or d changed
+        mpc.set_advance(1 if self._last_aim_tick is None else tick + d - self._last_aim_tick)
+        self._last_aim_tick = tick + d
+        ego = mpc.ego_guess(x_plan, self._ego_guess)
+        planes = self.planes.build(self.drone_id, ego, tick + d, neighbours, lead_ticks=d)
+        result = self.controller.step(x_plan, y_all[d:], v_all[d:], planes, disturbance)
+        hover = self.model.params.hover_input
+        du_plan = self._du_plan
+        du_plan[:] = result.inputs
+        du_plan[0] = result.wrench - hover  # a fallback's wrench is what gets flown
+        self.schedule.store(tick + d, du_plan)
+        if self.observer is not None:
+            self.observer.predict(state, self.schedule.at(tick))  # unless the plant says otherwise
+            self._prev_state[:] = state
+            self._prev_tick = tick
+        rpm = self.model.mixer.rpm(result.wrench)
+        # a failed solve has no plan worth flying open loop: the world's own hold bridges its gaps
+        k = min(self.config.rpm_ahead_ticks, self.n - 1) if result.ok else 0
+        rpm_ahead = self.model.mixer.rpm((hover[None, :] + du_plan[1:k + 1]).T).T if k else _NO_RPM_AHEAD
+        trajectory = self._trajectory
+        if d:
+            trajectory[:d] = ahead[:d, POS]
+        trajectory[d:] = result.states[: self.n + 1 - d, POS]
+        return PilotStep(result=result, rpm=rpm, planes=planes, reference_m=y_all[d:], aim_tick=tick + d,
+                         rpm_ahead=rpm_ahead, trajectory_m=trajectory, tick=tick)

@@ -1,0 +1,189 @@
+"""Separating planes between an ego drone and its neighbours over the prediction horizon.
+
+For predicted stage k and neighbour i the ego drone must satisfy  a_kᵀ p_k >= b_k, where a_k = S n_k,
+S = diag(1, 1, 1/vertical_scale) maps world positions into a space where the safety region is a ball
+of radius r, and n_k is a unit normal in that space pointing from the neighbour towards the ego drone,
+turned by a small fixed angle about +z. Both drones turn the same way (a right-hand traffic rule), so a
+head-on pair slides past instead of deadlocking.
+
+A *cooperative* neighbour (one that shares a fresh plan and applies the same rule) takes half of the
+margin: the plane passes r/2 from the midpoint of the two predicted positions (buffered Voronoi cell).
+Any other neighbour gets the whole margin r from its predicted position. Either way the margin grows
+by v_max * age of the neighbour's data, since it may have moved that far unseen.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class NeighbourTrack:
+    """What the ego drone knows of one neighbour.
+
+    position_m / velocity_mps: last measured state (world frame), taken at `state_tick`.
+    plan_positions_m: (H+1, 3) its latest predicted positions, stage 0 at `plan_tick`, or None.
+    """
+
+    drone_id: int
+    position_m: np.ndarray
+    velocity_mps: np.ndarray
+    state_tick: int
+    plan_positions_m: np.ndarray | None = None
+    plan_tick: int = -1
+    plan_fresh_ticks: int = 6  # a plan older than this is not used (neighbour treated as uncooperative)
+
+    def predicted_positions(self, tick_now: int, n_stages: int, dt_s: float, out: np.ndarray,
+                            lead_ticks: int = 0) -> bool:
+        """Fill out (n_stages+1, 3) with positions at ticks tick_now..tick_now+n_stages; tick_now is
+        lead_ticks past the tick the caller stands at (it plans ahead, see agents.control.delay).
+
+        Returns True when they came from the neighbour's own fresh plan (it is cooperative).
+        """
+        plan = self.plan_positions_m
+        age_ticks = tick_now - lead_ticks - self.plan_tick
+        if plan is not None and 0 <= age_ticks <= self.plan_fresh_ticks and len(plan) >= 2:
+            last = len(plan) - 1
+            idx = age_ticks + lead_ticks + np.arange(n_stages + 1)
+            inside = np.minimum(idx, last)
+            out[:] = plan[inside]
+            beyond = idx - inside
+            if beyond[-1] > 0:  # past the plan's end: continue at its final velocity
+                tail_velocity = plan[last] - plan[last - 1]
+                out += beyond[:, None] * tail_velocity[None, :]
+            return True
+        lead_s = (tick_now - self.state_tick + np.arange(n_stages + 1)) * dt_s
+        out[:] = self.position_m[None, :] + lead_s[:, None] * self.velocity_mps[None, :]
+        return False
+
+
+@dataclass(frozen=True)
+class PlaneSettings:
+    safety_radius_m: float = 0.2
+    vertical_scale: float = 1.0
+    max_speed_mps: float = 2.0
+    traffic_angle_rad: float = 0.15  # turn of the normals about +z that breaks head-on symmetry
+    interaction_range_m: float = 3.0  # neighbours farther than this (now) are ignored
+    expected_lag_ticks: int = 1  # data this old is normal on the bus; shifting the plan accounts for it
+
+
+@dataclass
+class PlaneSet:
+    """Planes for stages 1..N and K neighbour slots (unused slots have active False).
+
+    normals_scaled: (N, K, 3) unit normals in scaled space; anchors_scaled: (N, K, 3) point the plane is
+    measured from; margins_m: (N, K); offsets: b = nᵀ anchor + margin, so the constraint in world
+    coordinates is (S n)ᵀ p >= b.
+    """
+
+    normals_scaled: np.ndarray
+    anchors_scaled: np.ndarray
+    margins_m: np.ndarray
+    active: np.ndarray
+    neighbour_ids: np.ndarray  # (K,) id in each slot, -1 if empty
+    scale: np.ndarray = field(default_factory=lambda: np.ones(3))
+
+    @classmethod
+    def empty(cls, n_stages: int, n_slots: int, scale: np.ndarray) -> "PlaneSet":
+        normals = np.zeros((n_stages, n_slots, 3))
+        normals[..., 0] = 1.0
+        return cls(
+            normals_scaled=normals,
+            anchors_scaled=np.zeros((n_stages, n_slots, 3)),
+            margins_m=np.zeros((n_stages, n_slots)),
+            active=np.zeros((n_stages, n_slots), bool),
+            neighbour_ids=np.full(n_slots, -1),
+            scale=scale,
+        )
+
+    def offsets(self, normals_scaled: np.ndarray) -> np.ndarray:
+        """(N, K) offsets b for the given normals (which may be older ones still in the QP)."""
+        return np.einsum("nkd,nkd->nk", normals_scaled, self.anchors_scaled) + self.margins_m
+
+    def world_coefficients(self, normals_scaled: np.ndarray) -> np.ndarray:
+        """(N, K, 3) row coefficients a = S n acting on world positions."""
+        return normals_scaled * self.scale
+
+
+class PlaneBuilder:
+    """Builds a PlaneSet each control step; allocation happens once here, not per step."""
+
+    def __init__(self, n_stages: int, n_slots: int, dt_s: float, settings: PlaneSettings = PlaneSettings()):
+        self.n_stages = n_stages
+        self.n_slots = n_slots
+        self.dt_s = dt_s
+        self.settings = settings
+        self.scale = np.array([1.0, 1.0, 1.0 / settings.vertical_scale])
+        c, s = np.cos(settings.traffic_angle_rad), np.sin(settings.traffic_angle_rad)
+        self._turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        self._neighbour_path = np.zeros((n_stages + 1, 3))
+
+    def build(
+        self,
+        ego_id: int,
+        ego_predicted_m: np.ndarray,
+        tick_now: int,
+        neighbours: list[NeighbourTrack],
+        lead_ticks: int = 0,
+    ) -> PlaneSet:
+        """ego_predicted_m: (N+1, 3) the ego drone's own best guess of its positions at ticks tick_now..;
+        lead_ticks: how far tick_now lies past the caller's present (planning ahead is no data age)."""
+        st = self.settings
+        planes = PlaneSet.empty(self.n_stages, self.n_slots, self.scale)
+        if not neighbours:
+            return planes
+        ego_now = ego_predicted_m[0]
+        now = np.array([nb.position_m for nb in neighbours])
+        distances = np.linalg.norm(now - ego_now, axis=1)
+        order = [i for i in np.argsort(distances) if distances[i] <= st.interaction_range_m][: self.n_slots]
+        k = len(order)
+        if k == 0:
+            return planes
+        # every neighbour's predicted path, then all planes at once: (N, k, 3)
+        paths = np.empty((self.n_stages + 1, k, 3))
+        cooperative = np.empty(k, bool)
+        age_ticks = np.empty(k)
+        sees_us = self._sees_us(ego_now, now, [int(i) for i in order])
+        for slot, idx in enumerate(order):
+            nb = neighbours[idx]
+            has_plan = nb.predicted_positions(tick_now, self.n_stages, self.dt_s, paths[:, slot], lead_ticks)
+            cooperative[slot] = has_plan and sees_us[slot]
+            age_ticks[slot] = tick_now - lead_ticks - (nb.plan_tick if cooperative[slot] else nb.state_tick)
+            planes.neighbour_ids[slot] = nb.drone_id
+        others = paths[1:] * self.scale
+        ego = (ego_predicted_m[1:] * self.scale)[:, None, :]
+        diff = ego - others
+        norm = np.linalg.norm(diff, axis=2)
+        degenerate = norm < 1e-6
+        if np.any(degenerate):  # coincident predictions: split by id so the two pick opposite sides
+            side = np.where(ego_id > planes.neighbour_ids[:k], 1.0, -1.0)
+            stage_idx, slot_idx = np.nonzero(degenerate)
+            diff[stage_idx, slot_idx] = 0.0
+            diff[stage_idx, slot_idx, 0] = side[slot_idx]
+            norm[degenerate] = 1.0
+        planes.normals_scaled[:, :k] = (diff / norm[..., None]) @ self._turn.T
+        coop = cooperative[None, :, None]
+        planes.anchors_scaled[:, :k] = np.where(coop, 0.5 * (ego + others), others)
+        age_s = np.maximum(0.0, age_ticks - st.expected_lag_ticks) * self.dt_s
+        margin = np.where(cooperative, 0.5 * st.safety_radius_m, st.safety_radius_m)
+        planes.margins_m[:, :k] = (margin + st.max_speed_mps * age_s)[None, :]
+        planes.active[:, :k] = True
+        return planes
+
+    def _sees_us(self, ego_now: np.ndarray, others_now: np.ndarray, chosen: list[int]) -> np.ndarray:
+        """(k,) whether each chosen neighbour also has us among *its* nearest n_slots drones.
+
+        Only then does it keep its half of the margin; otherwise we must keep all of it. Both sides
+        decide from the same positions, so in a dense crowd the split stays consistent.
+        """
+        points = np.vstack([ego_now[None, :], others_now])
+        seen = np.empty(len(chosen), bool)
+        for slot, idx in enumerate(chosen):
+            d = np.linalg.norm(points - others_now[idx], axis=1)
+            d_us = d[0]
+            d[idx + 1] = np.inf  # itself
+            closer = np.count_nonzero(d < d_us)
+            seen[slot] = closer < self.n_slots and d_us <= self.settings.interaction_range_m
+        return seen

@@ -1,0 +1,657 @@
+"""`swarm study {horizon,weights,penalty,constraints}`: the paper's parameter sweeps (section V),
+each setting flown headless in lockstep through the real system (world, planner, recorder and one
+agent process per drone, started by `swarm.services.supervisor.Supervisor` as `swarm up` does).
+
+Every study writes into `--out` (default `studies/<kind>-<time>`): `<kind>.csv` (comment lines
+starting with `#` say what was run and define every derived column), PNG figures, `study.md` (the
+table, the definitions and the figures) and `runs/<label>/` (each setting's full run directory; open
+one with `swarm report` or `swarm view`). Settings run in a process pool (`--jobs`, default half the
+cores): each run is itself 3 + N processes, and parallel runs share the CPU, which inflates solve
+times — the horizon study, which measures them, is best run with `--jobs 1`.
+
+- horizon (Table I, Fig. 8): H = 1, 5, 10, 20, 50 on `hover`;
+- weights (Figs. 6-7): q_position = 15, 50, 150, 500 at r_input = 10, and r_input = 1, 10, 100, 1000 at
+  q_position = 150, on `hover`;
+- penalty (Fig. 11): slack_weight = 1e1 … 1e6 on `crossing-soft`;
+- constraints (Fig. 10): hard, soft and none on the head-on crossing.
+
+Derived metrics (per run; several drones: mean over drones unless said otherwise):
+- state_error_m_s: Σ_k |p_k − p_goal| Δt_k over every world tick of the run (Δt = 1/control_hz),
+  i.e. ∫ |p − p_goal| dt in m·s, from t = 0 to the end of the run;
+- position_rms_m: sqrt(mean_k |p_k − p_goal|²) over the same ticks;
+- overshoot_m: max over the run of (p − p_goal)·u, u the unit vector from start to goal, floored at 0
+  (how far past the goal the drone went along its direction of travel); max over drones;
+- final_error_m: |p − p_goal| at the last tick; max over drones;
+- tracking_rms_m: from summary.json, RMS distance to the reference point the MPC tracked (both as used by
+  each tick's plan); max over drones.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import subprocess
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from swarm.analysis import report
+from swarm.services.metrics import GOAL_TOLERANCE_M
+from swarm.shell.runtime import RunDir, UsageError
+
+# ---------------------------------------------------------------------------------------------------
+# Settings
+# ---------------------------------------------------------------------------------------------------
+
+HORIZONS = (1, 5, 10, 20, 50)
+HORIZONS_QUICK = (1, 5, 20)
+PAPER_TABLE_I = {1: (9.31, 123.9), 5: (13.8, 114.2), 10: (20.8, 88.1), 20: (31.1, 64.6), 50: (67.2, 52.3)}
+Q_POSITIONS = (15.0, 50.0, 150.0, 500.0)
+R_INPUTS = (1.0, 10.0, 100.0, 1000.0)
+Q_POSITIONS_QUICK = (15.0, 500.0)
+R_INPUTS_QUICK = (1.0, 1000.0)
+Q_FIXED, R_FIXED = 150.0, 10.0
+SLACK_WEIGHTS = (1e1, 1e2, 1e3, 1e4, 1e5, 1e6)
+SLACK_WEIGHTS_QUICK = (1e1, 1e5)
+CONSTRAINT_MODES = ("hard", "soft", "none")
+HOVER_QUICK_DURATION_S = 3.0
+CROSSING_QUICK_DURATION_S = 6.0
+
+DEFINITIONS = {
+    "state_error_m_s": "sum over world ticks of |p - p_goal| * dt (dt = 1/control_hz), i.e. the integral of the "
+                       "position error to the goal in m*s, t = 0 to the end of the run; mean over drones",
+    "position_rms_m": "sqrt(mean over ticks of |p - p_goal|^2); mean over drones",
+    "overshoot_m": "max over the run of (p - p_goal).u, u = unit vector start->goal, floored at 0; max over drones",
+    "final_error_m": "|p - p_goal| at the last tick; max over drones",
+    "tracking_rms_m": "summary.json: RMS distance between each plan's measured position and the reference "
+                      "point it tracked; max over drones",
+    "time_to_goal_s": "summary.json: first time within 0.1 m of the goal and slower than 0.1 m/s; max over drones "
+                      "(empty: some drone never got there)",
+    "solve_p50_ms": "summary.json: median MPC solve time over every plan of every drone (p99, max alike)",
+    "wall_time_s": "summary.json: wall time from the agents' start to the summary (start-up, ticking, shutdown)",
+    "ticking_wall_s": "sim_time_s / real_time_factor: wall time of the ticking alone",
+}
+
+METRIC_COLUMNS = (
+    "success", "reason", "collisions", "min_separation_m", "time_to_goal_s", "state_error_m_s", "position_rms_m",
+    "overshoot_m", "final_error_m", "tracking_rms_m", "slack_max_m", "solve_p50_ms", "solve_p99_ms", "solve_max_ms",
+    "plans", "qp_failures", "fallbacks", "deadline_misses", "sim_time_s", "wall_time_s", "ticking_wall_s",
+    "real_time_factor", "run_dir",
+)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One setting of a sweep: the scenario, its overrides, where its run goes."""
+
+    label: str  # file-system safe, unique within the study, e.g. "H=10"
+    params: dict  # the swept values, as CSV columns
+    scenario: str  # built-in name or file
+    overrides: dict  # swarm.core.scenario.with_overrides keys
+    run_dir: str
+
+
+@dataclass
+class Study:
+    """A sweep: its cases and how to present them."""
+
+    kind: str
+    scenario: str
+    duration_s: float | None
+    param_columns: tuple[str, ...]
+    cases: list[Case] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Building the sweeps
+# ---------------------------------------------------------------------------------------------------
+
+
+def _case(study: Study, out_dir: Path, label: str, params: dict, **overrides) -> None:
+    study.cases.append(Case(label, params, study.scenario, {"duration_s": study.duration_s, **overrides},
+                            str(out_dir / "runs" / label)))
+
+
+def horizon_study(out_dir: Path, quick: bool) -> Study:
+    """Table I / Fig. 8: the prediction horizon on the single-drone step."""
+    study = Study("horizon", "hover", HOVER_QUICK_DURATION_S if quick else None, ("horizon",))
+    for horizon in HORIZONS_QUICK if quick else HORIZONS:
+        _case(study, out_dir, f"H={horizon}", {"horizon": horizon}, horizon=horizon)
+    return study
+
+
+def weights_study(out_dir: Path, quick: bool) -> Study:
+    """Figs. 6-7: q_position at fixed r_input, then r_input at fixed q_position (the shared point once)."""
+    study = Study("weights", "hover", HOVER_QUICK_DURATION_S + 1.0 if quick else None,
+                  ("sweep", "q_position", "r_input"))
+    seen = set()
+    for sweep, settings in (("q", [(q, R_FIXED) for q in (Q_POSITIONS_QUICK if quick else Q_POSITIONS)]),
+                            ("r", [(Q_FIXED, r) for r in (R_INPUTS_QUICK if quick else R_INPUTS)])):
+        for q, r in settings:
+            label = f"q={q:g},r={r:g}"
+            if label in seen:
+                continue
+            seen.add(label)
+            _case(study, out_dir, label, {"sweep": sweep, "q_position": q, "r_input": r}, q_position=q, r_input=r)
+    return study
+
+
+def penalty_study(out_dir: Path, quick: bool) -> Study:
+    """Fig. 11: the slack weight of the soft collision constraints on the head-on crossing."""
+    study = Study("penalty", "crossing-soft", CROSSING_QUICK_DURATION_S if quick else None, ("slack_weight",))
+    for weight in SLACK_WEIGHTS_QUICK if quick else SLACK_WEIGHTS:
+        _case(study, out_dir, f"w={weight:.0e}", {"slack_weight": weight}, slack_weight=weight, constraints="soft")
+    return study
+
+
+def constraints_study(out_dir: Path, quick: bool) -> Study:
+    """Fig. 10: hard vs soft vs no collision constraints on the head-on crossing."""
+    study = Study("constraints", "crossing-soft", CROSSING_QUICK_DURATION_S if quick else None, ("constraints",))
+    for mode in CONSTRAINT_MODES:
+        _case(study, out_dir, mode, {"constraints": mode}, constraints=mode)
+    return study
+
+
+BUILDERS = {"horizon": horizon_study, "weights": weights_study, "penalty": penalty_study,
+            "constraints": constraints_study}
+
+
+# ---------------------------------------------------------------------------------------------------
+# One run (in a worker process)
+# ---------------------------------------------------------------------------------------------------
+
+
+def run_case(case: Case) -> dict:
+    """Fly one setting through the real system; returns its CSV row (params + metrics)."""
+    from swarm.core.scenario import load_scenario, with_overrides
+    from swarm.services.supervisor import Supervisor, new_run_id
+
+    scenario = with_overrides(load_scenario(case.scenario), **case.overrides)
+    run_dir = RunDir(Path(case.run_dir))
+    sup = Supervisor(scenario, run_dir, new_run_id(), duration_s=scenario.world.duration_s)
+    started_s = time.monotonic()
+    try:
+        sup.start()
+        sup.watch()
+    except RuntimeError as err:  # start-up failed: the summary still says why
+        sup.failure_reason = str(err)
+        sup.finish("start-up failed")
+    finally:
+        sup.shutdown()
+    sup.write_summary()
+    row = {**case.params, **run_metrics(report.load_run(run_dir.path))}
+    row["case_wall_s"] = round(time.monotonic() - started_s, 2)
+    return row
+
+
+def _max_over(values) -> float | None:
+    kept = [v for v in values if v is not None]
+    return max(kept) if kept else None
+
+
+def goal_errors(run: report.RunData) -> dict[int, dict]:
+    """Per drone: state error integral [m*s], RMS error [m], overshoot [m] and final error [m] to the goal."""
+    out = {}
+    for drone_id, track in run.tracks.items():
+        goal = run.goal_m(drone_id)
+        if goal is None or len(track.time_s) < 2:
+            continue
+        error_m = np.linalg.norm(track.position_m - goal, axis=1)
+        direction = goal - track.position_m[0]
+        unit = direction / np.linalg.norm(direction) if np.linalg.norm(direction) > 1e-9 else np.zeros(3)
+        out[drone_id] = {
+            "state_error_m_s": float(np.sum(error_m[:-1] * np.diff(track.time_s))),
+            "position_rms_m": float(np.sqrt(np.mean(error_m**2))),
+            "overshoot_m": max(0.0, float(np.max((track.position_m - goal) @ unit))),
+            "final_error_m": float(error_m[-1]),
+        }
+    return out
+
+
+def run_metrics(run: report.RunData) -> dict:
+    """The study's metric columns of one finished run (definitions in DEFINITIONS)."""
+    s = run.summary
+    errors = goal_errors(run)
+    solve = s.get("solve_ms") or {}
+    times = (s.get("time_to_goal_s") or {}).values()
+    rtf = s.get("real_time_factor")
+
+    def mean_of(key: str) -> float | None:
+        return float(np.mean([e[key] for e in errors.values()])) if errors else None
+
+    return {
+        "success": s.get("success"),
+        "reason": s.get("reason"),
+        "collisions": s.get("collisions"),
+        "min_separation_m": s.get("min_separation_m"),
+        "time_to_goal_s": None if not times or None in times else max(times),
+        "state_error_m_s": mean_of("state_error_m_s"),
+        "position_rms_m": mean_of("position_rms_m"),
+        "overshoot_m": _max_over(e["overshoot_m"] for e in errors.values()),
+        "final_error_m": _max_over(e["final_error_m"] for e in errors.values()),
+        "tracking_rms_m": _max_over(t.get("rms") for t in (s.get("tracking_error_m") or {}).values()),
+        "slack_max_m": _max_over((s.get("slack_max_m") or {}).values()),
+        "solve_p50_ms": solve.get("p50"),
+        "solve_p99_ms": solve.get("p99"),
+        "solve_max_ms": solve.get("max"),
+        "plans": s.get("plans"),
+        "qp_failures": s.get("qp_failures"),
+        "fallbacks": s.get("fallbacks"),
+        "deadline_misses": s.get("deadline_misses"),
+        "sim_time_s": s.get("sim_time_s"),
+        "wall_time_s": s.get("wall_time_s"),
+        "ticking_wall_s": round(s["sim_time_s"] / rtf, 3) if rtf and s.get("sim_time_s") else None,
+        "real_time_factor": rtf,
+        "run_dir": str(run.path),
+    }
+
+
+# ---------------------------------------------------------------------------------------------------
+# Running the sweep
+# ---------------------------------------------------------------------------------------------------
+
+
+def default_jobs() -> int:
+    """Half the cores (each run is itself several processes), at least one."""
+    return max(1, (os.cpu_count() or 2) // 2)
+
+
+def _one_line(row: dict) -> str:
+    """What the progress log says about a finished case."""
+    ok = "success" if row.get("success") else f"failed ({row.get('reason')})"
+    parts = [ok, f"solve p50 {report.fmt(row.get('solve_p50_ms'), 2)} ms"]
+    if row.get("min_separation_m") is not None:
+        parts.append(f"min separation {row['min_separation_m']:.3f} m")
+    if row.get("state_error_m_s") is not None:
+        parts.append(f"state error {row['state_error_m_s']:.3f} m·s")
+    return ", ".join(parts)
+
+
+def run_cases(cases: list[Case], jobs: int, console) -> tuple[dict[str, dict], dict[str, str]]:
+    """Every case in a spawn-context process pool with a progress bar; ({label: row}, {label: error})."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    rows, errors = {}, {}
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=False) as progress, \
+            ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        task = progress.add_task(f"{len(cases)} runs, {jobs} at a time", total=len(cases))
+        futures = {pool.submit(run_case, case): case for case in cases}
+        for future in as_completed(futures):
+            case = futures[future]
+            try:
+                rows[case.label] = future.result()
+                progress.console.print(f"  {case.label}: {_one_line(rows[case.label])}", highlight=False)
+            except (RuntimeError, OSError, ValueError, UsageError) as err:
+                errors[case.label] = f"{type(err).__name__}: {err}"
+                progress.console.print(f"  {case.label}: [red]could not run[/] ({errors[case.label]})")
+            progress.advance(task)
+    return rows, errors
+
+
+# ---------------------------------------------------------------------------------------------------
+# Output: CSV, markdown
+# ---------------------------------------------------------------------------------------------------
+
+
+def _csv_cell(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+def source_version() -> str:
+    """`<commit>[+changes]` of the source tree this package runs from, or "unknown" outside git."""
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
+                                timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return commit + ("+uncommitted changes" if dirty else "")
+
+
+def write_csv(study: Study, rows: list[dict], path: Path, jobs: int) -> Path:
+    """One row per setting; `#` comment lines say what ran and define every derived column."""
+    header = [f"# swarm study {study.kind}: scenario {study.scenario}, lockstep, "
+              f"duration {'scenario default' if study.duration_s is None else f'{study.duration_s:g} s'}, "
+              f"{jobs} run(s) in parallel on {os.cpu_count()} cores, source {source_version()}"]
+    header += [f"# {name}: {text}" for name, text in DEFINITIONS.items()]
+    columns = [*study.param_columns, *METRIC_COLUMNS, "case_wall_s"]
+    with path.open("w", newline="") as stream:
+        stream.write("\n".join(header) + "\n")
+        writer = csv.writer(stream)
+        writer.writerow(columns)
+        for row in rows:
+            writer.writerow([_csv_cell(row.get(c)) for c in columns])
+    return path
+
+
+def markdown_table(columns: list[tuple[str, str, int]], rows: list[dict]) -> list[str]:
+    """columns: (row key, heading, digits)."""
+    lines = ["| " + " | ".join(h for _, h, _ in columns) + " |", "|" + "---|" * len(columns)]
+    for row in rows:
+        lines.append("| " + " | ".join(report.fmt(row.get(k), d) for k, _, d in columns) + " |")
+    return lines
+
+
+HORIZON_COLUMNS = [("horizon", "H", 0), ("solve_p50_ms", "solve p50 [ms]", 2), ("solve_p99_ms", "solve p99 [ms]", 2),
+                   ("wall_time_s", "wall [s]", 1), ("ticking_wall_s", "ticking wall [s]", 2),
+                   ("state_error_m_s", "∫|p−p_goal|dt [m·s]", 3), ("position_rms_m", "RMS to goal [m]", 3),
+                   ("overshoot_m", "overshoot [m]", 4), ("time_to_goal_s", "time to goal [s]", 2),
+                   ("paper_time", "paper: computation time", 2), ("paper_error", "paper: state error", 1)]
+WEIGHTS_COLUMNS = [("sweep", "sweep", 0), ("q_position", "q_position", 0), ("r_input", "r_input", 0),
+                   ("time_to_goal_s", "time to goal [s]", 2), ("overshoot_m", "overshoot [m]", 4),
+                   ("final_error_m", "final error [m]", 4), ("state_error_m_s", "∫|p−p_goal|dt [m·s]", 3),
+                   ("solve_p50_ms", "solve p50 [ms]", 2)]
+PENALTY_COLUMNS = [("slack_weight_text", "slack weight", 0), ("success", "success", 0), ("collisions", "collisions", 0),
+                   ("min_separation_m", "min separation [m]", 3), ("slack_max_m", "max slack [m]", 3),
+                   ("time_to_goal_s", "time to goal [s]", 2), ("qp_failures", "QP failures", 0),
+                   ("fallbacks", "fallbacks", 0), ("solve_p50_ms", "solve p50 [ms]", 2)]
+CONSTRAINTS_COLUMNS = [("constraints", "constraints", 0), ("success", "success", 0), ("collisions", "collisions", 0),
+                       ("min_separation_m", "min separation [m]", 3), ("qp_failures", "QP failures", 0),
+                       ("fallbacks", "fallbacks", 0), ("slack_max_m", "max slack [m]", 3),
+                       ("time_to_goal_s", "time to goal [s]", 2), ("solve_p50_ms", "solve p50 [ms]", 2),
+                       ("solve_p99_ms", "solve p99 [ms]", 2)]
+TABLE_COLUMNS = {"horizon": HORIZON_COLUMNS, "weights": WEIGHTS_COLUMNS, "penalty": PENALTY_COLUMNS,
+                 "constraints": CONSTRAINTS_COLUMNS}
+
+
+def table_rows(kind: str, rows: list[dict]) -> list[dict]:
+    """The rows as shown in the markdown table (the horizon study gains the paper's Table I)."""
+    if kind == "penalty":
+        return [{**row, "slack_weight_text": f"{row['slack_weight']:.0e}"} for row in rows]
+    if kind != "horizon":
+        return rows
+    return [{**row, "paper_time": PAPER_TABLE_I.get(row["horizon"], (None, None))[0],
+             "paper_error": PAPER_TABLE_I.get(row["horizon"], (None, None))[1]} for row in rows]
+
+
+NOTES = {
+    "horizon": ["Paper values: TABLE I of the paper (Regular MPC, units unstated; the time is presumably ms per "
+                "step of their Python solver). Ours: the output MPC following the planner's path (trapezoidal "
+                "speed profile, ≤ 0.8 m/s, 1 m/s²), OSQP, one agent process; solve times are wall-clock per "
+                "plan and depend on what else the machine runs.",
+                "State error here: ∫|p − p_goal| dt over the whole run in m·s (Σ_k |p_k − p_goal|·Δt, "
+                "Δt = 1/48 s). Because the reference is the speed-limited path, not the goal itself, most of "
+                "this integral is set by the reference profile, not by H; overshoot and final error show the "
+                "controller's own share. Trajectories, and so every column but the timings, are deterministic "
+                "in lockstep (the same every run)."],
+    "weights": ["q_position is the position weight (q_other = 8 for the other states), r_input the input weight; "
+                "overshoot is measured along the start→goal direction."],
+    "penalty": ["slack_weight penalises the slack of the soft separating-plane constraints (quadratic and "
+                "linear). Safety radius 0.2 m centre to centre: a min separation below it means the "
+                "constraint was traded for tracking."],
+    "constraints": ["hard: plane constraints without slack (infeasible QPs fall back to the shifted previous "
+                    "plan or an LQR hold); soft: with slack; none: no neighbour constraints at all."],
+}
+
+
+def write_markdown(study: Study, rows: list[dict], images: list[Path], out_dir: Path, errors: dict) -> str:
+    """study.md: what ran, the table, the definitions, the figures; returns the table text."""
+    table = "\n".join(markdown_table(TABLE_COLUMNS[study.kind], table_rows(study.kind, rows)))
+    lines = [f"# swarm study {study.kind}", "", f"Scenario `{study.scenario}`, lockstep clock; one run per setting "
+             f"(run directories under `runs/`).", "", table, "", *NOTES[study.kind], "", "## Definitions", ""]
+    lines += [f"- `{name}`: {text}" for name, text in DEFINITIONS.items()]
+    if errors:
+        lines += ["", "## Settings that could not run", ""] + [f"- {k}: {v}" for k, v in errors.items()]
+    lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.relative_to(out_dir).as_posix()})\n" for p in images]
+    (out_dir / "study.md").write_text("\n".join(lines) + "\n")
+    return table
+
+
+# ---------------------------------------------------------------------------------------------------
+# Figures
+# ---------------------------------------------------------------------------------------------------
+
+
+def _runs(rows: list[dict]) -> list[report.RunData]:
+    return [report.load_run(Path(row["run_dir"])) for row in rows]
+
+
+def plot_horizon(rows: list[dict], out_dir: Path) -> list[Path]:
+    """Fig. 8 and Table I: computation time and state error against H, ours next to the paper's."""
+    horizons = [r["horizon"] for r in rows]
+    fig = report.new_figure(15.0, 4.5)
+    ax_time, ax_err, ax_over = fig.subplots(1, 3)
+    ax_time.plot(horizons, [r["solve_p50_ms"] for r in rows], "o-", label="ours: solve p50 [ms]")
+    ax_time.plot(horizons, [r["solve_p99_ms"] for r in rows], "s--", label="ours: solve p99 [ms]")
+    paper_h = sorted(PAPER_TABLE_I)
+    ax_time.plot(paper_h, [PAPER_TABLE_I[h][0] for h in paper_h], "k^:", label="paper Table I (units unstated)")
+    ax_time.set(xlabel="prediction horizon H [steps]", ylabel="computation time per step", yscale="log",
+                title="computation time")
+    _plot_relative(ax_err, horizons, rows)
+    ax_over.plot(horizons, [r["overshoot_m"] for r in rows], "o-", color="C3", label="overshoot along start→goal [m]")
+    ax_over.set(xlabel="prediction horizon H [steps]", ylabel="overshoot [m]", title="overshoot and time to goal")
+    ax_over.set_ylim(bottom=0.0)
+    twin = ax_over.twinx()
+    twin.plot(horizons, [np.nan if r["time_to_goal_s"] is None else r["time_to_goal_s"] for r in rows], "s--",
+              color="C4", label="time to goal [s]")
+    twin.set_ylabel("time to goal [s]")
+    for ax in (ax_time, ax_err, ax_over):
+        ax.grid(True, alpha=0.3)
+        ax.set_xscale("log")
+        ax.set_xticks(horizons, [str(h) for h in horizons])
+    ax_time.legend(fontsize="small")
+    ax_err.legend(fontsize="small")
+    (h1, l1), (h2, l2) = ax_over.get_legend_handles_labels(), twin.get_legend_handles_labels()
+    ax_over.legend(h1 + h2, l1 + l2, fontsize="small")
+    paths = [report.save_figure(fig, out_dir / "horizon.png")]
+    paths.append(plot_goal_distance(_runs(rows), [f"H={r['horizon']}" for r in rows],
+                                    out_dir / "horizon_trajectories.png", "prediction horizon"))
+    return paths
+
+
+def _relative(values: list, reference) -> list[float]:
+    """values / reference (NaN where either is missing or the reference is 0)."""
+    if reference in (None, 0):
+        return [float("nan")] * len(values)
+    return [float("nan") if v is None else v / reference for v in values]
+
+
+def _plot_relative(ax, horizons: list[int], rows: list[dict]) -> None:
+    """State error relative to the smallest horizon's: ours (∫|p − p_goal| dt) and the paper's."""
+    values = [r["state_error_m_s"] for r in rows]
+    ax.plot(horizons, _relative(values, values[0]), "o-", color="C2", label="ours: ∫|p−p_goal|dt")
+    paper_h = [h for h in sorted(PAPER_TABLE_I) if h >= horizons[0]]
+    if paper_h:
+        paper = [PAPER_TABLE_I[h][1] for h in paper_h]
+        ax.plot(paper_h, _relative(paper, paper[0]), "k^:", label="paper Table I state error")
+    ax.set(xlabel="prediction horizon H [steps]", ylabel=f"relative to H = {horizons[0]}",
+           title="state error, relative to the smallest H")
+    ax.set_ylim(bottom=0.0)
+
+
+def plot_goal_distance(runs: list[report.RunData], labels: list[str], path: Path, what: str) -> Path:
+    """Distance to goal of the first drone over time, one line per setting: linear and log scale."""
+    fig = report.new_figure(10.0, 4.5)
+    ax_lin, ax_log = fig.subplots(1, 2)
+    for k, (run, label) in enumerate(zip(runs, labels)):
+        drone_id = min(run.tracks)
+        track, goal = run.tracks[drone_id], run.goal_m(drone_id)
+        distance_m = np.linalg.norm(track.position_m - goal, axis=1)
+        for ax in (ax_lin, ax_log):
+            ax.plot(track.time_s, distance_m, color=f"C{k}", label=label)
+    ax_log.axhline(GOAL_TOLERANCE_M, color="k", linestyle="--", linewidth=0.8, label="goal tolerance")
+    ax_lin.set(xlabel="sim time [s]", ylabel="|p − p_goal| [m]", title=f"distance to goal per {what}")
+    ax_log.set(xlabel="sim time [s]", ylabel="|p − p_goal| [m]", yscale="log", title="the same, log scale")
+    for ax in (ax_lin, ax_log):
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small")
+    return report.save_figure(fig, path)
+
+
+def plot_weights(rows: list[dict], out_dir: Path) -> list[Path]:
+    """Figs. 6-7: x and z over time per q_position (r fixed) and per r_input (q fixed)."""
+    paths = []
+    sweeps = (("q", "q_position", "r_input", R_FIXED), ("r", "r_input", "q_position", Q_FIXED))
+    for sweep, name, fixed_name, fixed_value in sweeps:
+        chosen = sorted((r for r in rows if r[fixed_name] == fixed_value), key=lambda r: r[name])
+        fixed = f"{fixed_name} = {fixed_value:g}"
+        if not chosen:
+            continue
+        runs = _runs(chosen)
+        fig = report.new_figure(10.0, 6.5)
+        axes = fig.subplots(2, 1, sharex=True)
+        for k, (row, run) in enumerate(zip(chosen, runs)):
+            track = run.tracks[min(run.tracks)]
+            for ax, axis in zip(axes, (0, 2)):
+                ax.plot(track.time_s, track.position_m[:, axis], color=f"C{k}", label=f"{name} = {row[name]:g}")
+        goal = runs[0].goal_m(min(runs[0].tracks))
+        for ax, axis, coord in zip(axes, (0, 2), "xz"):
+            ax.axhline(goal[axis], color="k", linestyle="--", linewidth=0.8, label="goal")
+            ax.set_ylabel(f"{coord} [m]")
+            ax.grid(True, alpha=0.3)
+        axes[0].set_title(f"effect of {name} ({fixed}), hover step")
+        axes[0].legend(fontsize="small")
+        axes[-1].set_xlabel("sim time [s]")
+        paths.append(report.save_figure(fig, out_dir / f"weights_{sweep}.png"))
+    return paths
+
+
+def plot_paths_grid(runs: list[report.RunData], labels: list[str], path: Path, title: str) -> Path:
+    """Small multiples of the top view, one panel per setting (Figs. 10-11)."""
+    columns = min(3, len(runs))
+    rows_n = math.ceil(len(runs) / columns)
+    fig = report.new_figure(4.2 * columns, 3.6 * rows_n)
+    axes = np.atleast_1d(fig.subplots(rows_n, columns, squeeze=False)).ravel()
+    for ax, run, label in zip(axes, runs, labels):
+        report.draw_obstacles_xy(ax, run.scenario.world.obstacles)
+        for k, (drone_id, track) in enumerate(sorted(run.tracks.items())):
+            ax.plot(track.position_m[:, 0], track.position_m[:, 1], color=report.drone_colour(k))
+            goal = run.goal_m(drone_id)
+            if goal is not None:
+                ax.plot(*goal[:2], "*", color=report.drone_colour(k), markersize=10, markeredgecolor="k")
+        min_sep = run.summary.get("min_separation_m")
+        ax.set_title(f"{label}: min sep {report.fmt(min_sep, 3)} m, collisions {run.summary.get('collisions')}",
+                     fontsize="small")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+        ax.set(xlabel="x [m]", ylabel="y [m]")
+    for ax in axes[len(runs):]:
+        ax.set_visible(False)
+    fig.suptitle(title)
+    return report.save_figure(fig, path)
+
+
+def plot_separations(runs: list[report.RunData], labels: list[str], path: Path, title: str) -> Path:
+    """Closest pair distance over time, one line per setting, with the safety radius."""
+    fig = report.new_figure(9.0, 4.5)
+    ax = fig.add_subplot()
+    for k, (run, label) in enumerate(zip(runs, labels)):
+        if len(run.separation):
+            ax.plot(run.separation[:, 0], run.separation[:, 1], color=f"C{k}", label=label)
+    if runs:
+        radius_m = runs[0].scenario.mpc.safety_radius_m
+        ax.axhline(radius_m, color="k", linestyle="--", linewidth=0.8, label=f"safety radius {radius_m:g} m")
+    ax.set(xlabel="sim time [s]", ylabel="closest pair distance [m]", title=title)
+    ax.set_ylim(bottom=0.0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small")
+    return report.save_figure(fig, path)
+
+
+def plot_penalty(rows: list[dict], out_dir: Path) -> list[Path]:
+    """Fig. 11: min separation and time to goal against the slack weight, paths and separations."""
+    rows = sorted(rows, key=lambda r: r["slack_weight"])
+    weights = [r["slack_weight"] for r in rows]
+    fig = report.new_figure(10.0, 4.2)
+    ax_sep, ax_time = fig.subplots(1, 2)
+    ax_sep.plot(weights, [r["min_separation_m"] for r in rows], "o-")
+    runs = _runs(rows)
+    if runs:
+        ax_sep.axhline(runs[0].scenario.mpc.safety_radius_m, color="k", linestyle="--", linewidth=0.8,
+                       label="safety radius")
+        ax_sep.legend(fontsize="small")
+    ax_time.plot(weights, [r["time_to_goal_s"] if r["time_to_goal_s"] is not None else np.nan for r in rows], "o-",
+                 color="C1")
+    ax_sep.set(xscale="log", xlabel="slack weight", ylabel="min separation [m]", title="closest approach")
+    ax_time.set(xscale="log", xlabel="slack weight", ylabel="time to goal [s] (slowest drone)", title="time to goal")
+    for ax in (ax_sep, ax_time):
+        ax.grid(True, alpha=0.3)
+    labels = [f"w = {w:.0e}" for w in weights]
+    return [report.save_figure(fig, out_dir / "penalty.png"),
+            plot_paths_grid(runs, labels, out_dir / "penalty_paths.png", "head-on crossing per slack weight"),
+            plot_separations(runs, labels, out_dir / "penalty_separation.png", "closest pair per slack weight")]
+
+
+def plot_constraints(rows: list[dict], out_dir: Path) -> list[Path]:
+    """Fig. 10: paths and separations for hard, soft and no collision constraints, plus a bar summary."""
+    runs = _runs(rows)
+    labels = [r["constraints"] for r in rows]
+    fig = report.new_figure(13.0, 3.8)
+    axes = fig.subplots(1, 4)
+    panels = (("min_separation_m", "min separation [m]", "{:.3f}"), ("collisions", "collisions", "{:.0f}"),
+              ("qp_failures", "QP failures", "{:.0f}"), ("fallbacks", "fallbacks", "{:.0f}"))
+    for ax, (key, heading, label_format) in zip(axes, panels):
+        values = [r.get(key) or 0 for r in rows]
+        bars = ax.bar(labels, values, color=[f"C{k}" for k in range(len(rows))])
+        ax.bar_label(bars, labels=[label_format.format(v) for v in values])
+        ax.set_ylim(0.0, max(1.0 if key != "min_separation_m" else 0.25, 1.2 * max(values, default=0.0)))
+        ax.set_title(heading)
+        ax.grid(True, axis="y", alpha=0.3)
+    if runs:
+        axes[0].axhline(runs[0].scenario.mpc.safety_radius_m, color="k", linestyle="--", linewidth=0.8)
+    return [report.save_figure(fig, out_dir / "constraints.png"),
+            plot_paths_grid(runs, labels, out_dir / "constraints_paths.png", "head-on crossing per constraint mode"),
+            plot_separations(runs, labels, out_dir / "constraints_separation.png", "closest pair per constraint mode")]
+
+
+PLOTTERS = {"horizon": plot_horizon, "weights": plot_weights, "penalty": plot_penalty,
+            "constraints": plot_constraints}
+
+
+# ---------------------------------------------------------------------------------------------------
+# Entry point
+# ---------------------------------------------------------------------------------------------------
+
+
+def _out_dir(args) -> Path:
+    default = Path("studies") / f"{args.kind}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = Path(args.out) if getattr(args, "out", None) else default
+    out = out.resolve()
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"swarm study: --out {out} exists and is not a directory")
+    if (out / "runs").is_dir() and any((out / "runs").iterdir()):
+        raise UsageError(f"swarm study: --out {out} already holds study runs (choose another directory)")
+    return out
+
+
+def run_study(kind: str, out_dir: Path, quick: bool, jobs: int, console) -> tuple[Study, list[dict], dict, list[Path]]:
+    """Build the sweep, fly it, write the CSV, figures and study.md."""
+    study = BUILDERS[kind](out_dir, quick)
+    (out_dir / "runs").mkdir(parents=True, exist_ok=True)
+    jobs = max(1, min(jobs, len(study.cases)))
+    by_label, errors = run_cases(study.cases, jobs, console)
+    rows = [by_label[c.label] for c in study.cases if c.label in by_label]
+    write_csv(study, rows, out_dir / f"{kind}.csv", jobs)
+    images = PLOTTERS[kind](rows, out_dir) if rows else []
+    return study, rows, errors, images
+
+
+def main(args) -> int:
+    """`swarm study KIND [--out DIR] [--jobs N] [--quick]`: 0 when every setting ran (whatever its outcome)."""
+    from rich.console import Console
+
+    if args.kind not in BUILDERS:
+        raise UsageError(f"swarm study: unknown study {args.kind!r} (expected {', '.join(BUILDERS)})")
+    out_dir = _out_dir(args)
+    jobs = args.jobs or default_jobs()
+    err_console, console = Console(stderr=True), Console()
+    study, rows, errors, images = run_study(args.kind, out_dir, args.quick, jobs, err_console)
+    table = write_markdown(study, rows, images, out_dir, errors)
+    console.print(table, markup=False, highlight=False, soft_wrap=True)
+    console.print(f"\n{out_dir / (args.kind + '.csv')}", markup=False, highlight=False)
+    for image in images:
+        console.print(str(image), markup=False, highlight=False)
+    console.print(str(out_dir / "study.md"), markup=False, highlight=False)
+    return 1 if errors or not rows else 0

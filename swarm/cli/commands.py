@@ -1,0 +1,272 @@
+"""The `swarm` subcommands other than the benchmarks. Each takes the parsed args and returns an exit status."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from swarm.shell.runtime import RUNS_DIR, RunDir, UsageError, latest_run
+
+
+def _console():
+    from rich.console import Console
+
+    return Console(stderr=False)
+
+
+def _resolve_scenario(args):
+    from swarm.core.scenario import ScenarioError, circle_swap, load_scenario, with_overrides
+
+    try:
+        if args.scenario is None:
+            scenario = circle_swap(args.drones or 4)
+        else:
+            scenario = load_scenario(args.scenario)
+            if args.drones is not None and args.drones != len(scenario.drones):
+                scenario = with_overrides(scenario, n_drones=args.drones)
+        changes = {}
+        if args.clock:
+            changes["clock"] = args.clock
+        if args.duration:
+            changes["duration_s"] = args.duration
+        return with_overrides(scenario, **changes) if changes else scenario
+    except ScenarioError as err:
+        raise UsageError(f"swarm up: {err}") from None
+
+
+def _start_viewer() -> str:
+    """Start a rerun viewer listening for gRPC; returns the URL the recorder should stream to."""
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    port = 9876
+    subprocess.Popen([exe, "--port", str(port)], start_new_session=True, stdout=subprocess.DEVNULL,
+                     stderr=subprocess.DEVNULL)
+    return f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+def up(args) -> int:
+    from swarm.cli.status_table import StatusTable
+    from swarm.services.supervisor import Supervisor, new_run_id
+
+    scenario = _resolve_scenario(args)
+    run_id = new_run_id()
+    run_dir = RunDir(Path(args.run_dir) if args.run_dir else RUNS_DIR / run_id)
+    if run_dir.info_file.exists():
+        raise UsageError(f"swarm up: --run-dir {run_dir.path} already holds a run")
+    console = _console()
+    viewer_url = _start_viewer() if args.viewer else None
+    sup = Supervisor(scenario, run_dir, run_id, listen=args.listen, until_done=args.until_done,
+                     duration_s=args.duration, viewer_url=viewer_url,
+                     status_table=None if args.quiet else (lambda sup: StatusTable(sup, console)))
+    interrupted = threading.Event()
+
+    def on_signal(signum, _frame):
+        interrupted.set()
+        sup.finish("interrupted" if signum == signal.SIGINT else "stopped by swarm down")
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    console.print(f"[bold]swarm[/] run {run_id}: {len(scenario.drones)} drones, scenario {scenario.name}, "
+                  f"{scenario.world.clock} clock → {run_dir.path}")
+    try:
+        sup.start()
+        sup.watch()
+    except RuntimeError as err:
+        sup.failure_reason = str(err)
+        sup.finish("start-up failed")
+    finally:
+        sup.shutdown()
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    planned = args.until_done or args.duration is not None or scenario.world.duration_s is not None
+    if interrupted.is_set() and planned and not sup.failure_reason:
+        sup.failure_reason = sup.stop_reason
+    summary = sup.write_summary()
+    _print_summary(console, summary, run_dir)
+    if planned or sup.failure_reason:
+        return 0 if summary["success"] else 1
+    return 0
+
+
+def _print_summary(console, s: dict, run_dir: RunDir) -> None:
+    console.print()
+    ok = "[green]success[/]" if s["success"] else f"[red]failed[/]: {s['reason']}"
+    solve = s["solve_ms"]
+    console.print(
+        f"{ok} · {s['drones']} drones · sim {s['sim_time_s']:.2f} s in {s['wall_time_s']:.2f} s "
+        f"(RTF {s['real_time_factor']}) · collisions {s['collisions']} · min separation {s['min_separation_m']} m · "
+        f"solve p50 {solve['p50']} ms p99 {solve['p99']} ms · QP failures {s['qp_failures']} · "
+        f"deadline misses {s['deadline_misses']}")
+    reached = ", ".join(f"{k}: {s['time_to_goal_s'][k]}" for k in s["reached_goal"])
+    console.print(f"time to goal [s]: {reached}")
+    restarts = ", ".join(f"{r['process']} ({r['exit']})" for r in s.get("restarts", []))
+    if restarts:
+        console.print(f"restarted: {restarts}")
+    late = sorted({f["id"] for f in s.get("faults", []) if f.get("kind") == "agent_late"})
+    if late:
+        console.print(f"[yellow]realtime: the agents of drone(s) {', '.join(map(str, late))} could not keep up on this "
+                      f"machine and the world held their drones for a while; try --clock lockstep or fewer drones[/]")
+    console.print(f"summary: {run_dir.summary}  recording: {' + '.join(s['recording'])}  (swarm view {run_dir.path})")
+
+
+def _run_dir(run: str | None) -> RunDir:
+    if run is None:
+        found = latest_run()
+        if found is None:
+            raise UsageError(f"no run found under {RUNS_DIR}/ (start one with swarm up)")
+        return found
+    for candidate in (Path(run), RUNS_DIR / run):
+        if (candidate / "run.json").exists():
+            return RunDir(candidate)
+    raise UsageError(f"--run: no run {run!r} (neither a run directory nor a run id under {RUNS_DIR}/)")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+
+
+def _proc_state(pid: int) -> str:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return {"T": "stopped", "t": "stopped", "Z": "dead"}.get(fields[0], "running")
+    except (OSError, IndexError):
+        return "running" if _pid_alive(pid) else "dead"
+
+
+def add(args) -> int:
+    from swarm.protocol import keys, wire
+    from swarm.protocol.bus import Bus, BusConfig
+    from swarm.services.supervisor import agent_command, spawn
+
+    rd = _run_dir(args.run)
+    info = rd.read_info()
+    if not info or not _pid_alive(int(info.get("supervisor_pid", -1))):
+        raise UsageError(f"swarm add: run {rd.path} is not running")
+    used = {p["id"] for p in rd.processes() if p.get("role") == "agent"}
+    drone_id = args.id if args.id is not None else next(i for i in range(1000) if i not in used)
+    joined = threading.Event()
+    with Bus(BusConfig.client(info["endpoint"]), name="swarm-add") as bus:
+        def on_event(_key, payload):
+            try:
+                ev = wire.Event.unpack(payload)
+            except wire.WireError:
+                return
+            if ev.drone_id == drone_id and ev.kind in ("join", "rejoin"):
+                joined.set()
+
+        bus.subscribe(keys.events(info["run_id"]), on_event)
+        name = f"agent-{drone_id}"
+        proc = spawn(name, agent_command(info["endpoint"], info["run_id"], drone_id, args.start, args.goal, rd.path),
+                     rd.log_file(name))
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and not joined.is_set():
+            if proc.poll() is not None:
+                tail = rd.log_file(name).read_text().strip().splitlines()[-1:] if rd.log_file(name).exists() else []
+                raise UsageError(f"swarm add: agent {drone_id} did not join: {tail[0] if tail else 'it exited'}")
+            joined.wait(0.05)
+    if not joined.is_set():
+        raise UsageError(f"swarm add: agent {drone_id} did not join within 30 s (see {rd.log_file(name)})")
+    print(f"drone {drone_id} joined run {info['run_id']} (pid {proc.pid}, log {rd.log_file(name)})")
+    return 0
+
+
+def agent(args) -> int:
+    from agents.node import main as agent_main
+
+    argv = ["--run", args.run, "--id", str(args.id),
+            "--start=" + ",".join(map(str, args.start)), "--goal=" + ",".join(map(str, args.goal))]
+    argv += ["--connect", args.connect] if args.connect else []
+    argv += ["--zenoh-config", args.zenoh_config] if args.zenoh_config else []
+    if args.run_dir:
+        argv += ["--run-dir", args.run_dir]
+    return agent_main(argv)
+
+
+def kill(args) -> int:
+    rd = _run_dir(args.run)
+    procs = [p for p in rd.processes() if p.get("role") == "agent" and p.get("id") == args.id]
+    if not procs or not _pid_alive(procs[-1]["pid"]):
+        raise UsageError(f"swarm kill: no live agent {args.id} in run {rd.path}")
+    pid = procs[-1]["pid"]
+    sent_unix_s = time.time()  # before the signal: detection latency is measured from here
+    os.kill(pid, getattr(signal, f"SIG{args.signal}"))
+    rd.record_signal(args.id, args.signal, pid, sent_unix_s)
+    print(f"sent SIG{args.signal} to agent {args.id} (pid {pid})")
+    return 0
+
+
+def ls(args) -> int:
+    rd = _run_dir(args.run)
+    from rich.table import Table
+
+    table = Table(title=f"run {rd.run_id} ({rd.path})")
+    for col in ("role", "id", "pid", "host", "state"):
+        table.add_column(col)
+    for p in rd.processes():
+        table.add_row(p.get("role", "?"), "" if p.get("id") is None else str(p["id"]), str(p.get("pid")),
+                      p.get("host", ""), _proc_state(int(p.get("pid", -1))))
+    _console().print(table)
+    return 0
+
+
+def down(args) -> int:
+    rd = _run_dir(args.run)
+    info = rd.read_info() or {}
+    pid = int(info.get("supervisor_pid", -1))
+    if pid <= 0 or not _pid_alive(pid):
+        raise UsageError(f"swarm down: run {rd.path} is not running")
+    os.kill(pid, signal.SIGTERM)
+    deadline = time.monotonic() + 30.0
+    while _pid_alive(pid) and _proc_state(pid) != "dead" and time.monotonic() < deadline:
+        time.sleep(0.1)
+    print(f"run {rd.run_id} stopped" if not _pid_alive(pid) or _proc_state(pid) == "dead" else
+          f"run {rd.run_id} is still stopping")
+    return 0
+
+
+def view(args) -> int:
+    if args.target is None:
+        rd = latest_run()
+        if rd is None:
+            raise UsageError(f"swarm view: no run found under {RUNS_DIR}/")
+        target = rd.path
+    else:
+        target = Path(args.target)
+    paths = RunDir(target).recording_parts() if target.is_dir() else [target]
+    if not paths or not paths[0].exists():
+        raise UsageError(f"swarm view: no recording at {paths[0] if paths else RunDir(target).recording}")
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise UsageError(f"swarm view: no display here (DISPLAY and WAYLAND_DISPLAY are unset); open "
+                         f"{' '.join(map(str, paths))} with `rerun` where there is one, or run `swarm report`")
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    return subprocess.call([exe, *map(str, paths)])  # the parts of a restarted recorder merge: one recording id
+
+
+def scenarios(args) -> int:
+    from swarm.core.scenario import builtin_scenarios
+
+    for name, description in builtin_scenarios().items():
+        print(f"{name:16s} {description}")
+    return 0
+
+
+def report(args) -> int:
+    from swarm.analysis import report as report_module
+
+    return report_module.main(args)
+
+
+def study(args) -> int:
+    from swarm.analysis import study as study_module
+
+    return study_module.main(args)

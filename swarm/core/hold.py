@@ -1,0 +1,84 @@
+"""On-board position hold (like flight-controller firmware failsafe), flown when a drone's agent is dead.
+
+Pure numpy/scipy: a discrete LQR on swarm.core.vehicle.LinearModel.hover(dt_s). Errors are expressed in the
+drone's heading frame so the yaw-0 linearisation holds at any yaw.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from swarm.core.vehicle import ANG, CF2X, N_STATES, POS, RATE, VEL, DroneParams, LinearModel, Mixer
+
+# Bryson-style weights: 1 / (acceptable deviation)^2.
+_Q_DIAG = 1.0 / np.array([0.2, 0.2, 0.2, 0.5, 0.5, 0.5, 0.2, 0.2, 0.5, 2.0, 2.0, 2.0]) ** 2
+_R_DIAG = 1.0 / np.array([0.1, 2e-3, 2e-3, 1e-3]) ** 2
+
+
+def lqr_gain(model: LinearModel, q_diag: np.ndarray = _Q_DIAG, r_diag: np.ndarray = _R_DIAG) -> np.ndarray:
+    """(4, 12) discrete infinite-horizon LQR gain K for du = -K dx."""
+    q = np.diag(q_diag)
+    r = np.diag(r_diag)
+    s = solve_discrete_are(model.a, model.b, q, r)
+    return np.linalg.solve(r + model.b.T @ s @ model.b, model.b.T @ s @ model.a)
+
+
+def wrap_angle(angle_rad):
+    return (np.asarray(angle_rad) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+class HoverHold:
+    """Hold a position (and optionally a heading) with rpm commands at a fixed control period dt_s."""
+
+    def __init__(
+        self,
+        dt_s: float,
+        params: DroneParams = CF2X,
+        max_position_error_m: float = 0.5,
+        max_tilt_rad: float = 0.5,
+    ):
+        self.dt_s = float(dt_s)
+        self.params = params
+        self.model = LinearModel.hover(self.dt_s, params)
+        self.mixer = Mixer(params)
+        self.k = lqr_gain(self.model)
+        self.max_position_error_m = float(max_position_error_m)
+        self.max_tilt_rad = float(max_tilt_rad)
+
+    def error(self, state12: np.ndarray, hold_position, yaw_rad: float | None = None,
+              velocity_mps: np.ndarray | None = None) -> np.ndarray:
+        """(12,) state error in the heading frame, position error clipped to max_position_error_m per axis;
+        velocity_mps: the velocity wanted at hold_position (a point moving along a plan), else zero."""
+        x = np.asarray(state12, float)
+        yaw = x[8]
+        c, s = np.cos(yaw), np.sin(yaw)
+        # World -> heading frame (rotate by -yaw): roll/pitch in Z-Y-X Euler already live in this frame.
+        to_heading = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        dx = np.empty(N_STATES)
+        limit = self.max_position_error_m
+        pos_err = np.clip(x[POS] - np.asarray(hold_position, float), -limit, limit)
+        dx[POS] = to_heading @ pos_err
+        dx[VEL] = to_heading @ (x[VEL] if velocity_mps is None else x[VEL] - velocity_mps)
+        dx[ANG] = x[ANG]
+        dx[8] = 0.0 if yaw_rad is None else wrap_angle(yaw - yaw_rad)
+        dx[RATE] = x[RATE]
+        return dx
+
+    def wrench(self, state12: np.ndarray, hold_position, yaw_rad: float | None = None,
+               velocity_mps: np.ndarray | None = None) -> np.ndarray:
+        """(4,) [T N, tau_x, tau_y, tau_z N m]: hover + LQR correction; yaw_rad None keeps the current heading."""
+        x = np.asarray(state12, float)
+        du = -self.k @ self.error(x, hold_position, yaw_rad, velocity_mps)
+        u = self.params.hover_input + du
+        # Thrust acts along the tilted body z; scale so its vertical part still carries the weight.
+        tilt_cos = np.cos(np.clip(x[6], -self.max_tilt_rad, self.max_tilt_rad)) * np.cos(
+            np.clip(x[7], -self.max_tilt_rad, self.max_tilt_rad)
+        )
+        u[0] = u[0] / tilt_cos
+        return u
+
+    def rpm(self, state12: np.ndarray, hold_position, yaw_rad: float | None = None,
+            velocity_mps: np.ndarray | None = None) -> np.ndarray:
+        """(4,) motor rpm, clipped to [0, max_rpm] by the mixer."""
+        return self.mixer.rpm(self.wrench(state12, hold_position, yaw_rad, velocity_mps))

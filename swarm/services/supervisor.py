@@ -1,0 +1,608 @@
+"""`swarm up`: spawns the world, recorder, planner and one agent per drone; watches; stops; summarises.
+
+Children run in their own process groups with their output in logs/<name>.log. Readiness comes from
+liveliness tokens, never from sleeps. Metrics come from the world's states (ground truth), the
+agents' plans and the world's events.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from swarm.protocol import keys, wire
+from swarm.protocol.bus import Bus, BusConfig, BusError, free_tcp_endpoint
+from swarm.services.fault_injection import SignalInjector
+from swarm.services.metrics import RunMetrics
+from swarm.services.restarts import RESTARTABLE, Restart, Restarter
+from swarm.shell.runtime import RunDir, process_name, write_json_atomic
+from swarm.core.scenario import Scenario, to_toml
+
+log = logging.getLogger("supervisor")
+
+GRACE_S = 5.0
+WORLD_LOSS_SETTLE_S = 0.05  # an agent's token that vanishes this close to the world's went with the router
+UNTIL_DONE_SETTLE_S = 0.25  # all drones must stay at their goals this long
+DEFAULT_UNTIL_DONE_LIMIT_S = 120.0
+
+
+def new_run_id() -> str:
+    return time.strftime("%Y%m%d-%H%M%S") + "-" + secrets.token_hex(2)
+
+
+@dataclass
+class Child:
+    name: str
+    popen: subprocess.Popen
+    log_path: Path
+    required: bool = True
+    drone_id: int | None = None  # agents only
+    cmd: list[str] = field(default_factory=list)  # to start it again
+
+
+@dataclass
+class LiveView:
+    """What the status table shows; filled from bus callbacks under `lock`."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    tick: int = -1
+    sim_time_s: float = 0.0
+    positions: dict = field(default_factory=dict)
+    modes: dict = field(default_factory=dict)
+    solve_ms: dict = field(default_factory=dict)
+    status: dict = field(default_factory=dict)
+    alive: set = field(default_factory=set)
+    events: list = field(default_factory=list)
+
+
+def agent_command(endpoint: str, run_id: str, drone_id: int, start, goal, run_dir: Path | None) -> list[str]:
+    # "--start=X,Y,Z": a negative first coordinate must not look like an option
+    cmd = [sys.executable, "-m", "agents", "--connect", endpoint, "--run", run_id, "--id", str(drone_id),
+           "--start=" + ",".join(f"{v:.6g}" for v in start), "--goal=" + ",".join(f"{v:.6g}" for v in goal)]
+    if run_dir is not None:
+        cmd += ["--run-dir", str(run_dir)]
+    return cmd
+
+
+def spawn(name: str, cmd: list[str], log_path: Path, env=None) -> subprocess.Popen:
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    out = open(log_path, "ab", buffering=0)
+    try:
+        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True, env=env)
+    finally:
+        out.close()
+
+
+class Supervisor:
+    def __init__(self, scenario: Scenario, run_dir: RunDir, run_id: str, listen: str | None = None,
+                 until_done: bool = False, duration_s: float | None = None, viewer_url: str | None = None,
+                 status_table=None):
+        """status_table: None, or a callable taking the supervisor and returning an object with
+        refresh() and close() (the command line's live table), driven from watch()."""
+        self.scenario = scenario
+        self.run_dir = run_dir
+        self.run_id = run_id
+        self.endpoint = listen or free_tcp_endpoint()
+        self.until_done = until_done
+        self.duration_s = duration_s if duration_s is not None else scenario.world.duration_s
+        if until_done and self.duration_s is None:
+            self.duration_s = DEFAULT_UNTIL_DONE_LIMIT_S
+        self.viewer_url = viewer_url
+        self.status_table = status_table
+        self.children: list[Child] = []
+        self.metrics = RunMetrics()
+        for d in scenario.drones:
+            self.metrics.set_goal(d.id, d.goal)
+        self.view = LiveView()
+        self.stop = threading.Event()
+        self.stop_reason = ""
+        self.failure_reason = ""
+        self.faults: list[dict] = []
+        self._gone_agents: set[int] = set()  # drones whose agent was lost or left (until one joins again)
+        self._faults_lock = threading.Lock()
+        self.collisions = 0
+        self._metrics_lock = threading.Lock()
+        self._settled_since: float | None = None
+        self.bus: Bus | None = None
+        self.wall_start = time.monotonic()
+        self.world_stopped = threading.Event()
+        self._world_lost = False
+        self._world_lost_fault: dict | None = None
+        self.restarts: list[dict] = []
+        self.injector = SignalInjector(scenario.faults, run_dir)
+        self.restarter = Restarter(allowed=lambda: not self.stop.is_set() and not self._world_lost,
+                                   spawn=self._respawn, on_restart=self._on_restart, describe_exit=describe_exit,
+                                   lock=self._faults_lock)
+        self._first_states: tuple[float, float] | None = None  # (wall, sim) of the first and last states seen
+        self._last_states: tuple[float, float] | None = None
+
+    # ---- start -------------------------------------------------------------------------------
+
+    def _child(self, name: str, cmd: list[str], required: bool = True) -> Child:
+        child = Child(name, spawn(name, cmd, self.run_dir.log_file(name)), self.run_dir.log_file(name), required,
+                      cmd=cmd)
+        self.children.append(child)
+        return child
+
+    def _respawn(self, child: Child, extra_args: list[str]) -> subprocess.Popen:
+        return spawn(child.name, child.cmd + extra_args, child.log_path)
+
+    def _on_restart(self, restart: Restart) -> None:
+        """A restarted planner or recorder: a fault, a line in `restarts` and an event for everyone."""
+        t = round(self.view.sim_time_s, 4)
+        with self._faults_lock:
+            self.faults.append({"t": t, "id": -1, "kind": f"{restart.process}_lost", "source": "supervisor",
+                                "detected_wall_unix_s": restart.detected_wall_unix_s})
+            self.restarts.append({"t": t, **asdict(restart)})
+        text = f"{restart.process} exited ({restart.exit}); restarted as pid {restart.pid}"
+        ev = wire.Event(sim_time_s=max(t, 0.0), tick=max(self.view.tick, 0), kind="restart", drone_id=-1, text=text)
+        try:
+            self.bus.put(keys.events(self.run_id), ev.pack())
+        except BusError as err:
+            log.warning("could not publish the restart event: %s", err)
+        if restart.process == "recorder":
+            self._repair_part(restart.count - 1)
+
+    def _connect(self, timeout_s: float = 20.0) -> Bus:
+        deadline = time.monotonic() + timeout_s
+        last_error = None
+        while time.monotonic() < deadline:
+            world = self.children[0].popen
+            if world.poll() is not None:
+                raise RuntimeError(f"the world exited at start (status {world.returncode}); see {self.children[0].log_path}")
+            try:
+                return Bus(BusConfig.client(self.endpoint), name="supervisor")
+            except BusError as err:  # the router is not listening yet
+                last_error = err
+                time.sleep(0.05)
+        raise RuntimeError(f"could not connect to the world at {self.endpoint}: {last_error}")
+
+    def _repair_part(self, part: int) -> None:
+        """The part a dead recorder left lacks its footer: rewrite it so that it verifies (in the keeper's
+        thread; the new recorder writes the next part meanwhile)."""
+        from swarm.recording.reader import repair, verify  # rerun: only when needed
+
+        path = self.run_dir.recording_part(part)
+        if not path.exists() or verify(path)[0]:
+            return
+        repaired, text = repair(path)
+        (log.info if repaired else log.warning)("recording part %s: %s", path.name, text.strip()[-300:])
+
+    def _wait_alive(self, role: str, drone_id: int | None = None, timeout_s: float = 30.0) -> None:
+        key = keys.alive(self.run_id, role, drone_id)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.view.lock:
+                if key in self.view.alive:
+                    return
+            for child in self.children:
+                if child.required and child.popen.poll() is not None:
+                    raise RuntimeError(f"{child.name} exited at start (status {child.popen.returncode}); "
+                                       f"see {child.log_path}")
+            time.sleep(0.02)
+        raise RuntimeError(f"{process_name(role, drone_id)} did not come up within {timeout_s:.0f} s")
+
+    def start(self) -> None:
+        rd = self.run_dir.create()
+        rd.scenario.write_text(to_toml(self.scenario))
+        rd.register("supervisor")
+        common = ["--run-dir", str(rd.path), "--run-id", self.run_id]
+        self._child("world", [sys.executable, "-m", "world", *common, "--listen", self.endpoint,
+                              "--wait-for", str(len(self.scenario.drones))])
+        self.bus = self._connect()
+        self._subscribe()
+        self._wait_alive("world")
+        # run.json says "this run can be joined": written once the world's router is up
+        rd.write_info(run_id=self.run_id, endpoint=self.endpoint, supervisor_pid=os.getpid(),
+                      scenario=self.scenario.name, clock=self.scenario.world.clock, started_unix_s=time.time())
+        recorder = [sys.executable, "-m", "swarm.services.recorder", *common, "--connect", self.endpoint]
+        if self.viewer_url:
+            recorder += ["--viewer-url", self.viewer_url]
+        self._child("recorder", recorder)
+        self._child("planner", [sys.executable, "-m", "swarm.services.planner", *common, "--connect", self.endpoint])
+        self._wait_alive("recorder")
+        self._wait_alive("planner")
+        for d in self.scenario.drones:
+            child = self._child(process_name("agent", d.id),
+                                agent_command(self.endpoint, self.run_id, d.id, d.start, d.goal, rd.path))
+            child.drone_id = d.id
+            self._watch_exit(child)
+        for child in self.children:  # from now on: a start-up failure of theirs fails the run instead
+            if child.name in RESTARTABLE:
+                self.restarter.watch(child)
+        self.wall_start = time.monotonic()
+
+    # ---- bus callbacks -------------------------------------------------------------------------
+
+    def _subscribe(self) -> None:
+        bus, run = self.bus, self.run_id
+        bus.subscribe(keys.states(run), self._on_states)
+        bus.subscribe(keys.all_plans(run), self._on_plan)
+        bus.subscribe(keys.events(run), self._on_event)
+        bus.watch_alive(keys.alive_all(run), self._on_alive)
+
+    def _on_states(self, _key: str, payload: bytes) -> None:
+        try:
+            msg = wire.DroneStates.unpack(payload)
+        except wire.WireError:
+            return
+        now = time.monotonic()
+        if self._first_states is None:
+            self._first_states = (now, msg.sim_time_s)
+        self._last_states = (now, msg.sim_time_s)
+        with self._metrics_lock:
+            self.metrics.add_states(msg.tick, msg.sim_time_s, msg.ids, msg.position_m, msg.velocity_mps, msg.mode)
+            done = self.until_done and self.metrics.all_at_goal(self._expected_ids(msg.ids))
+        if self.injector.pending and not self.stop.is_set():
+            self._inject(msg.sim_time_s, msg.tick)
+        with self.view.lock:
+            self.view.tick, self.view.sim_time_s = msg.tick, msg.sim_time_s
+            self.view.positions = {int(i): msg.position_m[r].copy() for r, i in enumerate(msg.ids)}
+            self.view.modes = {int(i): int(msg.mode[r]) for r, i in enumerate(msg.ids)}
+        if done:
+            if self._settled_since is None:
+                self._settled_since = msg.sim_time_s
+            elif msg.sim_time_s - self._settled_since >= UNTIL_DONE_SETTLE_S:
+                self.finish("every drone reached its goal")
+        else:
+            self._settled_since = None
+        if self.duration_s is not None and msg.sim_time_s >= self.duration_s - 1e-9:
+            if self.until_done:
+                self.failure_reason = f"not every drone reached its goal within {self.duration_s:.1f} s"
+            self.finish("duration reached")
+
+    def _inject(self, sim_time_s: float, tick: int) -> None:
+        """The scenario's kill / stop / resume faults due by now: signal the agents, tell everybody."""
+        for record in self.injector.on_sim_time(sim_time_s):
+            text = f"injected {record['kind']}: SIG{record['signal'][3:]} to agent {record['id']}" + \
+                ("" if record["sent"] else " (no live agent)")
+            ev = wire.Event(sim_time_s=sim_time_s, tick=tick, kind="fault_injected", drone_id=record["id"], text=text)
+            try:
+                self.bus.put(keys.events(self.run_id), ev.pack())
+            except BusError as err:
+                log.warning("could not publish %s: %s", text, err)
+
+    def _expected_ids(self, ids) -> list[int]:
+        return sorted(set(int(i) for i in ids) | {d.id for d in self.scenario.drones})
+
+    def _on_plan(self, _key: str, payload: bytes) -> None:
+        try:
+            plan = wire.Plan.unpack(payload)
+        except wire.WireError:
+            return
+        ok = not (":" in plan.status)  # fallbacks are published as "<fallback>:<solver status>"
+        with self.view.lock:
+            self.view.solve_ms[plan.drone_id] = plan.solve_ms
+            self.view.status[plan.drone_id] = plan.status
+        # stage 0 of the prediction is the measured position the plan was made from (with a command
+        # delay: the position predicted for the tick it is flown): the tracking error of that very
+        # tick, whatever order the messages arrive in
+        tracking = None
+        if len(plan.reference_m):
+            tracking = float(np.linalg.norm(plan.positions_m[0] - plan.reference_m[0]))
+        with self._metrics_lock:
+            self.metrics.add_plan(plan.drone_id, plan.solve_ms, ok, not ok, plan.goal_m, tracking,
+                                  float(plan.slack_m.max()) if len(plan.slack_m) else 0.0, tick=plan.tick,
+                                  lead_ticks=plan.lead_ticks)
+
+    def _on_event(self, _key: str, payload: bytes) -> None:
+        try:
+            ev = wire.Event.unpack(payload)
+        except wire.WireError:
+            return
+        with self.view.lock:
+            self.view.events.append(f"t={ev.sim_time_s:6.2f}s {ev.kind}: {ev.text}")
+            del self.view.events[:-6]
+        if ev.kind == "collision":
+            self.collisions += 1
+        if ev.kind in ("leave", "join", "rejoin") and ev.drone_id >= 0:
+            with self._faults_lock:  # a leave is no loss; after a (re)join a loss counts again
+                (self._gone_agents.add if ev.kind == "leave" else self._gone_agents.discard)(ev.drone_id)
+        if ev.kind == "world_stopped":
+            self.world_stopped.set()
+            self.finish("duration reached" if "duration" in ev.text else "the world stopped")
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        with self.view.lock:
+            (self.view.alive.add if alive else self.view.alive.discard)(key)
+        if alive:
+            return
+        try:
+            role, drone_id = keys.parse_alive(key)
+        except ValueError:
+            return
+        if self.stop.is_set():
+            return
+        # the world hosts the router: when it dies every token vanishes at once, in any order
+        if role == "world" or not self.bus.connected_routers():
+            self._on_world_lost()
+        elif role == "agent":
+            # judged a moment later: when the world (the router) dies, the agents' tokens may vanish
+            # before its own does, and that is no loss of theirs
+            lost_unix_s = time.time()
+            timer = threading.Timer(WORLD_LOSS_SETTLE_S, self._agent_lost, (drone_id, "liveliness lost", lost_unix_s))
+            timer.daemon = True
+            timer.start()
+
+    def _on_world_lost(self) -> None:
+        """Judged in summary(): a world that stopped by itself at the duration is no failure (its token
+        may vanish before its world_stopped event arrives)."""
+        with self._faults_lock:
+            if self._world_lost:
+                return
+            self._world_lost = True
+            self._world_lost_fault = {"t": round(self.view.sim_time_s, 4), "id": -1, "kind": "world_lost",
+                                      "source": "supervisor", "detected_wall_unix_s": time.time()}
+        self.finish("world lost")
+
+    def _watch_exit(self, child: Child) -> None:
+        """Notice an agent child's exit the moment it happens (a blocking wait in a thread): sooner
+        than its liveliness token's loss, which has to travel through the router first."""
+
+        def wait() -> None:
+            code = child.popen.wait()
+            if code in (0, 2, 3):  # a graceful leave, a refused start, or the world was gone: no loss
+                with self._faults_lock:
+                    self._gone_agents.add(child.drone_id)
+                return
+            self._agent_lost(child.drone_id, f"process exited with status {code}")
+
+        threading.Thread(target=wait, name=f"wait-{child.name}", daemon=True).start()
+
+    def _agent_lost(self, drone_id: int, how: str, detected_unix_s: float | None = None) -> None:
+        """Record the loss of a drone's agent once, however it was noticed first."""
+        detected_unix_s = time.time() if detected_unix_s is None else detected_unix_s
+        with self._faults_lock:
+            if self.stop.is_set() or self._world_lost or drone_id in self._gone_agents:
+                return
+            self._gone_agents.add(drone_id)
+            # the latency is worked out in summary(): `swarm kill` writes its record after the signal,
+            # which may well be after we noticed
+            self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": "agent_lost",
+                                "source": "supervisor", "detected_wall_unix_s": detected_unix_s})
+        log.info("agent of drone %d lost (%s)", drone_id, how)
+
+    def _last_kill_unix(self, drone_id: int, within_s: float = 10.0, before_unix: float | None = None) -> float | None:
+        """When `swarm kill` last signalled this agent (kills.jsonl) within `within_s` before
+        `before_unix` (default: now): the start of a detection latency."""
+        before_unix = time.time() if before_unix is None else before_unix
+        try:
+            lines = (self.run_dir.path / "kills.jsonl").read_text().splitlines()
+        except OSError:
+            return None
+        for line in reversed(lines):
+            try:
+                kill = json.loads(line)
+            except ValueError:
+                continue
+            if kill.get("id") == drone_id and 0 <= before_unix - kill.get("wall_unix_s", 0) < within_s:
+                return float(kill["wall_unix_s"])
+        return None
+
+    def finish(self, reason: str) -> None:
+        if not self.stop.is_set():
+            self.stop_reason = reason
+            self.stop.set()
+
+    # ---- watch / stop ----------------------------------------------------------------------------
+
+    def watch(self) -> None:
+        """Until done, duration, Ctrl-C, `swarm down` or the loss of a required process."""
+        table = self.status_table(self) if self.status_table is not None else None
+        try:
+            while not self.stop.wait(0.1):
+                for child in self.children:
+                    code = child.popen.poll()
+                    if code is None:
+                        continue
+                    if child.name == "world":
+                        if self._check_world_exit():
+                            self._on_world_lost()
+                        self.finish("world exited")
+                    elif child.name.startswith("agent") and code == 2 and child.required:
+                        child.required = False  # refused or misconfigured at start: nothing will fly it
+                        self.failure_reason = f"{child.name} could not start (status {code}); see {child.log_path}"
+                        self.finish("agent failed to start")
+                if table:
+                    table.refresh()
+        finally:
+            if table:
+                table.close()
+
+    def process_usage(self) -> dict[str, dict]:
+        """CPU seconds and peak RSS (MB) of each child still running, read from /proc (Linux)."""
+        usage = {}
+        ticks_per_s = os.sysconf("SC_CLK_TCK")
+        for child in self.children:
+            try:
+                fields = Path(f"/proc/{child.popen.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                status = Path(f"/proc/{child.popen.pid}/status").read_text()
+            except OSError:
+                continue
+            hwm_kb = next((int(line.split()[1]) for line in status.splitlines() if line.startswith("VmHWM:")), 0)
+            usage[child.name] = {"cpu_s": (int(fields[11]) + int(fields[12])) / ticks_per_s, "rss_mb": hwm_kb / 1024}
+        return usage
+
+    def shutdown(self) -> None:
+        world_died = self._check_world_exit()
+        if self.bus is not None:
+            try:
+                self.bus.put(keys.control(self.run_id), wire.Control(command="shutdown", reason=self.stop_reason).pack())
+            except BusError as err:  # the bus may already be gone with the world; we still stop children
+                log.warning("could not send shutdown: %s", err)
+        if world_died:  # its router is gone with it: nobody hears the shutdown message
+            for child in self.children:  # (agents notice the world's loss themselves)
+                if child.drone_id is None and child.popen.poll() is None:
+                    _signal_group(child.popen.pid, signal.SIGTERM)
+        self._reap(GRACE_S)
+        recorder = next((c for c in self.children if c.name == "recorder"), None)
+        if recorder is not None and recorder.popen.returncode not in (0, None):  # it had to be killed
+            self._repair_part(self.restarter.counts.get("recorder", 0))
+        for proc in self._stray_processes():
+            _signal_group(proc, signal.SIGTERM)
+        if self.bus is not None:
+            self.bus.close()
+
+    def _check_world_exit(self) -> bool:
+        """Before we stop anything: did the world process die by itself? Then that is the run's failure."""
+        world = next((c for c in self.children if c.name == "world"), None)
+        if world is None:
+            return False
+        try:  # its socket closes while it exits: lost on the bus a moment before it is gone as a process
+            code = world.popen.wait(timeout=1.0) if self._world_lost else world.popen.poll()
+        except subprocess.TimeoutExpired:
+            code = None
+        if code is None or code == 0:  # 0: it stopped and wrote its statistics; summary() judges them
+            return False
+        self.failure_reason = f"the world process died ({describe_exit(code)}); see {world.log_path}"
+        return True
+
+    def _reap(self, grace_s: float) -> None:
+        deadline = time.monotonic() + grace_s
+        order = [c for c in self.children if c.name.startswith("agent")] + \
+                [c for c in self.children if c.name in ("planner", "recorder")] + \
+                [c for c in self.children if c.name == "world"]
+        for child in order:
+            remaining = max(0.1, deadline - time.monotonic())
+            try:
+                child.popen.wait(timeout=remaining)
+            except subprocess.TimeoutExpired:
+                _signal_group(child.popen.pid, signal.SIGTERM)
+        for child in order:
+            try:
+                child.popen.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                _signal_group(child.popen.pid, signal.SIGKILL)
+                child.popen.wait(timeout=2.0)
+
+    def _stray_processes(self) -> list[int]:
+        """Processes of this run not started by us (e.g. `swarm add`) that are still running."""
+        mine = {c.popen.pid for c in self.children} | {os.getpid()}
+        return [p["pid"] for p in self.run_dir.processes() if p.get("pid") not in mine and _alive(p.get("pid"))]
+
+    # ---- summary ---------------------------------------------------------------------------------
+
+    def _stopped_open_ended(self) -> bool:
+        """A run without --until-done or a duration, stopped by Ctrl-C or `swarm down`: nobody asked for
+        the goals to be reached, so missing them is no failure."""
+        planned = self.until_done or self.duration_s is not None
+        return not planned and self.stop_reason in ("interrupted", "stopped by swarm down")
+
+    def summary(self) -> dict:
+        wall = time.monotonic() - self.wall_start
+        world = {}
+        try:
+            world = json.loads(self.run_dir.world_stats.read_text())
+        except (OSError, ValueError):
+            self.failure_reason = self.failure_reason or "the world left no statistics"
+        with self._metrics_lock:
+            m = self.metrics.summary()
+        if self._world_lost and world.get("stop_reason") and self.stop_reason == "world lost":
+            self.stop_reason = world["stop_reason"]  # it stopped by itself and wrote its statistics
+        if self._world_lost and world.get("stop_reason") not in ("duration reached", "shutdown requested") \
+                and not world.get("stop_reason", "").startswith(("every drone", "duration", "interrupted", "stopped")):
+            self.failure_reason = self.failure_reason or "the world process was lost"
+        sim_time = world.get("sim_time_s", self.metrics.sim_time_s)
+        collisions = world.get("contacts", [])
+        success = (not self.failure_reason and not collisions and bool(m["reached_goal"])
+                   and all(m["reached_goal"].values()))
+        if not self.failure_reason and not success:
+            if collisions:
+                self.failure_reason = f"{len(collisions)} collision(s)"
+            elif not all(m["reached_goal"].values()) and not self._stopped_open_ended():
+                missed = [k for k, v in m["reached_goal"].items() if not v]
+                self.failure_reason = f"drone(s) {', '.join(missed)} did not reach their goal"
+        faults = world.get("faults", []) + self.faults
+        if self._world_lost_fault is not None and not world:
+            faults.append(self._world_lost_fault)
+        for fault in faults:
+            if "detected_wall_unix_s" in fault and "detected_after_s" not in fault:
+                killed = self._last_kill_unix(fault["id"], before_unix=fault["detected_wall_unix_s"])
+                fault["detected_after_s"] = None if killed is None else round(fault["detected_wall_unix_s"] - killed, 4)
+        rtf = None
+        if self._first_states and self._last_states and self._last_states[0] > self._first_states[0]:
+            # over the ticking only: start-up (imports, joins) and shutdown are not simulation speed
+            rtf = (self._last_states[1] - self._first_states[1]) / (self._last_states[0] - self._first_states[0])
+        return {
+            "run_id": self.run_id,
+            "scenario": self.scenario.name,
+            "drones": len(m["reached_goal"]),
+            "clock": self.scenario.world.clock,
+            "sim_time_s": round(sim_time, 4),
+            "wall_time_s": round(wall, 3),
+            "real_time_factor": None if rtf is None else round(rtf, 3),
+            "startup_s": None if self._first_states is None else round(self._first_states[0] - self.wall_start, 3),
+            "success": bool(success),
+            "reason": self.failure_reason or self.stop_reason,
+            "collisions": len(collisions),
+            "contacts": collisions,
+            **{k: m[k] for k in ("min_separation_m", "min_separation_pair", "reached_goal", "time_to_goal_s",
+                                 "path_length_m", "final_position_m", "tracking_error_m", "slack_max_m",
+                                 "planned_ahead_ticks", "solve_ms", "qp_failures",
+                                 "fallbacks", "plans")},
+            "deadline_misses": world.get("deadline_misses"),
+            "too_late_commands": world.get("too_late_commands"),
+            "faults": faults,
+            "rejected_messages": world.get("rejected_messages", {}),
+            "losses": world.get("losses", {}),
+            "injected_faults": self.injector.sent,
+            "recording": [str(p) for p in self.run_dir.recording_parts()] or [str(self.run_dir.recording)],
+            "restarts": self.restarts,
+            "separation_series": None,
+        }
+
+    def write_summary(self) -> dict:
+        summary = self.summary()
+        summary.pop("separation_series")
+        write_json_atomic(self.run_dir.summary, summary)
+        with self._metrics_lock:
+            table = self.metrics.state_table()
+            plans = self.metrics.plan_table()
+            separation = np.array(self.metrics.separation_series, dtype=float).reshape(-1, 2)
+        np.savez_compressed(self.run_dir.path / "states.npz", states=table, columns=np.array(RunMetrics.STATE_COLUMNS),
+                            separation=separation, plans=plans, plan_columns=np.array(RunMetrics.PLAN_COLUMNS))
+        return summary
+
+
+def describe_exit(code: int) -> str:
+    """A child's return code in words: "exit status 1", "killed by SIGKILL"."""
+    if code >= 0:
+        return f"exit status {code}"
+    try:
+        return f"killed by {signal.Signals(-code).name}"
+    except ValueError:
+        return f"killed by signal {-code}"
+
+
+def _alive(pid) -> bool:
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _signal_group(pid: int, sig: int) -> None:
+    try:
+        os.killpg(pid, sig)
+    except (ProcessLookupError, PermissionError):
+        try:
+            os.kill(pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
