@@ -19,16 +19,16 @@ from pathlib import Path
 import numpy as np
 
 from agents.control.delay import LatencyEstimator
-from swarm.core.vehicle import POS
 from agents.control.mpc import MpcSettings
 from agents.control.pilot import Pilot, PilotConfig
 from agents.control.planes import NeighbourTrack, PlaneSettings
 from agents.planning import spacetime_reference
 from agents.planning.reference import Reference
+from swarm.core.scenario import Scenario, scenario_from_toml_text
+from swarm.core.vehicle import POS
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig, BusError
 from swarm.shell.runtime import OncePerKind, RunDir, UsageError, parse_vec3, setup_logging, stop_on_signals
-from swarm.core.scenario import Scenario, scenario_from_toml_text
 
 log = logging.getLogger("agent")
 

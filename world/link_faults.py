@@ -46,7 +46,7 @@ class LinkFaults:
     counts: dict[str, dict[str, int]] = field(default_factory=_empty_counts)
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario) -> "LinkFaults":
+    def from_scenario(cls, scenario: Scenario) -> LinkFaults:
         lossy = tuple(f for f in scenario.faults if f.kind in ("drop", "delay"))
         return cls(lossy, scenario.world.control_dt_s)
 

@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from swarm.core.command_buffer import MAX_DELAY_TICKS, CommandBuffer
+from swarm.core.hold import HoverHold
+from swarm.core.scenario import Scenario, load_scenario, to_toml
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig
 from swarm.shell.runtime import OncePerKind, RunDir, setup_logging, stop_on_signals, write_json_atomic
-from swarm.core.scenario import Scenario, load_scenario, to_toml
-from swarm.core.hold import HoverHold
 from world.link_faults import DelayLine, LinkFaults
 from world.physics import PhysicsWorld
 

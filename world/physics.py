@@ -137,7 +137,7 @@ class PhysicsWorld:
                 log.debug("pybullet client %s already disconnected", self._cid)
             self._cid = -1
 
-    def __enter__(self) -> "PhysicsWorld":
+    def __enter__(self) -> PhysicsWorld:
         return self
 
     def __exit__(self, *exc) -> None:

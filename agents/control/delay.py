@@ -17,7 +17,6 @@ from swarm.core.command_buffer import MAX_DELAY_TICKS
 from swarm.core.vehicle import N_INPUTS, N_STATES, LinearModel
 
 
-
 class LatencyEstimator:
     """The command delay d [ticks] to plan for: the largest lag the world reported over a short window,
     or none while this agent is itself falling behind.

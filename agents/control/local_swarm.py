@@ -11,10 +11,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm.core.command_buffer import CommandBuffer
-from swarm.core.vehicle import POS, VEL, NonlinearQuadrotor
 from agents.control.pilot import Pilot, PilotConfig, PilotStep
 from agents.control.planes import NeighbourTrack
+from swarm.core.command_buffer import CommandBuffer
+from swarm.core.vehicle import POS, VEL, NonlinearQuadrotor
 
 
 @dataclass

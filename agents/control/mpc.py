@@ -24,10 +24,10 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from swarm.core.lqr import PAPER_Q_DIAG, PAPER_R_DIAG, HoldPosition, Lqr
-from swarm.core.vehicle import ANG, N_INPUTS, N_STATES, POS, VEL, LinearModel
 from agents.control.ots import TargetSelector
 from agents.control.planes import PlaneSet
+from swarm.core.lqr import PAPER_Q_DIAG, PAPER_R_DIAG, HoldPosition, Lqr
+from swarm.core.vehicle import ANG, N_INPUTS, N_STATES, POS, VEL, LinearModel
 
 CONSTRAINT_MODES = ("soft", "hard", "none")
 _ACCEPTED = {"solved", "solved inaccurate", "budget reached"}
@@ -394,7 +394,8 @@ class Mpc:
             res, status, more = self._run_osqp()
             iterations += more
         self.counters.box_relaxed += relaxed
-        if status == "maximum iterations reached" and res.x is not None and float(res.info.prim_res) <= self.settings.budget_prim_res:
+        nearly_converged = res.x is not None and float(res.info.prim_res) <= self.settings.budget_prim_res
+        if status == "maximum iterations reached" and nearly_converged:
             status = "budget reached"
         self.counters.solves += 1
         self.counters.by_status[status] = self.counters.by_status.get(status, 0) + 1

@@ -8,12 +8,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agents.control.delay import MAX_DELAY_TICKS, InputSchedule, predict_ahead
-from swarm.core.vehicle import CF2X, N_STATES, POS, DroneParams, LinearModel
 from agents.control.mpc import MpcResult, MpcSettings, OutputMpc
 from agents.control.observer import DisturbanceObserver
 from agents.control.planes import NeighbourTrack, PlaneBuilder, PlaneSet, PlaneSettings
 from agents.planning.reference import Reference, ReferenceTracker, polyline_reference
-
+from swarm.core.vehicle import CF2X, N_STATES, POS, DroneParams, LinearModel
 
 _NO_RPM_AHEAD = np.zeros((0, 4))
 

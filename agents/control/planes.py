@@ -86,7 +86,7 @@ class PlaneSet:
     scale: np.ndarray = field(default_factory=lambda: np.ones(3))
 
     @classmethod
-    def empty(cls, n_stages: int, n_slots: int, scale: np.ndarray) -> "PlaneSet":
+    def empty(cls, n_stages: int, n_slots: int, scale: np.ndarray) -> PlaneSet:
         normals = np.zeros((n_stages, n_slots, 3))
         normals[..., 0] = 1.0
         return cls(

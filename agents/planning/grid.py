@@ -22,9 +22,10 @@ What a free cell guarantees
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -181,7 +182,7 @@ class OccupancyGrid:
         resolution_m: float,
         inflate_m: float,
         inflate_bounds: bool = True,
-    ) -> "OccupancyGrid":
+    ) -> OccupancyGrid:
         """Map `obstacles` inflated by `inflate_m` inside `bounds` = (lower (3,), upper (3,)) metres.
 
         obstacles: (kind, center (3,), size) tuples or objects with .kind/.center/.size; kind "box"

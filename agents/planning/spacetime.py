@@ -29,7 +29,8 @@ from __future__ import annotations
 import heapq
 import math
 import time
-from typing import Any, Hashable
+from collections.abc import Hashable
+from typing import Any
 
 import numpy as np
 

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.shell.runtime import RunDir
 from swarm.core.scenario import circle_swap, with_overrides
 from swarm.services.supervisor import Supervisor, new_run_id
+from swarm.shell.runtime import RunDir
 
 
 def run_one(n_drones: int, duration_s: float, clock: str, root: Path) -> dict:

@@ -30,9 +30,9 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
+from swarm.core.scenario import Obstacle, Scenario, ScenarioError, load_scenario
 from swarm.services.metrics import GOAL_TOLERANCE_M
 from swarm.shell.runtime import UsageError
-from swarm.core.scenario import Obstacle, Scenario, ScenarioError, load_scenario
 
 log = logging.getLogger(__name__)
 

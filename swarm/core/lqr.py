@@ -24,7 +24,7 @@ class Lqr:
     r: np.ndarray
 
     @classmethod
-    def from_model(cls, model: LinearModel, q: np.ndarray, r: np.ndarray) -> "Lqr":
+    def from_model(cls, model: LinearModel, q: np.ndarray, r: np.ndarray) -> Lqr:
         q = np.diag(q) if np.ndim(q) == 1 else np.asarray(q, float)
         r = np.diag(r) if np.ndim(r) == 1 else np.asarray(r, float)
         p = solve_discrete_are(model.a, model.b, q, r)

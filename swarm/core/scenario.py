@@ -17,10 +17,11 @@ import json
 import math
 import os
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 Vec3 = tuple[float, float, float]
 Bounds = tuple[Vec3, Vec3]
@@ -812,19 +813,19 @@ def with_overrides(scenario: Scenario, **changes: Any) -> Scenario:
 
 
 __all__ = [
-    "Bounds",
     "CLOCKS",
     "CONSTRAINT_MODES",
     "DEFAULT_BOUNDS",
-    "DroneSpec",
     "FAULT_KEYS",
     "FAULT_KINDS",
-    "FaultSpec",
-    "MpcConfig",
     "NOMINAL_MASS_KG",
     "OBSTACLE_KINDS",
-    "Obstacle",
     "PLANNER_ALGORITHMS",
+    "Bounds",
+    "DroneSpec",
+    "FaultSpec",
+    "MpcConfig",
+    "Obstacle",
     "PlannerConfig",
     "Scenario",
     "ScenarioError",

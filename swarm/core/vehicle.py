@@ -148,7 +148,7 @@ class LinearModel:
     params: DroneParams
 
     @classmethod
-    def hover(cls, dt_s: float, params: DroneParams = CF2X) -> "LinearModel":
+    def hover(cls, dt_s: float, params: DroneParams = CF2X) -> LinearModel:
         if not dt_s > 0:
             raise ValueError(f"dt_s must be positive, got {dt_s}")
         a_c, b_c = continuous_hover_model(params)

@@ -65,11 +65,11 @@ from dataclasses import dataclass, field
 import zenoh
 
 __all__ = [
+    "Bus",
     "BusConfig",
     "BusError",
-    "Bus",
-    "Publisher",
     "Declared",
+    "Publisher",
     "free_tcp_endpoint",
 ]
 
@@ -518,7 +518,7 @@ class Bus:
                 return
             try:
                 callback(str(sample.key_expr), sample.payload.to_bytes())
-            except Exception as exc:  # noqa: BLE001 - user code must not kill the session
+            except Exception as exc:
                 self._record_error(key_expr, exc)
 
         try:
@@ -544,7 +544,7 @@ class Bus:
             request = query.payload.to_bytes() if query.payload is not None else b""
             try:
                 reply = handler(str(query.key_expr), request)
-            except Exception as exc:  # noqa: BLE001 - user code must not kill the session
+            except Exception as exc:
                 self._record_error(key, exc)
                 query.reply_err(f"handler raised {type(exc).__name__}".encode())
                 return
@@ -641,7 +641,7 @@ class Bus:
             watch.track(key, alive)
             try:
                 on_change(key, alive)
-            except Exception as exc:  # noqa: BLE001 - user code must not kill the session
+            except Exception as exc:
                 self._record_error(f"alive {key_expr}", exc)
 
         try:

@@ -16,8 +16,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-from swarm.shell.runtime import RunDir, process_name
 from swarm.core.scenario import SIGNAL_FAULTS, FaultSpec
+from swarm.shell.runtime import RunDir, process_name
 
 log = logging.getLogger("supervisor")
 

@@ -25,12 +25,13 @@ Algorithms (the request's; "" or "default" means the scenario's ``planner.algori
 
 Replies
     ``times_s`` runs from the start of the path: the planner's times for space-time plans, otherwise the
-    time along the polyline at the request's ``max_speed_mps``. Statuses: ok; out_of_bounds (start or
-    goal outside the bounds); goal_in_obstacle (goal within the inflated margin); no_path; timeout
-    (planning budget PLANNING_BUDGET_S spent; FLEET_BUDGET_S per drone for the start-up fleet plans); bad_request (undecodable request, unknown algorithm,
-    start inside an obstacle — the wire has no start_in_obstacle status, the log says which). A start
-    that is merely inside the inflated margin (a drone that drifted close to an obstacle and replans)
-    is moved to the nearest free cell centre, and the path starts with the drone's true position.
+    time along the polyline at the request's ``max_speed_mps``. Statuses: ok; out_of_bounds (start or goal
+    outside the bounds); goal_in_obstacle (goal within the inflated margin); no_path; timeout (planning
+    budget PLANNING_BUDGET_S spent; FLEET_BUDGET_S per drone for the start-up fleet plans); bad_request
+    (undecodable request, unknown algorithm, start inside an obstacle — the wire has no start_in_obstacle
+    status, the log says which). A start that is merely inside the inflated margin (a drone that drifted
+    close to an obstacle and replans) is moved to the nearest free cell centre, and the path starts with
+    the drone's true position.
 """
 
 from __future__ import annotations
@@ -46,12 +47,12 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.core.vehicle import CF2X
 from agents.planning import OccupancyGrid, PlanResult, SpaceTimePlanner, astar, path_length_m, rrt_star, shorten
+from swarm.core.scenario import Scenario, load_scenario
+from swarm.core.vehicle import CF2X
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig
 from swarm.shell.runtime import OncePerKind, RunDir, setup_logging, stop_on_signals
-from swarm.core.scenario import Scenario, load_scenario
 
 log = logging.getLogger("planner")
 

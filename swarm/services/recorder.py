@@ -16,11 +16,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from swarm.core.scenario import Scenario, load_scenario
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig
 from swarm.recording.writer import Recording
 from swarm.shell.runtime import OncePerKind, RunDir, setup_logging, stop_on_signals
-from swarm.core.scenario import Scenario, load_scenario
 
 log = logging.getLogger("recorder")
 

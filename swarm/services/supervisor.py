@@ -21,13 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.core.scenario import Scenario, to_toml
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig, BusError, free_tcp_endpoint
 from swarm.services.fault_injection import SignalInjector
 from swarm.services.metrics import RunMetrics
 from swarm.services.restarts import RESTARTABLE, Restart, Restarter
 from swarm.shell.runtime import RunDir, process_name, write_json_atomic
-from swarm.core.scenario import Scenario, to_toml
 
 log = logging.getLogger("supervisor")
 
@@ -282,7 +282,7 @@ class Supervisor:
             plan = wire.Plan.unpack(payload)
         except wire.WireError:
             return
-        ok = not (":" in plan.status)  # fallbacks are published as "<fallback>:<solver status>"
+        ok = ":" not in plan.status  # fallbacks are published as "<fallback>:<solver status>"
         with self.view.lock:
             self.view.solve_ms[plan.drone_id] = plan.solve_ms
             self.view.status[plan.drone_id] = plan.status

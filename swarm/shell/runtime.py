@@ -77,7 +77,7 @@ class RunDir:
     def world_stats(self) -> Path:
         return self.path / "world_stats.json"
 
-    def create(self) -> "RunDir":
+    def create(self) -> RunDir:
         self.logs.mkdir(parents=True, exist_ok=True)
         self.procs.mkdir(parents=True, exist_ok=True)
         return self

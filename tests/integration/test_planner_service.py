@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.node import AgentNode, pilot_config
 from agents.control.pilot import Pilot
+from agents.node import AgentNode, pilot_config
 from agents.planning import obstacle_distance, spacetime_reference
+from swarm.core.scenario import scenario_from_toml_text
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig, free_tcp_endpoint
-from swarm.core.scenario import scenario_from_toml_text
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -272,7 +272,7 @@ def test_the_agent_follows_the_path_publishes_it_and_replans_when_far_behind(pla
     stuck = np.zeros(12)
     stuck[:3] = START  # the drone does not move: its schedule runs away from it
     dt_s = node.pilot.config.dt_s
-    for tick in range(int(10.0 / dt_s)):
+    for tick in range(int(10.0 / dt_s)):  # noqa: B007 (read after the loop)
         node.maybe_replan(stuck)
         if node.pilot.tracker.reference is not reference:
             break

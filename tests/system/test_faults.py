@@ -382,7 +382,7 @@ def test_every_tick_gets_a_bounded_command_even_when_the_qp_fails(swarm_run, tmp
     # every tick answered (lockstep: the world counts a miss for any tick it had to stop waiting on);
     # plans reach the supervisor best-effort (never blocking an agent), so a few may drop under load
     assert s["deadline_misses"] == 0 and s["plans"] >= 0.99 * 2 * ticks, (s["plans"], ticks)
-    assert 0.0 <= rpm_bounds[0] and rpm_bounds[1] <= 21703.0, rpm_bounds
+    assert rpm_bounds[0] >= 0.0 and rpm_bounds[1] <= 21703.0, rpm_bounds
     if infeasible:
         assert s["qp_failures"] > 0.9 * s["plans"] and s["fallbacks"] == s["qp_failures"], s
     else:

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from agents.planning import obstacle_distance
-from swarm.recording.reader import entity_paths
 from swarm.core.scenario import load_scenario
+from swarm.recording.reader import entity_paths
 
 from .conftest import load_states, load_summary
 

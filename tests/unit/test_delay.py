@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from agents.control.delay import InputSchedule, LatencyEstimator, predict_ahead
-from swarm.core.command_buffer import CommandBuffer
 from agents.control.local_swarm import Link, circle_swap_points, fly
-from swarm.core.vehicle import ANG, POS, RATE, LinearModel
 from agents.control.mpc import Mpc, MpcSettings, steady_reference
 from agents.control.pilot import Pilot, PilotConfig
+from swarm.core.command_buffer import CommandBuffer
+from swarm.core.vehicle import ANG, POS, RATE, LinearModel
 
 DT = 1.0 / 48.0
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarm.core.vehicle import CF2X, NonlinearQuadrotor
 from swarm.core.hold import HoverHold
+from swarm.core.vehicle import CF2X, NonlinearQuadrotor
 from world.physics import PhysicsWorld
 
 HOLD = np.array([0.5, -0.2, 1.0])

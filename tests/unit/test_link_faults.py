@@ -6,8 +6,8 @@ from __future__ import annotations
 import threading
 import time
 
-from swarm.services.fault_injection import SignalFault, signal_schedule
 from swarm.core.scenario import FaultSpec
+from swarm.services.fault_injection import SignalFault, signal_schedule
 from world.link_faults import DelayLine, LinkFaults
 
 DT_S = 1 / 48

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from swarm.core.vehicle import CF2X, Mixer, LinearModel, NonlinearQuadrotor, continuous_hover_model, zero_order_hold
+from swarm.core.vehicle import CF2X, LinearModel, Mixer, NonlinearQuadrotor, continuous_hover_model, zero_order_hold
 
 
 def rk4_linear(a, b, x, u, dt, steps=2000):

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from swarm.core.vehicle import CF2X, POS, VEL, LinearModel, NonlinearQuadrotor
 from agents.control.mpc import Mpc, MpcSettings, OutputMpc, RegularMpc, steady_reference
-from agents.control.planes import PlaneBuilder, NeighbourTrack
+from agents.control.planes import NeighbourTrack, PlaneBuilder
 from agents.planning.reference import polyline_reference
+from swarm.core.vehicle import CF2X, POS, VEL, LinearModel, NonlinearQuadrotor
 
 DT = 1 / 48
 

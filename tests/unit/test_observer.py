@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from swarm.core.vehicle import CF2X, LinearModel, NonlinearQuadrotor
 from agents.control.observer import DisturbanceObserver, disturbance_input
 from agents.control.pilot import Pilot, PilotConfig
+from swarm.core.vehicle import CF2X, LinearModel, NonlinearQuadrotor
 
 DT = 1 / 48
 

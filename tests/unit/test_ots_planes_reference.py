@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from swarm.core.vehicle import POS, VEL, ANG, LinearModel
 from agents.control.mpc import MpcSettings, OutputMpc
 from agents.control.planes import NeighbourTrack, PlaneBuilder, PlaneSettings
 from agents.planning.reference import ReferenceTracker, polyline_reference
+from swarm.core.vehicle import POS, LinearModel
 
 DT = 1 / 48
 

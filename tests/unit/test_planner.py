@@ -322,11 +322,10 @@ def crossing(n: int, rng, grid: OccupancyGrid, snap: bool = True):
 EMPTY_01 = OccupancyGrid.from_obstacles(ROOM, [], 0.1, 0.1)
 
 
-def test_spacetime_crossings_keep_the_proved_separation_and_wait():
+def test_spacetime_crossings_keep_the_proved_separation():
     rng = np.random.default_rng(7)
     bound = separation_bound_m(R_SAFE, EMPTY_01.resolution_m)
     assert bound >= R_SAFE - EMPTY_01.resolution_m * math.sqrt(3) / 2  # stronger than R - h sqrt(3)/2
-    waited = 0
     for trial in range(10):
         n = int(rng.integers(2, 7))
         planner = SpaceTimePlanner(EMPTY_01, dt_s=0.1, safety_radius_m=R_SAFE, max_time_steps=400)

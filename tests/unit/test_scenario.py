@@ -169,7 +169,7 @@ def test_ints_accepted_for_floats_and_converted() -> None:
 
 def test_builtins_listed_with_descriptions() -> None:
     builtins = builtin_scenarios()
-    assert EXPECTED_BUILTINS <= set(builtins)
+    assert set(builtins) >= EXPECTED_BUILTINS
     assert all(description and "\n" not in description for description in builtins.values())
 
 

@@ -1,8 +1,6 @@
 import numpy as np
 import pytest
 
-from swarm.core.lqr import PAPER_Q_DIAG, PAPER_R_DIAG, Lqr
-from swarm.core.vehicle import POS, LinearModel, NonlinearQuadrotor
 from agents.control.mpc import MpcSettings, RegularMpc
 from agents.control.terminal_set import (
     TerminalSetError,
@@ -11,6 +9,8 @@ from agents.control.terminal_set import (
     maximal_admissible_set,
     terminal_set,
 )
+from swarm.core.lqr import PAPER_Q_DIAG, PAPER_R_DIAG, Lqr
+from swarm.core.vehicle import POS, LinearModel, NonlinearQuadrotor
 
 DT = 1 / 48
 
