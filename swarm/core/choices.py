@@ -1,0 +1,129 @@
+"""The closed sets of choices of the whole system, in one place.
+
+The scenario loader, the wire schema, the processes and the command line validate against these;
+each member is also the string (or number) written in TOML files, messages and the summary.
+"""
+
+from __future__ import annotations
+
+import enum
+
+
+class Clock(enum.StrEnum):
+    LOCKSTEP = "lockstep"  # the world waits for every live agent's command each tick (deterministic)
+    REALTIME = "realtime"  # the world paces to the wall clock
+
+
+class ConstraintMode(enum.StrEnum):
+    """How the separating planes enter the MPC."""
+
+    SOFT = "soft"  # slack per neighbour per stage, penalised: always feasible
+    HARD = "hard"
+    NONE = "none"
+
+
+class ObstacleKind(enum.StrEnum):
+    BOX = "box"  # size: [x, y, z] full extents
+    SPHERE = "sphere"  # size: [radius]
+    CYLINDER = "cylinder"  # size: [radius, height], axis along z
+
+
+class PlannerAlgorithm(enum.StrEnum):
+    ASTAR = "astar"
+    RRTSTAR = "rrtstar"
+    SPACETIME_ASTAR = "spacetime-astar"
+    STRAIGHT = "straight"
+
+
+class PathStatus(enum.StrEnum):
+    """A path reply's status."""
+
+    OK = "ok"
+    NO_PATH = "no_path"
+    OUT_OF_BOUNDS = "out_of_bounds"
+    GOAL_IN_OBSTACLE = "goal_in_obstacle"
+    TIMEOUT = "timeout"
+    BAD_REQUEST = "bad_request"
+
+
+class DroneMode(enum.IntEnum):
+    """Who is flying a drone, as reported in ``DroneStates.mode``."""
+
+    FLOWN = 0  # flown by its agent's motor commands
+    HOVER_HOLD = 1  # the world holds it in hover (agent silent, lost or late)
+    WAITING = 2  # spawned, waiting for its agent's "ready"
+
+
+class HoldReason(enum.StrEnum):
+    """Why the world holds a drone in hover (also the fault and event kind it reports)."""
+
+    AGENT_LOST = "agent_lost"  # its liveliness token vanished
+    AGENT_SILENT = "agent_silent"  # no command for the hang timeout
+    AGENT_LATE = "agent_late"  # realtime: too few commands in time to be flown
+
+
+class EventKind(enum.StrEnum):
+    """`event` messages' kinds (receivers accept any short name; these are the ones the system sends)."""
+
+    JOIN = "join"
+    REJOIN = "rejoin"
+    READY = "ready"
+    LEAVE = "leave"
+    COLLISION = "collision"
+    AGENT_LOST = "agent_lost"
+    AGENT_SILENT = "agent_silent"
+    AGENT_LATE = "agent_late"
+    RESUME = "resume"
+    RESTART = "restart"
+    FAULT_INJECTED = "fault_injected"
+    WORLD_STARTED = "world_started"
+    WORLD_STOPPED = "world_stopped"
+
+
+class FaultKind(enum.StrEnum):
+    """A scenario's `[[faults]] kind`."""
+
+    KILL = "kill"  # SIGKILL to the agent
+    STOP = "stop"  # SIGSTOP
+    RESUME = "resume"  # SIGCONT
+    DROP = "drop"  # lose a fraction of a link's messages (and delay the rest)
+    DELAY = "delay"  # delay a link's messages
+
+
+SIGNAL_FAULTS = (FaultKind.KILL, FaultKind.STOP, FaultKind.RESUME)
+
+
+class FaultLink(enum.StrEnum):
+    """The links the world can make lossy (`[[faults]] key`)."""
+
+    STATES = "states"  # what the agent hears
+    COMMANDS = "commands"
+    PLANS = "plans"  # its relayed prediction
+
+
+class ControlCommand(enum.StrEnum):
+    SHUTDOWN = "shutdown"
+
+
+class StopReason(enum.StrEnum):
+    """Why a run stopped (the summary's `reason` when it succeeded, or the world's `stop_reason`)."""
+
+    ALL_AT_GOAL = "every drone reached its goal"
+    DURATION = "duration reached"
+    SHUTDOWN = "shutdown requested"
+    INTERRUPTED = "interrupted"
+    SWARM_DOWN = "stopped by swarm down"
+    WORLD_STOPPED = "the world stopped"
+    WORLD_EXITED = "world exited"
+    WORLD_LOST = "world lost"
+    AGENT_START_FAILED = "agent failed to start"
+
+
+class ExitCode(enum.IntEnum):
+    """Exit statuses of `swarm` and of every process of a run."""
+
+    OK = 0
+    FAILURE = 1  # the run failed (reason printed)
+    USAGE = 2  # a bad flag, value or file: nothing started (an agent refused at join too)
+    WORLD_GONE = 3  # an agent whose world vanished
+    INTERRUPTED = 130  # Ctrl-C before a run started
