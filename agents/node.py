@@ -18,37 +18,25 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.control.config import pilot_config
 from agents.control.delay import LatencyEstimator
-from agents.control.mpc import MpcSettings
-from agents.control.pilot import Pilot, PilotConfig
-from agents.control.planes import NeighbourTrack, PlaneSettings
+from agents.control.pilot import Pilot
+from agents.control.planes import NeighbourTrack
+from agents.flags import add_agent_arguments
 from agents.planning import spacetime_reference
 from agents.planning.reference import Reference
+from swarm.core.choices import Clock, ControlCommand, DroneMode, ExitCode
 from swarm.core.scenario import Scenario, scenario_from_toml_text
 from swarm.core.vehicle import POS
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig, BusError
-from swarm.shell.runtime import OncePerKind, RunDir, UsageError, parse_vec3, setup_logging, stop_on_signals
+from swarm.shell.process import run_profiled
+from swarm.shell.runtime import OncePerKind, RunDir, UsageError, process_name, setup_logging, stop_on_signals
 
 log = logging.getLogger("agent")
 
-PLANES_EVERY_TICKS = 4  # plans carry their planes (most of their bytes) only on every 4th tick
 WORLD_SILENT_S = 3.0  # no states for this long (a hung world): stop commanding
 # a crashed world is noticed sooner, by its liveliness token (milliseconds after the process dies)
-
-
-def pilot_config(scenario: Scenario) -> PilotConfig:
-    m = scenario.mpc
-    q = (m.q_position,) * 3 + (m.q_other,) * 9
-    # Neighbour slots are fixed when the QP is built: room for every scenario drone plus two that may
-    # join later, up to the scenario's cap (empty slots still cost solver time).
-    slots = min(m.max_neighbours, max(len(scenario.drones) - 1, 0) + 2)
-    mpc = MpcSettings(horizon=m.horizon, constraints=m.constraints, max_neighbours=slots,
-                      slack_weight=m.slack_weight, slack_linear_weight=0.1 * m.slack_weight,
-                      q_diag=q, r_diag=(m.r_input,) * 4)
-    planes = PlaneSettings(safety_radius_m=m.safety_radius_m, vertical_scale=m.vertical_scale)
-    return PilotConfig(dt_s=scenario.world.control_dt_s, mpc=mpc, planes=planes,
-                       cruise_speed_mps=scenario.planner.max_speed_mps)
 
 
 class AgentNode:
@@ -77,7 +65,7 @@ class AgentNode:
         bus.watch_alive(keys.alive(run_id, "world"), self._on_world_alive)
         self.scenario: Scenario | None = None
         self.pilot: Pilot | None = None
-        self.clock = "lockstep"
+        self.clock = Clock.LOCKSTEP
         # realtime: how late the commands reach the world, so the pilot plans for when they are flown
         self.latency = LatencyEstimator()
 
@@ -105,8 +93,8 @@ class AgentNode:
         msg = self.rejected.unpack(wire.Control, payload)
         if msg is None:
             return
-        if msg.command == "shutdown":
-            self.exit_reason = "shutdown"
+        if msg.command == ControlCommand.SHUTDOWN:
+            self.exit_reason = ControlCommand.SHUTDOWN
             self.stop.set()
             with self._lock:
                 self._new_states.notify_all()
@@ -238,7 +226,7 @@ class AgentNode:
         start = np.array(state[POS], float)
         log.info("drone %d is %.2f m off its reference schedule for %.1f s: replanning from %s", self.drone_id,
                  float(np.linalg.norm(start - scheduled)), self.REPLAN_AFTER_S, np.round(start, 2).tolist())
-        if self.clock == "lockstep":
+        if self.clock == Clock.LOCKSTEP:
             reply = self._query_path(start, self.REPLAN_QUERY_TIMEOUT_S)
             if reply is not None:
                 self._follow_path(reply, start)
@@ -278,7 +266,7 @@ class AgentNode:
         """Tracks of the other drones, with the predictions the world relays (made at the previous tick)."""
         tick = states.tick
         relayed = len(states.trajectories_m) == len(states.ids)
-        flown = int(wire.DroneMode.FLOWN)
+        flown = int(DroneMode.FLOWN)
         tracks = []
         for row, other in enumerate(states.ids):
             other = int(other)
@@ -295,19 +283,19 @@ class AgentNode:
     def run(self) -> int:
         last_tick = -1
         had_states = False
-        flown = int(wire.DroneMode.FLOWN)
+        flown = int(DroneMode.FLOWN)
         while not self.stop.is_set():
             states = self._next_states(last_tick)
             if states is None:
                 if self.world_lost:
                     log.error("the world is gone (liveliness lost): stopping")
-                    return 3
+                    return ExitCode.WORLD_GONE
                 if self.stop.is_set():
                     break
                 if had_states:
                     self.exit_reason = "world lost"
                     log.error("no states from the world for %.1f s: stopping", WORLD_SILENT_S)
-                    return 3
+                    return ExitCode.WORLD_GONE
                 continue
             had_states = True
             skipped_ticks = states.tick - last_tick - 1 if last_tick >= 0 else 0
@@ -315,13 +303,13 @@ class AgentNode:
             rows = np.flatnonzero(states.ids == self.drone_id)
             # not spawned yet, or waiting to take off: nothing to answer. Held by the world (this agent
             # was silent, e.g. stopped): answer anyway, the first command back takes the drone back.
-            if len(rows) == 0 or states.mode[rows[0]] not in (flown, int(wire.DroneMode.HOVER_HOLD)):
+            if len(rows) == 0 or states.mode[rows[0]] not in (flown, int(DroneMode.HOVER_HOLD)):
                 continue
             x0 = states.state_vector(self.drone_id)
             t0 = time.perf_counter()
             neighbours = self._neighbours(states)
             delay_ticks = 0
-            if self.clock == "realtime" and len(states.command_lag_ticks):
+            if self.clock == Clock.REALTIME and len(states.command_lag_ticks):
                 self.latency.observe(int(states.command_lag_ticks[rows[0]]), skipped_ticks=skipped_ticks)
                 delay_ticks = self.latency.ticks
             flown_wrench = self.mixer.wrench_from_rpm(states.rpm_flown[rows[0]]) if len(states.rpm_flown) else None
@@ -335,7 +323,7 @@ class AgentNode:
             self.timing_s[1] += t2 - t1
             self.timing_s[2] += t3 - t2
             self.timing_s[3] += 1
-        return 0
+        return ExitCode.OK
 
     def _publish(self, states: wire.DroneStates, step) -> None:
         """The command (with the predicted trajectory the world relays to the neighbours) first: the
@@ -347,7 +335,7 @@ class AgentNode:
         self._cmd_pub.put(wire.MotorCommand.pack_fields(
             drone_id=self.drone_id, tick=tick, rpm=step.rpm, seq=self._seq, trajectory_m=step.trajectory_m,
             aim_tick=step.aim_tick, rpm_ahead=step.rpm_ahead))
-        if tick % PLANES_EVERY_TICKS:
+        if tick % wire.PLANES_EVERY_TICKS:
             stage = slot = np.zeros(0, dtype=np.int64)
             coef, offsets = np.zeros((0, 3)), np.zeros(0)
         else:
@@ -372,22 +360,19 @@ class AgentNode:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="swarm agent", description="run one drone's agent in the foreground")
-    parser.add_argument("--connect", default=None, help="Zenoh endpoint of the run, e.g. tcp/127.0.0.1:7447")
-    parser.add_argument("--zenoh-config", default=None, help="zenoh JSON5 configuration file (deploy/zenoh)")
-    parser.add_argument("--run", required=True, help="run id")
-    parser.add_argument("--id", type=int, required=True)
-    parser.add_argument("--start", type=parse_vec3, required=True)
-    parser.add_argument("--goal", type=parse_vec3, required=True)
-    parser.add_argument("--run-dir", default=None, help="register in this run directory (for swarm ls/kill)")
-    return parser
+    return add_agent_arguments(argparse.ArgumentParser(prog="swarm agent", description="run one drone's agent"))
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one agent; a start-up failure (no endpoint, no run there, refused join) raises UsageError
-    with one line for the caller to report (`swarm agent` prints it, `python -m agents` logs it)."""
-    args = build_parser().parse_args(argv)
-    setup_logging(f"agent-{args.id}")
+    return run(build_parser().parse_args(argv))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run one agent from parsed flags; a start-up failure (no endpoint, no run there, refused join)
+    raises UsageError with one line for the caller to report (`swarm agent` prints it, `python -m
+    agents` logs it)."""
+    name = process_name("agent", args.id)
+    setup_logging(name)
     # zenoh callback threads and the control loop share the GIL: hand it over quickly, so that a
     # callback decoding a neighbour's message never holds up the loop for a whole 5 ms default slice
     sys.setswitchinterval(float(os.environ.get("SWARM_SWITCH_INTERVAL_S", "0.0002")))
@@ -398,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = BusConfig(mode="client", connect=(args.connect,) if args.connect else (),
                            config_file=args.zenoh_config)
-        bus = Bus(config, name=f"agent-{args.id}")
+        bus = Bus(config, name=name)
     except BusError as err:
         raise UsageError(f"swarm agent: cannot reach the run: {err}") from None
     with bus:
@@ -409,16 +394,8 @@ def main(argv: list[str] | None = None) -> int:
         except RuntimeError as err:
             raise UsageError(f"swarm agent: {err}") from None
         log.info("drone %d joined run %s (%s clock)", args.id, args.run, node.clock)
-        profile_dir = os.environ.get("SWARM_PROFILE_DIR")  # developer aid: cProfile of the control loop
-        if profile_dir:
-            import cProfile
-
-            profiler = cProfile.Profile()
-            code = profiler.runcall(node.run)
-            profiler.dump_stats(str(Path(profile_dir) / f"agent-{args.id}.prof"))
-        else:
-            code = node.run()
-        if code == 0 and node.exit_reason != "shutdown":
+        code = run_profiled(name, node.run)
+        if code == ExitCode.OK and node.exit_reason != ControlCommand.SHUTDOWN:
             node.leave()  # a graceful leave (TERM/INT): the world removes the body
         wait_s, step_s, pub_s, ticks = node.timing_s
         if ticks:

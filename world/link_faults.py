@@ -30,11 +30,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm.core.scenario import FAULT_KEYS, FaultSpec, Scenario
+from swarm.core.choices import FaultLink
+from swarm.core.scenario import FaultSpec, Scenario
 
 
 def _empty_counts() -> dict[str, dict[str, int]]:
-    return {key: {"messages": 0, "dropped": 0, "delayed": 0} for key in FAULT_KEYS}
+    return {key: {"messages": 0, "dropped": 0, "delayed": 0} for key in FaultLink}
 
 
 @dataclass

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
+from swarm.core.choices import ObstacleKind
 from swarm.core.vehicle import CF2X, DroneParams
 from world import aero as aero_model
 from world.urdf import default_urdf_path
@@ -28,7 +29,6 @@ GROUND = -1
 # 0 means "within about a millimetre"; penetration is negative.
 CONTACT_TOLERANCE_M = 0.0
 
-OBSTACLE_KINDS = ("box", "sphere", "cylinder")
 
 # Column layout of PhysicsWorld._raw().
 _POS, _QUAT, _VEL, _OMEGA, _EULER, _ROT = (
@@ -152,18 +152,18 @@ class PhysicsWorld:
         """Static collision body; box size = full extents (3,), sphere [radius], cylinder [radius, height] (z-axis)."""
         size = np.atleast_1d(np.asarray(size, float))
         center = [float(c) for c in np.asarray(center, float).reshape(3)]
-        if kind == "box":
+        if kind == ObstacleKind.BOX:
             shape = p.createCollisionShape(
                 p.GEOM_BOX, halfExtents=(size.reshape(3) / 2.0).tolist(), physicsClientId=self._cid
             )
-        elif kind == "sphere":
+        elif kind == ObstacleKind.SPHERE:
             shape = p.createCollisionShape(p.GEOM_SPHERE, radius=float(size[0]), physicsClientId=self._cid)
-        elif kind == "cylinder":
+        elif kind == ObstacleKind.CYLINDER:
             shape = p.createCollisionShape(
                 p.GEOM_CYLINDER, radius=float(size[0]), height=float(size[1]), physicsClientId=self._cid
             )
         else:
-            raise ValueError(f"unknown obstacle kind {kind!r}, expected one of {OBSTACLE_KINDS}")
+            raise ValueError(f"unknown obstacle kind {kind!r}, expected one of {', '.join(ObstacleKind)}")
         body = p.createMultiBody(
             baseMass=0.0, baseCollisionShapeIndex=shape, basePosition=center, physicsClientId=self._cid
         )

@@ -14,6 +14,7 @@ import numpy as np
 from agents.control.pilot import Pilot, PilotConfig, PilotStep
 from agents.control.planes import NeighbourTrack
 from swarm.core.command_buffer import CommandBuffer
+from swarm.core.geometry import min_pairwise_distance
 from swarm.core.vehicle import POS, VEL, NonlinearQuadrotor
 
 
@@ -133,7 +134,5 @@ def fly(
 
 
 def _min_separation(points: np.ndarray) -> float:
-    if len(points) < 2:
-        return float("inf")
-    d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
-    return float(d[np.triu_indices(len(points), 1)].min())
+    closest = min_pairwise_distance(points)
+    return float("inf") if closest is None else closest

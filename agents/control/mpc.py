@@ -26,16 +26,21 @@ import scipy.sparse as sp
 
 from agents.control.ots import TargetSelector
 from agents.control.planes import PlaneSet
-from swarm.core.lqr import PAPER_Q_DIAG, PAPER_R_DIAG, HoldPosition, Lqr
+from swarm.core.choices import ConstraintMode
+from swarm.core.hold import HoverHold
+from swarm.core.lqr import PAPER_Q_DIAG, PAPER_R_DIAG, Lqr
+from swarm.core.scenario import MpcConfig
 from swarm.core.vehicle import ANG, N_INPUTS, N_STATES, POS, VEL, LinearModel
 
-CONSTRAINT_MODES = ("soft", "hard", "none")
 _ACCEPTED = {"solved", "solved inaccurate", "budget reached"}
+
+
+_RUN_DEFAULTS = MpcConfig()  # a scenario's [mpc] defaults: the library's too
 
 
 @dataclass(frozen=True)
 class MpcSettings:
-    horizon: int = 20
+    horizon: int = _RUN_DEFAULTS.horizon
     q_diag: tuple[float, ...] = tuple(PAPER_Q_DIAG)
     r_diag: tuple[float, ...] = tuple(PAPER_R_DIAG)
     max_speed_mps: float = 2.0
@@ -44,10 +49,10 @@ class MpcSettings:
     thrust_max_weights: float = 1.5
     position_lower_m: tuple[float, float, float] | None = None
     position_upper_m: tuple[float, float, float] | None = None
-    constraints: str = "soft"
-    max_neighbours: int = 8
-    slack_weight: float = 5e4
-    slack_linear_weight: float = 5e3
+    constraints: str = _RUN_DEFAULTS.constraints
+    max_neighbours: int = _RUN_DEFAULTS.max_neighbours
+    slack_weight: float = _RUN_DEFAULTS.slack_weight
+    slack_linear_weight: float = 0.1 * _RUN_DEFAULTS.slack_weight
     # With soft constraints a solve the state box (speed, angles, position) makes infeasible is
     # repeated with the box soft, one slack per stage: a drone knocked outside it (a late command, a
     # collision, a gust) gets a plan back into it instead of no plan. (Always soft, the box would
@@ -76,8 +81,8 @@ class MpcSettings:
     def __post_init__(self):
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
-        if self.constraints not in CONSTRAINT_MODES:
-            raise ValueError(f"constraints must be one of {CONSTRAINT_MODES}, got {self.constraints!r}")
+        if self.constraints not in set(ConstraintMode):
+            raise ValueError(f"constraints must be one of {', '.join(ConstraintMode)}, got {self.constraints!r}")
         if len(self.q_diag) != N_STATES or len(self.r_diag) != N_INPUTS:
             raise ValueError("q_diag needs 12 entries and r_diag 4")
         if self.max_neighbours < 0:
@@ -120,7 +125,7 @@ class Mpc:
         self.n = settings.horizon
         self.k_slots = settings.max_neighbours
         self.lqr = Lqr.from_model(model, np.array(settings.q_diag), np.array(settings.r_diag))
-        self.hold = HoldPosition(self.lqr, model.mixer)
+        self.hold = HoverHold(model.dt_s, model.params, gain=self.lqr.k)  # with the MPC's own LQR gain
         self.terminal_set = terminal_set
         self.counters = MpcCounters()
         n, k = self.n, self.k_slots
@@ -453,9 +458,7 @@ class Mpc:
         self.solver.warm_start(x=z, y=np.zeros(self.n_con))
 
     def _saturated_wrench(self, du: np.ndarray) -> np.ndarray:
-        p = self.model.params
-        thrust = np.clip(self.model.mixer.motor_thrusts(p.hover_input + du), 0.0, p.max_motor_thrust_n)
-        return self.model.mixer.wrench(thrust)
+        return self.model.mixer.saturate(self.model.params.hover_input + du)
 
     def _fallback(self, x0: np.ndarray, status: str, t0: float, iterations: int, refactored: bool) -> MpcResult:
         """A safe command when the QP gave nothing usable: the previous plan shifted, else LQR hold."""
@@ -474,7 +477,7 @@ class Mpc:
         else:
             safe_x0 = np.where(np.isfinite(x0), x0, 0.0)
             hold_at = self._last_states[-1, POS] if self._last_states is not None else safe_x0[POS]
-            wrench = self.hold.wrench(safe_x0, hold_at)
+            wrench = self.model.mixer.saturate(self.hold.wrench(safe_x0, hold_at, yaw_rad=0.0))
             states = np.repeat(safe_x0[None, :], n + 1, axis=0)
             inputs = np.zeros((n, N_INPUTS))
             kind = "hold"

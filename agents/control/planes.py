@@ -18,6 +18,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from swarm.core.scenario import MpcConfig
+
+_RUN_DEFAULTS = MpcConfig()  # a scenario's [mpc] defaults: the library's too
+
 
 @dataclass
 class NeighbourTrack:
@@ -61,8 +65,8 @@ class NeighbourTrack:
 
 @dataclass(frozen=True)
 class PlaneSettings:
-    safety_radius_m: float = 0.2
-    vertical_scale: float = 1.0
+    safety_radius_m: float = _RUN_DEFAULTS.safety_radius_m
+    vertical_scale: float = _RUN_DEFAULTS.vertical_scale
     max_speed_mps: float = 2.0
     traffic_angle_rad: float = 0.15  # turn of the normals about +z that breaks head-on symmetry
     interaction_range_m: float = 3.0  # neighbours farther than this (now) are ignored

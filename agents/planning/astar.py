@@ -16,8 +16,12 @@ from typing import Any
 import numpy as np
 
 from agents.planning.grid import OccupancyGrid, OutOfBounds
+from swarm.core.choices import PathStatus
 
-STATUSES = ("ok", "no_path", "out_of_bounds", "start_in_obstacle", "goal_in_obstacle", "timeout")
+# the planners' results: the path statuses less bad_request (the service's), plus start_in_obstacle
+START_IN_OBSTACLE = "start_in_obstacle"
+STATUSES = (PathStatus.OK, PathStatus.NO_PATH, PathStatus.OUT_OF_BOUNDS, START_IN_OBSTACLE, PathStatus.GOAL_IN_OBSTACLE,
+            PathStatus.TIMEOUT)
 
 
 @dataclass(frozen=True)
@@ -39,7 +43,7 @@ class PlanResult:
 
     @property
     def ok(self) -> bool:
-        return self.status == "ok"
+        return self.status == PathStatus.OK
 
 
 def path_length_m(waypoints_m: np.ndarray) -> float:
@@ -64,11 +68,11 @@ def check_endpoints(grid: OccupancyGrid, start_m: Any, goal_m: Any):
         s_idx = grid.index_of(start)
         g_idx = grid.index_of(goal)
     except OutOfBounds:
-        return "out_of_bounds", start, goal, None, None
+        return PathStatus.OUT_OF_BOUNDS, start, goal, None, None
     if grid.occupancy[s_idx]:
         return "start_in_obstacle", start, goal, s_idx, g_idx
     if grid.occupancy[g_idx]:
-        return "goal_in_obstacle", start, goal, s_idx, g_idx
+        return PathStatus.GOAL_IN_OBSTACLE, start, goal, s_idx, g_idx
     return None, start, goal, s_idx, g_idx
 
 
@@ -120,7 +124,7 @@ def astar(
             break
         expansions += 1
         if expansions >= max_expansions or ((expansions & 1023) == 0 and time.perf_counter() > deadline):
-            return PlanResult("timeout", expansions=expansions, planning_ms=_elapsed_ms(t0))
+            return PlanResult(PathStatus.TIMEOUT, expansions=expansions, planning_ms=_elapsed_ms(t0))
         g_n = -neg_g
         for off, w in moves:
             m = n + off
@@ -133,7 +137,7 @@ def astar(
                 di, dj, dk = ci[m] - gi, cj[m] - gj, ck[m] - gk
                 heapq.heappush(heap, (g_m + sqrt(di * di + dj * dj + dk * dk), -g_m, m))
     if not found:
-        return PlanResult("no_path", expansions=expansions, planning_ms=_elapsed_ms(t0))
+        return PlanResult(PathStatus.NO_PATH, expansions=expansions, planning_ms=_elapsed_ms(t0))
     cells = [g]
     while cells[-1] != s:
         cells.append(parent[cells[-1]])
@@ -141,7 +145,7 @@ def astar(
     idx = np.array([pg.unflat(c) for c in cells])
     waypoints = _drop_repeats(np.vstack([start, grid.points_of(idx), goal]))
     return PlanResult(
-        "ok",
+        PathStatus.OK,
         waypoints_m=waypoints,
         cost_m=path_length_m(waypoints),
         expansions=expansions,

@@ -29,7 +29,19 @@ from typing import Any
 
 import numpy as np
 
-OBSTACLE_KINDS = ("box", "sphere", "cylinder")
+from swarm.core.choices import ObstacleKind
+from swarm.core.geometry import (
+    bounding_half_extents,
+    check_size,
+    distance_to_box,
+    distance_to_cylinder,
+    distance_to_sphere,
+    obstacle_distance,
+)
+
+OBSTACLE_KINDS = tuple(ObstacleKind)
+__all__ = ["OBSTACLE_KINDS", "OccupancyGrid", "OutOfBounds", "PaddedIndex", "distance_to_box", "distance_to_cylinder",
+           "distance_to_sphere", "obstacle_distance"]
 
 
 class OutOfBounds(ValueError):
@@ -51,61 +63,12 @@ def _obstacle_fields(obstacle: Any) -> tuple[str, np.ndarray, np.ndarray]:
         kind, center, size = obstacle
     kind = str(kind).lower()
     center = _as_point(center, "obstacle center")
-    size = np.atleast_1d(np.asarray(size, dtype=float)).reshape(-1)
-    expected = {"box": 3, "sphere": 1, "cylinder": 2}
-    if kind not in expected:
-        raise ValueError(f"unknown obstacle kind {kind!r}, expected one of {OBSTACLE_KINDS}")
-    if size.shape != (expected[kind],) or not np.all(np.isfinite(size)) or np.any(size <= 0):
-        raise ValueError(f"{kind} size must be {expected[kind]} positive numbers, got {size.tolist()}")
-    return kind, center, size
-
-
-def distance_to_box(points_m: np.ndarray, center_m: np.ndarray, extents_m: np.ndarray) -> np.ndarray:
-    """Signed distance (N,) from points (N, 3) to an axis-aligned box with FULL extents (3,); < 0 inside."""
-    q = np.abs(points_m - center_m) - 0.5 * extents_m
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-    inside = np.minimum(q.max(axis=-1), 0.0)
-    return outside + inside
-
-
-def distance_to_sphere(points_m: np.ndarray, center_m: np.ndarray, radius_m: float) -> np.ndarray:
-    """Signed distance (N,) from points (N, 3) to a solid sphere; < 0 inside."""
-    return np.linalg.norm(points_m - center_m, axis=-1) - radius_m
-
-
-def distance_to_cylinder(points_m: np.ndarray, center_m: np.ndarray, radius_m: float, height_m: float) -> np.ndarray:
-    """Signed distance (N,) from points (N, 3) to a solid finite cylinder, axis along z through center_m.
-
-    The cylinder is the intersection of an infinite z-column (radial excess ``r - radius``) and a slab
-    (axial excess ``|dz| - height/2``); as for a box, the distance is the norm of the positive excesses
-    outside and the largest (negative) excess inside.
-    """
-    d = points_m - center_m
-    radial = np.hypot(d[..., 0], d[..., 1]) - radius_m
-    axial = np.abs(d[..., 2]) - 0.5 * height_m
-    outside = np.hypot(np.maximum(radial, 0.0), np.maximum(axial, 0.0))
-    inside = np.minimum(np.maximum(radial, axial), 0.0)
-    return outside + inside
-
-
-def obstacle_distance(points_m: np.ndarray, kind: str, center_m: np.ndarray, size: np.ndarray) -> np.ndarray:
-    """Signed distance (N,) from points (N, 3) to one obstacle given as in `OccupancyGrid.from_obstacles`."""
-    if kind == "box":
-        return distance_to_box(points_m, center_m, size)
-    if kind == "sphere":
-        return distance_to_sphere(points_m, center_m, float(size[0]))
-    if kind == "cylinder":
-        return distance_to_cylinder(points_m, center_m, float(size[0]), float(size[1]))
-    raise ValueError(f"unknown obstacle kind {kind!r}, expected one of {OBSTACLE_KINDS}")
-
-
-def _half_extents(kind: str, size: np.ndarray) -> np.ndarray:
-    """Half extents (3,) of the obstacle's axis-aligned bounding box."""
-    if kind == "box":
-        return 0.5 * size
-    if kind == "sphere":
-        return np.full(3, size[0])
-    return np.array([size[0], size[0], 0.5 * size[1]])
+    if kind not in OBSTACLE_KINDS:
+        raise ValueError(f"unknown obstacle kind {kind!r}, expected one of {', '.join(OBSTACLE_KINDS)}")
+    problem = check_size(kind, size)
+    if problem:
+        raise ValueError(f"{problem}, got {np.atleast_1d(np.asarray(size, dtype=float)).tolist()}")
+    return ObstacleKind(kind), center, np.atleast_1d(np.asarray(size, dtype=float)).reshape(-1)
 
 
 @dataclass(frozen=True)
@@ -200,7 +163,7 @@ class OccupancyGrid:
         for obstacle in obstacles:
             kind, center, size = _obstacle_fields(obstacle)
             # Only centres inside the obstacle's box grown by inflate_m can be within inflate_m of it.
-            half = _half_extents(kind, size) + inflate_m
+            half = bounding_half_extents(kind, size) + inflate_m
             lo = np.floor((center - half - lower) / res - 0.5).astype(int)
             hi = np.ceil((center + half - lower) / res - 0.5).astype(int) + 1
             lo = np.clip(lo, 0, shape)

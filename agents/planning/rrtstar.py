@@ -18,6 +18,7 @@ import numpy as np
 
 from agents.planning.astar import PlanResult, _elapsed_ms
 from agents.planning.grid import OccupancyGrid
+from swarm.core.choices import PathStatus
 
 
 class _CallableChecker:
@@ -172,11 +173,11 @@ class RRTStar:
         t0 = time.perf_counter()
         inside = lambda p: bool(np.all(p >= self.lower_m) and np.all(p <= self.upper_m))  # noqa: E731
         if not (inside(self.start_m) and inside(self.goal_m)):
-            return PlanResult("out_of_bounds", planning_ms=_elapsed_ms(t0))
+            return PlanResult(PathStatus.OUT_OF_BOUNDS, planning_ms=_elapsed_ms(t0))
         if not self.checker.free_point(self.start_m):
             return PlanResult("start_in_obstacle", planning_ms=_elapsed_ms(t0))
         if not self.checker.free_point(self.goal_m):
-            return PlanResult("goal_in_obstacle", planning_ms=_elapsed_ms(t0))
+            return PlanResult(PathStatus.GOAL_IN_OBSTACLE, planning_ms=_elapsed_ms(t0))
         seg_free = self.checker.segment_free
         if self.n_nodes == 0:
             self._add(self.start_m, -1, 0.0)
@@ -201,9 +202,10 @@ class RRTStar:
                 solved_at = self.iterations
         best_cost, _ = self._goal_cost()
         if math.isinf(best_cost):
-            return PlanResult("timeout" if timed_out else "no_path", expansions=self.iterations, planning_ms=_elapsed_ms(t0))
+            status = PathStatus.TIMEOUT if timed_out else PathStatus.NO_PATH
+            return PlanResult(status, expansions=self.iterations, planning_ms=_elapsed_ms(t0))
         return PlanResult(
-            "ok", waypoints_m=self.path_m(), cost_m=best_cost, expansions=self.iterations, planning_ms=_elapsed_ms(t0)
+            PathStatus.OK, waypoints_m=self.path_m(), cost_m=best_cost, expansions=self.iterations, planning_ms=_elapsed_ms(t0)
         )
 
     def _extend(self, sample: np.ndarray, seg_free) -> None:

@@ -37,6 +37,7 @@ import numpy as np
 from agents.planning.astar import PlanResult, _elapsed_ms, check_endpoints, path_length_m
 from agents.planning.grid import OccupancyGrid
 from agents.planning.reference import Reference, polyline_reference
+from swarm.core.choices import PathStatus
 
 WAIT_COST_CELLS = 1.0  # a wait costs like one axis move: waiting is never free, so search stays finite
 
@@ -158,9 +159,9 @@ class SpaceTimePlanner:
         pg = self._pg
         s, g = pg.flat(s_idx), pg.flat(g_idx)
         if self._forbidden(s, 0):
-            return PlanResult("no_path", planning_ms=_elapsed_ms(t0))
+            return PlanResult(PathStatus.NO_PATH, planning_ms=_elapsed_ms(t0))
         if g in self._parked_from:
-            return PlanResult("no_path", planning_ms=_elapsed_ms(t0))  # another drone parks within R of the goal
+            return PlanResult(PathStatus.NO_PATH, planning_ms=_elapsed_ms(t0))  # another drone parks within R of the goal
         goal_free_from = 1 + max((t for t, cells in self._moving.items() if g in cells), default=-1)
         # Past the last reserved step nothing depends on time any more: states there are merged
         # (time capped), which keeps the state space finite and makes "no_path" a definite answer.
@@ -197,7 +198,7 @@ class SpaceTimePlanner:
                 break
             expansions += 1
             if (expansions & 255) == 0 and time.perf_counter() > deadline:
-                return PlanResult("timeout", expansions=expansions, planning_ms=_elapsed_ms(t0))
+                return PlanResult(PathStatus.TIMEOUT, expansions=expansions, planning_ms=_elapsed_ms(t0))
             n_steps = steps[key] + 1
             if n_steps > max_steps:
                 continue
@@ -219,7 +220,7 @@ class SpaceTimePlanner:
                     parent[k2] = key
                     heapq.heappush(heap, (c2 + h(m), -c2, k2))
         if goal_key < 0:
-            return PlanResult("no_path", expansions=expansions, planning_ms=_elapsed_ms(t0))
+            return PlanResult(PathStatus.NO_PATH, expansions=expansions, planning_ms=_elapsed_ms(t0))
         chain = [goal_key]
         while chain[-1] != start_key:
             chain.append(parent[chain[-1]])
@@ -232,7 +233,7 @@ class SpaceTimePlanner:
         times = np.arange(len(cells)) * self.dt_s
         self._reserve(drone_id, cells)
         return PlanResult(
-            "ok",
+            PathStatus.OK,
             waypoints_m=waypoints,
             cost_m=path_length_m(waypoints),
             expansions=expansions,

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.analysis import report
+from swarm.core.choices import ConstraintMode
 from swarm.services.metrics import GOAL_TOLERANCE_M
 from swarm.shell.runtime import RunDir, UsageError
 
@@ -58,7 +59,7 @@ R_INPUTS_QUICK = (1.0, 1000.0)
 Q_FIXED, R_FIXED = 150.0, 10.0
 SLACK_WEIGHTS = (1e1, 1e2, 1e3, 1e4, 1e5, 1e6)
 SLACK_WEIGHTS_QUICK = (1e1, 1e5)
-CONSTRAINT_MODES = ("hard", "soft", "none")
+CONSTRAINT_MODES = (ConstraintMode.HARD, ConstraintMode.SOFT, ConstraintMode.NONE)  # the sweep's order
 HOVER_QUICK_DURATION_S = 3.0
 CROSSING_QUICK_DURATION_S = 6.0
 

@@ -6,7 +6,10 @@ import argparse
 import json
 import sys
 
-from swarm.shell.runtime import EXIT_USAGE, UsageError
+from agents.flags import add_agent_arguments
+from swarm.core.choices import Clock, ExitCode
+from swarm.shell.args import drone_id, endpoint, non_negative_int, positive_float, positive_int, vec3
+from swarm.shell.runtime import UsageError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -14,101 +17,32 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
-    return value
-
-
-def _vec3(text: str):
-    from swarm.shell.runtime import parse_vec3
-
-    try:
-        return parse_vec3(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
-
-
-def _drone_id(text: str) -> int:
-    value = _non_negative_int(text)
-    if value >= 1000:
-        raise argparse.ArgumentTypeError(f"drone ids are 0..999, got {value}")
-    return value
-
-
-def _endpoint(text: str) -> str:
-    if not text.startswith(("tcp/", "udp/", "quic/", "tls/", "unixsock-stream/")) or ":" not in text:
-        raise argparse.ArgumentTypeError(f"expected a Zenoh endpoint like tcp/127.0.0.1:7447, got {text!r}")
-    return text
-
-
-def _zenoh_config(text: str) -> str:
-    from swarm.protocol.bus import BusError, load_config_file
-
-    try:
-        load_config_file(text)
-    except BusError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
-    return text
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="swarm", description="A distributed quadrotor swarm flown by one MPC per drone.")
     commands = parser.add_subparsers(dest="command", parser_class=_Parser, required=True, metavar="COMMAND")
 
     up = commands.add_parser("up", help="start a swarm: world, planner, recorder and one agent per drone")
-    up.add_argument("--drones", type=_positive_int, default=None, help="number of drones (default 4)")
+    up.add_argument("--drones", type=positive_int, default=None, help="number of drones (default 4)")
     up.add_argument("--scenario", default=None, help="built-in scenario name or TOML file")
-    up.add_argument("--clock", choices=["lockstep", "realtime"], default=None)
-    up.add_argument("--duration", type=_positive_float, default=None, help="simulated seconds to run")
+    up.add_argument("--clock", choices=[c.value for c in Clock], default=None)
+    up.add_argument("--duration", type=positive_float, default=None, help="simulated seconds to run")
     up.add_argument("--until-done", action="store_true", help="stop when every drone reached its goal")
     up.add_argument("--viewer", action="store_true", help="also stream to a live rerun viewer")
     up.add_argument("--run-dir", default=None, help="where to write the run (default runs/<run_id>)")
-    up.add_argument("--listen", type=_endpoint, default=None, help="Zenoh endpoint of the run (default: a free loopback port)")
+    up.add_argument("--listen", type=endpoint, default=None, help="Zenoh endpoint of the run (default: a free loopback port)")
     up.add_argument("--quiet", action="store_true", help="no live table, only the summary")
 
     add = commands.add_parser("add", help="add one agent to a running swarm")
     add.add_argument("--run", default=None, help="run id or run directory (default: the latest run)")
-    add.add_argument("--id", type=_drone_id, default=None)
-    add.add_argument("--start", type=_vec3, required=True)
-    add.add_argument("--goal", type=_vec3, required=True)
+    add.add_argument("--id", type=drone_id, default=None)
+    add.add_argument("--start", type=vec3, required=True)
+    add.add_argument("--goal", type=vec3, required=True)
 
     agent = commands.add_parser("agent", help="run one agent in the foreground (e.g. from another host)")
-    agent.add_argument("--connect", type=_endpoint, default=None, help="Zenoh endpoint of the run")
-    agent.add_argument("--zenoh-config", type=_zenoh_config, default=None,
-                       help="zenoh JSON5 configuration (see deploy/); its endpoints unless --connect is given")
-    agent.add_argument("--run", required=True, help="run id")
-    agent.add_argument("--id", type=_drone_id, required=True)
-    agent.add_argument("--start", type=_vec3, required=True)
-    agent.add_argument("--goal", type=_vec3, required=True)
-    agent.add_argument("--run-dir", default=None)
+    add_agent_arguments(agent)
 
     kill = commands.add_parser("kill", help="end or freeze one agent")
-    kill.add_argument("id", type=_drone_id)
+    kill.add_argument("id", type=drone_id)
     kill.add_argument("--run", default=None)
     kill.add_argument("--signal", choices=["TERM", "KILL", "STOP", "CONT"], default="TERM")
 
@@ -130,23 +64,23 @@ def build_parser() -> argparse.ArgumentParser:
     study = commands.add_parser("study", help="parameter sweeps of the paper's experiments (CSV + PNG)")
     study.add_argument("kind", choices=["horizon", "weights", "penalty", "constraints"])
     study.add_argument("--out", default=None, help="output directory (default: studies/<kind>-<time>)")
-    study.add_argument("--jobs", type=_positive_int, default=None, help="runs in parallel (default: cores / 2)")
+    study.add_argument("--jobs", type=positive_int, default=None, help="runs in parallel (default: cores / 2)")
     study.add_argument("--quick", action="store_true", help="fewer, shorter runs (for tests and a first look)")
 
     bench = commands.add_parser("bench", help="benchmarks that print JSON")
     bench_kinds = bench.add_subparsers(dest="bench", parser_class=_Parser, required=True)
     mpc = bench_kinds.add_parser("mpc", help="per-step MPC update+solve time of one agent")
-    mpc.add_argument("--horizon", type=_positive_int, default=20)
-    mpc.add_argument("--neighbours", type=_non_negative_int, default=8)
-    mpc.add_argument("--steps", type=_positive_int, default=500)
+    mpc.add_argument("--horizon", type=positive_int, default=20)
+    mpc.add_argument("--neighbours", type=non_negative_int, default=8)
+    mpc.add_argument("--steps", type=positive_int, default=500)
     mpc.add_argument("--baseline", choices=["cvxpy"], default=None)
-    mpc.add_argument("--baseline-samples", type=_positive_int, default=40,
+    mpc.add_argument("--baseline-samples", type=positive_int, default=40,
                      help="how many steps of the sequence the (slow) baseline is timed on")
     mpc.add_argument("--json", action="store_true", help="print only the JSON object")
     sw = bench_kinds.add_parser("swarm", help="headless lockstep swarms: real-time factor, solve times, CPU")
     sw.add_argument("--drones", default="1,4,16", help="comma-separated drone counts")
-    sw.add_argument("--duration", type=_positive_float, default=10.0)
-    sw.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+    sw.add_argument("--duration", type=positive_float, default=10.0)
+    sw.add_argument("--clock", choices=[c.value for c in Clock], default="lockstep")
     sw.add_argument("--json", action="store_true")
     return parser
 
@@ -191,9 +125,9 @@ def main(argv: list[str] | None = None) -> int:
         return getattr(commands, args.command)(args)
     except UsageError as err:
         print(str(err), file=sys.stderr)
-        return EXIT_USAGE
+        return ExitCode.USAGE
     except KeyboardInterrupt:
-        return 130
+        return ExitCode.INTERRUPTED
 
 
 if __name__ == "__main__":

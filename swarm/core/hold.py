@@ -1,14 +1,14 @@
-"""On-board position hold (like flight-controller firmware failsafe), flown when a drone's agent is dead.
+"""Position hold by LQR on the hover model: the world's on-board failsafe (like flight-controller
+firmware) when a drone's agent is dead, silent or late, and the MPC's last-resort fallback.
 
-Pure numpy/scipy: a discrete LQR on swarm.core.vehicle.LinearModel.hover(dt_s). Errors are expressed in the
-drone's heading frame so the yaw-0 linearisation holds at any yaw.
+Errors are expressed in the drone's heading frame so the yaw-0 linearisation holds at any yaw.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
+from swarm.core.lqr import Lqr
 from swarm.core.vehicle import ANG, CF2X, N_STATES, POS, RATE, VEL, DroneParams, LinearModel, Mixer
 
 # Bryson-style weights: 1 / (acceptable deviation)^2.
@@ -16,20 +16,15 @@ _Q_DIAG = 1.0 / np.array([0.2, 0.2, 0.2, 0.5, 0.5, 0.5, 0.2, 0.2, 0.5, 2.0, 2.0,
 _R_DIAG = 1.0 / np.array([0.1, 2e-3, 2e-3, 1e-3]) ** 2
 
 
-def lqr_gain(model: LinearModel, q_diag: np.ndarray = _Q_DIAG, r_diag: np.ndarray = _R_DIAG) -> np.ndarray:
-    """(4, 12) discrete infinite-horizon LQR gain K for du = -K dx."""
-    q = np.diag(q_diag)
-    r = np.diag(r_diag)
-    s = solve_discrete_are(model.a, model.b, q, r)
-    return np.linalg.solve(r + model.b.T @ s @ model.b, model.b.T @ s @ model.a)
-
-
 def wrap_angle(angle_rad):
     return (np.asarray(angle_rad) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 class HoverHold:
-    """Hold a position (and optionally a heading) with rpm commands at a fixed control period dt_s."""
+    """Hold a position (and optionally a heading) with rpm commands at a fixed control period dt_s.
+
+    gain: the (4, 12) LQR gain K (du = -K dx); by default the firmware's, from Bryson weights.
+    """
 
     def __init__(
         self,
@@ -37,12 +32,13 @@ class HoverHold:
         params: DroneParams = CF2X,
         max_position_error_m: float = 0.5,
         max_tilt_rad: float = 0.5,
+        gain: np.ndarray | None = None,
     ):
         self.dt_s = float(dt_s)
         self.params = params
         self.model = LinearModel.hover(self.dt_s, params)
         self.mixer = Mixer(params)
-        self.k = lqr_gain(self.model)
+        self.k = Lqr.from_model(self.model, _Q_DIAG, _R_DIAG).k if gain is None else np.asarray(gain, float)
         self.max_position_error_m = float(max_position_error_m)
         self.max_tilt_rad = float(max_tilt_rad)
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import enum
 import json
 import math
 import os
@@ -23,21 +24,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-Vec3 = tuple[float, float, float]
+from swarm.core.choices import SIGNAL_FAULTS, Clock, ConstraintMode, FaultKind, FaultLink, ObstacleKind, PlannerAlgorithm
+from swarm.core.geometry import SIZE_LENGTHS, SIZE_MEANINGS, Obstacle, Vec3
+from swarm.core.lqr import PAPER_Q_OTHER, PAPER_Q_POSITION, PAPER_R_INPUT
+
 Bounds = tuple[Vec3, Vec3]
 
-CLOCKS = ("lockstep", "realtime")
-CONSTRAINT_MODES = ("soft", "hard", "none")
-PLANNER_ALGORITHMS = ("astar", "rrtstar", "spacetime-astar", "straight")
-OBSTACLE_KINDS = ("box", "sphere", "cylinder")
-OBSTACLE_SIZE_SHAPES = {"box": "[x, y, z] full extents", "sphere": "[radius]", "cylinder": "[radius, height]"}
-OBSTACLE_SIZE_LENGTHS = {"box": 3, "sphere": 1, "cylinder": 2}
 DEFAULT_BOUNDS: Bounds = ((-2.0, -2.0, 0.0), (2.0, 2.0, 2.5))
-NOMINAL_MASS_KG = 0.027
 MAX_DRONE_ID = 999
-FAULT_KINDS = ("kill", "stop", "resume", "drop", "delay")
-SIGNAL_FAULTS = ("kill", "stop", "resume")  # a signal to the agent: SIGKILL, SIGSTOP, SIGCONT
-FAULT_KEYS = ("states", "commands", "plans")  # the links the world can make lossy
 MAX_FAULT_DELAY_MS = 10_000.0
 START_SPACING_FACTOR = 2.5  # circle_swap: neighbours start >= this many safety radii apart
 
@@ -57,32 +51,12 @@ class ScenarioError(ValueError):
 
 
 @dataclass(frozen=True)
-class Obstacle:
-    """A static obstacle. size: box [x, y, z] full extents; sphere [radius]; cylinder [radius, height]
-    (cylinders stand upright, axis along z, centred on `center`)."""
-
-    kind: str
-    center: Vec3
-    size: tuple[float, ...]
-
-    def contains(self, point_m: Vec3) -> bool:
-        """True if the point is inside the obstacle or on its surface (plain geometry, no inflation)."""
-        dx, dy, dz = (p - c for p, c in zip(point_m, self.center))
-        if self.kind == "box":
-            return all(abs(d) <= s / 2.0 for d, s in zip((dx, dy, dz), self.size))
-        if self.kind == "sphere":
-            return math.sqrt(dx * dx + dy * dy + dz * dz) <= self.size[0]
-        radius_m, height_m = self.size
-        return math.hypot(dx, dy) <= radius_m and abs(dz) <= height_m / 2.0
-
-
-@dataclass(frozen=True)
 class WorldConfig:
     """The simulated world: step rates, clock mode, run length, flight volume, obstacles, aerodynamics."""
 
     physics_hz: int = 240
     control_hz: int = 48
-    clock: str = "lockstep"
+    clock: Clock = Clock.LOCKSTEP
     duration_s: float | None = None
     bounds: Bounds = DEFAULT_BOUNDS
     obstacles: tuple[Obstacle, ...] = ()
@@ -111,21 +85,21 @@ class MpcConfig:
     """Each agent's MPC: horizon (steps), collision-constraint mode and margins, cost weights."""
 
     horizon: int = 20
-    constraints: str = "soft"
+    constraints: ConstraintMode = ConstraintMode.SOFT
     safety_radius_m: float = 0.2
     vertical_scale: float = 1.0
     slack_weight: float = 5e4
     max_neighbours: int = 16  # planes against up to this many nearest neighbours (slots cost solver time)
-    q_position: float = 150.0
-    q_other: float = 8.0
-    r_input: float = 10.0
+    q_position: float = PAPER_Q_POSITION
+    q_other: float = PAPER_Q_OTHER
+    r_input: float = PAPER_R_INPUT
 
 
 @dataclass(frozen=True)
 class PlannerConfig:
     """The global path planner that feeds the MPC its reference."""
 
-    algorithm: str = "straight"
+    algorithm: PlannerAlgorithm = PlannerAlgorithm.STRAIGHT
     resolution_m: float = 0.05
     max_speed_mps: float = 0.8
 
@@ -153,9 +127,9 @@ class FaultSpec:
     """
 
     at_s: float
-    kind: str
+    kind: FaultKind
     drone_id: int | None = None
-    key: str | None = None
+    key: FaultLink | None = None
     fraction: float | None = None
     delay_ms: float | None = None
     duration_s: float | None = None
@@ -284,12 +258,13 @@ def _check_vec3(value: Any, path: str) -> Vec3:
     return _check_floats(value, path, 3, "a 3-vector [x, y, z] in metres")  # type: ignore[return-value]
 
 
-def _check_choice(value: Any, path: str, choices: tuple[str, ...], what: str) -> str:
+def _check_choice(value: Any, path: str, choices: type[enum.StrEnum], what: str) -> Any:
+    """The member of the closed set `choices` (swarm.core.choices) that `value` names."""
     if not isinstance(value, str):
         raise _Invalid(path, f"must be a string, one of {', '.join(choices)}; got {_show(value)}")
-    if value not in choices:
+    if value not in set(choices):
         raise _Invalid(path, f"unknown {what} {_show(value)} (expected {', '.join(choices)})")
-    return value
+    return choices(value)
 
 
 def _check_bool(value: Any, path: str) -> bool:
@@ -346,7 +321,7 @@ class _Table:
         value = self.get(name)
         return None if value is None else _check_float(value, self.key(name), bounds)
 
-    def choice(self, name: str, choices: tuple[str, ...], what: str) -> str:
+    def choice(self, name: str, choices: type[enum.StrEnum], what: str) -> Any:
         return _check_choice(self.get(name), self.key(name), choices, what)
 
     def vec3(self, name: str) -> Vec3:
@@ -376,9 +351,9 @@ def _array_of_tables(value: Any, path: str) -> list[Any]:
 
 def _parse_obstacle(raw: Any, path: str) -> Obstacle:
     t = _Table(raw, path, Obstacle)
-    kind = t.choice("kind", OBSTACLE_KINDS, "kind")
+    kind = t.choice("kind", ObstacleKind, "kind")
     center = t.vec3("center")
-    shape, length = OBSTACLE_SIZE_SHAPES[kind], OBSTACLE_SIZE_LENGTHS[kind]
+    shape, length = SIZE_MEANINGS[kind], SIZE_LENGTHS[kind]
     size = _check_floats(t.get("size"), t.key("size"), length, f"{shape} for a {kind}")
     for i, s in enumerate(size):
         if s <= 0.0:
@@ -406,7 +381,7 @@ def _parse_world(raw: Any) -> WorldConfig:
     return WorldConfig(
         physics_hz=physics_hz,
         control_hz=control_hz,
-        clock=t.choice("clock", CLOCKS, "clock"),
+        clock=t.choice("clock", Clock, "clock"),
         duration_s=t.optional_num("duration_s", _Range(0, 86400, lo_open=True)),
         bounds=_parse_bounds(t.get("bounds"), t.key("bounds")),
         obstacles=tuple(_parse_obstacle(o, f"{t.key('obstacles')}[{i}]") for i, o in enumerate(obstacles)),
@@ -418,7 +393,7 @@ def _parse_mpc(raw: Any) -> MpcConfig:
     t = _Table(raw, "mpc", MpcConfig)
     return MpcConfig(
         horizon=t.int("horizon", _Range(1, 400)),
-        constraints=t.choice("constraints", CONSTRAINT_MODES, "constraints mode"),
+        constraints=t.choice("constraints", ConstraintMode, "constraints mode"),
         safety_radius_m=t.num("safety_radius_m", _Range(0, 5, lo_open=True)),
         vertical_scale=t.num("vertical_scale", _Range(0, 10, lo_open=True)),
         slack_weight=t.num("slack_weight", _Range(0, 1e12, lo_open=True)),
@@ -432,7 +407,7 @@ def _parse_mpc(raw: Any) -> MpcConfig:
 def _parse_planner(raw: Any) -> PlannerConfig:
     t = _Table(raw, "planner", PlannerConfig)
     return PlannerConfig(
-        algorithm=t.choice("algorithm", PLANNER_ALGORITHMS, "algorithm"),
+        algorithm=t.choice("algorithm", PlannerAlgorithm, "algorithm"),
         resolution_m=t.num("resolution_m", _Range(0.005, 1.0)),
         max_speed_mps=t.num("max_speed_mps", _Range(0, 20, lo_open=True)),
     )
@@ -477,7 +452,7 @@ def _required(t: _Table, name: str, what: str) -> Any:
 
 def _parse_fault(raw: Any, path: str, drone_ids: tuple[int, ...]) -> FaultSpec:
     t = _Table(raw, path, FaultSpec)
-    kind = t.choice("kind", FAULT_KINDS, "fault kind")
+    kind = t.choice("kind", FaultKind, "fault kind")
     at_s = t.num("at_s", _Range(0, 86400))
     drone_id = None if t.raw.get("drone_id") is None else t.int("drone_id", _Range(0, MAX_DRONE_ID))
     if drone_id is not None and drone_id not in drone_ids:
@@ -486,12 +461,12 @@ def _parse_fault(raw: Any, path: str, drone_ids: tuple[int, ...]) -> FaultSpec:
     if kind in SIGNAL_FAULTS:
         _required(t, "drone_id", f"a {kind} fault (the agent to signal)")
         _forbid(t, ("key", "fraction", "delay_ms"), f"only for drop and delay faults, not for a {kind}")
-        if kind != "stop":
+        if kind != FaultKind.STOP:
             _forbid(t, ("duration_s",), f"only for stop (it resumes after that long), drop and delay, not for a {kind}")
         return FaultSpec(at_s, kind, drone_id, duration_s=duration_s)
-    key = _check_choice(_required(t, "key", f"a {kind} fault"), t.key("key"), FAULT_KEYS, "link")
-    delay_range = _Range(0, MAX_FAULT_DELAY_MS, lo_open=kind == "delay")
-    if kind == "drop":
+    key = _check_choice(_required(t, "key", f"a {kind} fault"), t.key("key"), FaultLink, "link")
+    delay_range = _Range(0, MAX_FAULT_DELAY_MS, lo_open=kind == FaultKind.DELAY)
+    if kind == FaultKind.DROP:
         fraction = _check_float(_required(t, "fraction", "a drop fault"), t.key("fraction"), _Range(0, 1, lo_open=True))
         delay_ms = t.optional_num("delay_ms", delay_range)
     else:
@@ -813,14 +788,7 @@ def with_overrides(scenario: Scenario, **changes: Any) -> Scenario:
 
 
 __all__ = [
-    "CLOCKS",
-    "CONSTRAINT_MODES",
     "DEFAULT_BOUNDS",
-    "FAULT_KEYS",
-    "FAULT_KINDS",
-    "NOMINAL_MASS_KG",
-    "OBSTACLE_KINDS",
-    "PLANNER_ALGORITHMS",
     "Bounds",
     "DroneSpec",
     "FaultSpec",

@@ -102,10 +102,17 @@ class Mixer:
     def motor_thrusts(self, wrench: np.ndarray) -> np.ndarray:
         return self.wrench_to_thrust @ wrench
 
+    def saturated_thrusts(self, wrench: np.ndarray) -> np.ndarray:
+        """(4,) per-motor thrusts (N) for a wrench, each clipped to what a motor can give: [0, F_max]."""
+        return np.clip(self.motor_thrusts(wrench), 0.0, self.params.max_motor_thrust_n)
+
+    def saturate(self, wrench: np.ndarray) -> np.ndarray:
+        """The wrench the motors really produce when asked for `wrench` (per-motor saturation)."""
+        return self.wrench(self.saturated_thrusts(wrench))
+
     def rpm(self, wrench: np.ndarray) -> np.ndarray:
         """Motor speeds (rpm) for a wrench, each clipped to [0, MAX_RPM]."""
-        thrust = np.clip(self.motor_thrusts(wrench), 0.0, self.params.max_motor_thrust_n)
-        return np.sqrt(thrust / self.params.kf_n_per_rpm2)
+        return np.sqrt(self.saturated_thrusts(wrench) / self.params.kf_n_per_rpm2)
 
     def wrench_from_rpm(self, rpm: np.ndarray) -> np.ndarray:
         rpm = np.clip(rpm, 0.0, self.params.max_rpm)
@@ -208,8 +215,7 @@ class NonlinearQuadrotor:
         self.substeps = substeps
 
     def saturate(self, wrench: np.ndarray) -> np.ndarray:
-        thrust = np.clip(self.mixer.motor_thrusts(wrench), 0.0, self.params.max_motor_thrust_n)
-        return self.mixer.wrench(thrust)
+        return self.mixer.saturate(wrench)
 
     def derivative(self, state: np.ndarray, wrench: np.ndarray) -> np.ndarray:
         euler = state[ANG]

@@ -32,13 +32,14 @@ Arrays held by messages are read-only (messages are immutable values). Arrays fr
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import msgpack
 import numpy as np
+
+from swarm.core.choices import DroneMode, PathStatus
 
 __all__ = [
     "ERROR_KINDS",
@@ -93,12 +94,13 @@ MAX_REFERENCE_POINTS = 4096
 MAX_WAYPOINTS = 4096
 MAX_TEXT_CHARS = 4096
 MAX_SCENARIO_CHARS = 256 * 1024
+PLANES_EVERY_TICKS = 4  # plans carry their planes (most of their bytes) only on ticks divisible by this
 MAX_LEAD_TICKS = 64  # how far past the answered tick a command may aim, and its planned rpm reach
 _MAX_NAME_CHARS = 64  # short tags: status, algorithm, clock, run id, ...
 _MAX_INT32 = 2**31 - 1
 _MAX_INT64 = 2**63 - 1
 
-PATH_STATUSES = ("ok", "no_path", "out_of_bounds", "goal_in_obstacle", "timeout", "bad_request")
+PATH_STATUSES = tuple(PathStatus)
 
 
 class WireError(ValueError):
@@ -113,14 +115,6 @@ class WireError(ValueError):
         super().__init__(f"{kind}: {detail}")
         self.kind = kind
         self.detail = detail
-
-
-class DroneMode(enum.IntEnum):
-    """Who is flying a drone, as reported in ``DroneStates.mode``."""
-
-    FLOWN = 0  # flown by its agent's motor commands
-    HOVER_HOLD = 1  # the world holds it in hover (agent silent or stale)
-    WAITING = 2  # spawned, waiting to take off
 
 
 # --------------------------------------------------------------------------- specs

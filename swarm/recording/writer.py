@@ -59,6 +59,9 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from swarm.core.choices import ObstacleKind
+from swarm.core.geometry import Obstacle
+
 log = logging.getLogger(__name__)
 
 TICK_TIMELINE = "tick"
@@ -96,9 +99,6 @@ _BOUNDS_RGBA = (200, 200, 200, 255)
 _PLANE_ALPHA = 70
 _LEVELS = {"TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL"}
 _LEVEL_ALIASES = {"WARNING": "WARN", "FATAL": "CRITICAL"}
-_BOX_KINDS = {"box", "cuboid", "aabb"}
-_SPHERE_KINDS = {"sphere", "ellipsoid", "ball"}
-_CYLINDER_KINDS = {"cylinder", "column", "pillar"}
 
 
 def drone_color_rgba(drone_id: int, alpha: int = 255) -> tuple[int, int, int, int]:
@@ -446,17 +446,13 @@ class Recording:
     def log_static_world(
         self,
         bounds: np.ndarray | Sequence[Sequence[float]] | None,
-        obstacles: Iterable[tuple[str, Sequence[float], float | Sequence[float]]],
+        obstacles: Iterable[Obstacle],
     ) -> None:
         """Flight volume and obstacles, static (valid at all times).
 
         bounds: (2, 3) [min_xyz, max_xyz] in metres, world frame, or None -> `world/bounds`.
-        obstacles: (kind, center_m (3,), size_m) with size_m the FULL extents of the obstacle's
-        axis-aligned bounding box (3,) or one number for all three axes:
-            box/cuboid: edge lengths (x, y, z);
-            sphere/ellipsoid: diameters (x, y, z);
-            cylinder: (diameter, diameter, height), axis along world z (diameter = max(x, y)).
-        Unknown kinds are drawn as boxes (with a warning). One log call -> `world/obstacles`.
+        obstacles: the scenario's (swarm.core.geometry.Obstacle: box, sphere, upright cylinder).
+        One log call -> `world/obstacles`.
         """
         self._check_open()
         if bounds is not None:
@@ -471,28 +467,13 @@ class Recording:
                 ),
                 static=True,
             )
-        groups: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {
-            "box": ([], []),
-            "sphere": ([], []),
-            "cylinder": ([], []),
-        }
-        for kind, center_m, size_m in obstacles:
-            center = np.asarray(center_m, dtype=np.float32).reshape(3)
-            size = np.broadcast_to(np.asarray(size_m, dtype=np.float32), (3,))
-            key = str(kind).lower()
-            if key in _SPHERE_KINDS:
-                key = "sphere"
-            elif key in _CYLINDER_KINDS:
-                key = "cylinder"
-            else:
-                if key not in _BOX_KINDS:
-                    log.warning("unknown obstacle kind %r, drawn as a box", kind)
-                key = "box"
-            groups[key][0].append(center)
-            groups[key][1].append(size)
+        groups: dict[ObstacleKind, tuple[list[np.ndarray], list[np.ndarray]]] = {kind: ([], []) for kind in ObstacleKind}
+        for obstacle in obstacles:  # each as its bounding box's centre and full extents
+            groups[ObstacleKind(obstacle.kind)][0].append(np.asarray(obstacle.center, dtype=np.float32).reshape(3))
+            groups[ObstacleKind(obstacle.kind)][1].append(obstacle.full_extents_m().astype(np.float32))
 
         archetypes: list[rr.AsComponents] = []
-        box_centers, box_sizes = groups["box"]
+        box_centers, box_sizes = groups[ObstacleKind.BOX]
         if box_centers:
             archetypes.append(
                 rr.Boxes3D(
@@ -502,7 +483,7 @@ class Recording:
                     fill_mode=rr.components.FillMode.Solid,
                 )
             )
-        sphere_centers, sphere_sizes = groups["sphere"]
+        sphere_centers, sphere_sizes = groups[ObstacleKind.SPHERE]
         if sphere_centers:
             archetypes.append(
                 rr.Ellipsoids3D(
@@ -512,7 +493,7 @@ class Recording:
                     fill_mode=rr.components.FillMode.Solid,
                 )
             )
-        cylinder_centers, cylinder_sizes = groups["cylinder"]
+        cylinder_centers, cylinder_sizes = groups[ObstacleKind.CYLINDER]
         if cylinder_centers:
             sizes = np.stack(cylinder_sizes)
             archetypes.append(

@@ -16,7 +16,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-from swarm.core.scenario import SIGNAL_FAULTS, FaultSpec
+from swarm.core.choices import SIGNAL_FAULTS
+from swarm.core.scenario import FaultSpec
 from swarm.shell.runtime import RunDir, process_name
 
 log = logging.getLogger("supervisor")

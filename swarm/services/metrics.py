@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from swarm.core.geometry import closest_pair
+
 GOAL_TOLERANCE_M = 0.1
 SPEED_TOLERANCE_MPS = 0.1
 
@@ -97,16 +99,13 @@ class RunMetrics:
                                   and speeds[row] < self.speed_tolerance_mps)
                 if tr.at_goal and tr.time_to_goal_s is None:
                     tr.time_to_goal_s = round(float(sim_time_s), 4)
-        n = len(ids)
-        if n >= 2:
-            d = np.linalg.norm(positions_m[:, None, :] - positions_m[None, :, :], axis=-1)
-            iu = np.triu_indices(n, 1)
-            k = int(np.argmin(d[iu]))
-            closest = float(d[iu][k])
+        pair = closest_pair(positions_m)
+        if pair is not None:
+            closest, i, j = pair
             self.separation_series.append((sim_time_s, closest))
             if closest < self.min_separation_m:
                 self.min_separation_m = closest
-                self.min_separation_pair = (int(ids[iu[0][k]]), int(ids[iu[1][k]]))
+                self.min_separation_pair = (int(ids[i]), int(ids[j]))
 
     def add_plan(self, drone_id: int, solve_ms: float, ok: bool, fallback: bool, goal_m=None,
                  tracking_error_m: float | None = None, slack_max_m: float = 0.0, tick: int = -1,

@@ -36,27 +36,25 @@ Replies
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import sys
 import threading
 import time
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
 from agents.planning import OccupancyGrid, PlanResult, SpaceTimePlanner, astar, path_length_m, rrt_star, shorten
+from swarm.core.choices import PathStatus, PlannerAlgorithm
 from swarm.core.scenario import Scenario, load_scenario
 from swarm.core.vehicle import CF2X
 from swarm.protocol import keys, wire
-from swarm.protocol.bus import Bus, BusConfig
-from swarm.shell.runtime import OncePerKind, RunDir, setup_logging, stop_on_signals
+from swarm.shell.process import ProcessShell, service_parser
+from swarm.shell.runtime import OncePerKind
 
 log = logging.getLogger("planner")
 
-ALGORITHMS = ("straight", "astar", "rrtstar", "spacetime-astar")
 PLANNING_BUDGET_S = 4.0  # per request and per search; the agents wait longer than this for a reply
 FLEET_BUDGET_S = 10.0  # per drone for the start-up space-time fleet plans (nobody waits on a query then)
 RRT_MAX_ITERATIONS = 5000
@@ -145,7 +143,7 @@ class PlannerService:
 
     def prepare_fleet(self) -> None:
         """Plan the scenario's drones in id order on the space-time planner (if it is the scenario's)."""
-        if self.scenario.planner.algorithm != "spacetime-astar":
+        if self.scenario.planner.algorithm != PlannerAlgorithm.SPACETIME_ASTAR:
             return
         with self._lock:
             for spec in sorted(self.scenario.drones, key=lambda d: d.id):
@@ -170,8 +168,8 @@ class PlannerService:
 
     def _answer_locked(self, req: wire.PathRequest) -> tuple[wire.PathReply, str]:
         algorithm = self.scenario.planner.algorithm if req.algorithm in ("", "default") else req.algorithm
-        if algorithm not in ALGORITHMS:
-            return error_reply(req.request_id, "bad_request", algorithm), f"unknown algorithm {algorithm!r}"
+        if algorithm not in set(PlannerAlgorithm):
+            return error_reply(req.request_id, PathStatus.BAD_REQUEST, algorithm), f"unknown algorithm {algorithm!r}"
         start, goal = np.asarray(req.start_m, float), np.asarray(req.goal_m, float)
         status, plan_start, note = self._check_endpoints(start, goal)
         if status is not None:
@@ -183,7 +181,7 @@ class PlannerService:
                                outcome.result.planning_ms), note
         speed = req.max_speed_mps if req.max_speed_mps > 0 else self.scenario.planner.max_speed_mps
         waypoints, times = self._timed_waypoints(outcome.result, start, plan_start, speed)
-        return wire.PathReply(request_id=req.request_id, status="ok", waypoints_m=waypoints, times_s=times,
+        return wire.PathReply(request_id=req.request_id, status=PathStatus.OK, waypoints_m=waypoints, times_s=times,
                               planning_ms=outcome.result.planning_ms, algorithm=outcome.algorithm[:64]), note
 
     def _check_endpoints(self, start: np.ndarray, goal: np.ndarray) -> tuple[str | None, np.ndarray, str]:
@@ -191,14 +189,14 @@ class PlannerService:
         grid = self.grid
         if not (grid.contains(start) and grid.contains(goal)):
             which = "start" if not grid.contains(start) else "goal"
-            return "out_of_bounds", start, f"{which} outside the bounds"
+            return PathStatus.OUT_OF_BOUNDS, start, f"{which} outside the bounds"
         if not grid.free_point(goal):
-            return "goal_in_obstacle", start, f"goal within {self.inflation_m:.3f} m of an obstacle or a wall"
+            return PathStatus.GOAL_IN_OBSTACLE, start, f"goal within {self.inflation_m:.3f} m of an obstacle or a wall"
         if any(ob.contains(tuple(start)) for ob in self.scenario.world.obstacles):
-            return "bad_request", start, "start_in_obstacle: the start lies inside an obstacle"
+            return PathStatus.BAD_REQUEST, start, "start_in_obstacle: the start lies inside an obstacle"
         plan_start = self._free_start(start)
         if plan_start is None:
-            return "bad_request", start, "start_in_obstacle: no free cell near the start"
+            return PathStatus.BAD_REQUEST, start, "start_in_obstacle: no free cell near the start"
         moved = float(np.linalg.norm(plan_start - start))
         return None, plan_start, (f"start inside the margin: planning from the free cell {moved:.3f} m away"
                                   if moved > 0 else "")
@@ -220,11 +218,11 @@ class PlannerService:
     # ---- planners ----------------------------------------------------------------------------------
 
     def _plan(self, algorithm: str, drone_id: int, start: np.ndarray, goal: np.ndarray) -> Outcome:
-        if algorithm == "straight":
+        if algorithm == PlannerAlgorithm.STRAIGHT:
             return self._plan_straight(start, goal)
-        if algorithm == "astar":
+        if algorithm == PlannerAlgorithm.ASTAR:
             return self._plan_astar(start, goal)
-        if algorithm == "rrtstar":
+        if algorithm == PlannerAlgorithm.RRTSTAR:
             return self._plan_rrtstar(drone_id, start, goal)
         return self._plan_spacetime(drone_id, start, goal)
 
@@ -232,21 +230,21 @@ class PlannerService:
         t0 = time.perf_counter()
         if self.grid.segment_free(start, goal):
             waypoints = np.vstack([start, goal])
-            result = PlanResult("ok", waypoints_m=waypoints, cost_m=path_length_m(waypoints),
+            result = PlanResult(PathStatus.OK, waypoints_m=waypoints, cost_m=path_length_m(waypoints),
                                 planning_ms=(time.perf_counter() - t0) * 1e3)
-            return Outcome(result, "straight")
+            return Outcome(result, PlannerAlgorithm.STRAIGHT)
         outcome = self._plan_astar(start, goal)
         return Outcome(outcome.result, "astar (straight line blocked)", "straight line blocked: A* instead")
 
     def _plan_astar(self, start: np.ndarray, goal: np.ndarray) -> Outcome:
         result = astar(self.grid, start, goal, time_limit_s=self.budget_s)
-        return Outcome(self._shortened(result), "astar")
+        return Outcome(self._shortened(result), PlannerAlgorithm.ASTAR)
 
     def _plan_rrtstar(self, drone_id: int, start: np.ndarray, goal: np.ndarray) -> Outcome:
         result = rrt_star(self.grid, start, goal, self.grid.bounds, rng_seed=drone_id,
                           max_iterations=RRT_MAX_ITERATIONS, time_limit_s=self.budget_s, step_m=RRT_STEP_M,
                           extra_iterations_after_solution=RRT_EXTRA_ITERATIONS)
-        return Outcome(self._shortened(result), "rrtstar", f"{result.expansions} iterations")
+        return Outcome(self._shortened(result), PlannerAlgorithm.RRTSTAR, f"{result.expansions} iterations")
 
     def _shortened(self, result: PlanResult) -> PlanResult:
         """Line-of-sight shortening of an untimed result; its time is added to planning_ms."""
@@ -269,7 +267,7 @@ class PlannerService:
             self._fleet.pop(drone_id, None)
             result, note = self.spacetime.plan(drone_id, start, goal, self.budget_s), ""
         if result.ok:
-            return Outcome(result, "spacetime-astar", note)
+            return Outcome(result, PlannerAlgorithm.SPACETIME_ASTAR, note)
         fallback = self._plan_astar(start, goal)
         return Outcome(fallback.result, f"astar (spacetime-astar {result.status})",
                        f"space-time search: {result.status}, A* instead")
@@ -279,7 +277,7 @@ def log_reply(req: wire.PathRequest, reply: wire.PathReply, note: str, elapsed_m
     """One log line per request."""
     waypoints = reply.waypoints_m
     duration_s = float(reply.times_s[-1]) if len(reply.times_s) else 0.0
-    level = logging.INFO if reply.status == "ok" else logging.WARNING
+    level = logging.INFO if reply.status == PathStatus.OK else logging.WARNING
     log.log(level, "drone %d request %d (%s): %s via %s, %d waypoints, %.2f m, %.2f s, planning %.1f ms "
             "(answer %.1f ms)%s", req.drone_id, req.request_id, req.algorithm or "default", reply.status,
             reply.algorithm or "-", len(waypoints), path_length_m(waypoints), duration_s, reply.planning_ms,
@@ -287,42 +285,27 @@ def log_reply(req: wire.PathRequest, reply: wire.PathReply, note: str, elapsed_m
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="planner")
-    parser.add_argument("--run-dir", required=True)
-    parser.add_argument("--run-id", required=True)
-    parser.add_argument("--connect", required=True)
-    args = parser.parse_args(argv)
-    setup_logging("planner")
-    run_dir = RunDir(Path(args.run_dir))
-    service = PlannerService(load_scenario(str(run_dir.scenario), allow_no_drones=True))
+    args = service_parser("planner").parse_args(argv)
+    shell = ProcessShell.from_args("planner", args)
+    service = PlannerService(load_scenario(str(shell.run_dir.scenario), allow_no_drones=True))
     service.prepare_fleet()
-    run_dir.register("planner")
     rejected = OncePerKind(log, "control message")
-    stop = threading.Event()
-    stop_on_signals(stop)
 
     def handle(_key: str, payload: bytes) -> bytes:
         try:
             req = wire.PathRequest.unpack(payload)
         except wire.WireError as err:  # one line per request, as for the decodable ones
             log.warning("undecodable path request (%d bytes): bad_request; %s: %s", len(payload), err.kind, err)
-            return error_reply(0, "bad_request").pack()
+            return error_reply(0, PathStatus.BAD_REQUEST).pack()
         return service.answer(req).pack()
 
-    def on_control(_key: str, payload: bytes) -> None:
-        try:
-            if wire.Control.unpack(payload).command == "shutdown":
-                stop.set()
-        except wire.WireError as err:
-            rejected(err.kind, str(err))
-
-    with Bus(BusConfig.client(args.connect), name="planner") as bus:
+    with shell.client_bus(args.connect) as bus:
         bus.queryable(keys.planner(args.run_id), handle)
-        bus.subscribe(keys.control(args.run_id), on_control)
+        shell.stop_on_shutdown(bus, rejected)
         # only "has a tick been published yet" matters: no decoding
         bus.subscribe(keys.states(args.run_id), lambda _key, _payload: service.mark_clock_started())
-        token = bus.token(keys.alive(args.run_id, "planner"))
-        stop.wait()
+        token = shell.alive_token(bus)
+        shell.stop.wait()
         token.close()
     return 0
 

@@ -6,41 +6,26 @@ Bus callbacks only decode and queue; one thread owns the Recording (it is not th
 
 from __future__ import annotations
 
-import argparse
 import logging
 import queue
 import sys
 import threading
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
+from swarm.core.choices import EventKind
+from swarm.core.geometry import min_pairwise_distance
 from swarm.core.scenario import Scenario, load_scenario
 from swarm.protocol import keys, wire
-from swarm.protocol.bus import Bus, BusConfig
 from swarm.recording.writer import Recording
-from swarm.shell.runtime import OncePerKind, RunDir, setup_logging, stop_on_signals
+from swarm.shell.process import ProcessShell, service_parser
+from swarm.shell.runtime import OncePerKind
 
 log = logging.getLogger("recorder")
 
-_LEVELS = {"collision": "ERROR", "agent_lost": "WARN", "agent_silent": "WARN", "world_lost": "ERROR"}
-
-
-def obstacle_extents(kind: str, size) -> list[float]:
-    """Scenario sizes (box: extents, sphere: [radius], cylinder: [radius, height]) -> recording's full extents."""
-    if kind == "sphere":
-        return [2 * size[0]] * 3
-    if kind == "cylinder":
-        return [2 * size[0], 2 * size[0], size[1]]
-    return list(size)
-
-
-def min_pairwise_distance(points: np.ndarray) -> float | None:
-    if len(points) < 2:
-        return None
-    d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
-    return float(d[np.triu_indices(len(points), 1)].min())
+_LEVELS = {EventKind.COLLISION: "ERROR", EventKind.AGENT_LOST: "WARN", EventKind.AGENT_SILENT: "WARN",
+           EventKind.AGENT_LATE: "WARN"}
 
 
 class PathToDraw(NamedTuple):
@@ -51,7 +36,7 @@ class PathToDraw(NamedTuple):
 
 
 class RecorderNode:
-    def __init__(self, recording: Recording, scenario: Scenario, plan_every: int = 4):
+    def __init__(self, recording: Recording, scenario: Scenario, plan_every: int = wire.PLANES_EVERY_TICKS):
         self.recording = recording
         self.plan_every = plan_every
         self.inbox: queue.Queue = queue.Queue(maxsize=100_000)
@@ -59,8 +44,7 @@ class RecorderNode:
         self.solve_ms: dict[int, float] = {}
         self.dropped = 0
         w = scenario.world
-        recording.log_static_world(np.array(w.bounds), [(o.kind, o.center, obstacle_extents(o.kind, o.size))
-                                                        for o in w.obstacles])
+        recording.log_static_world(np.array(w.bounds), w.obstacles)
         goals = [(d.id, d.goal) for d in scenario.drones]
         if goals:
             recording.log_goals([g[0] for g in goals], np.array([g[1] for g in goals]))
@@ -126,40 +110,25 @@ class RecorderNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="recorder")
-    parser.add_argument("--run-dir", required=True)
-    parser.add_argument("--run-id", required=True)
-    parser.add_argument("--connect", required=True)
+    parser = service_parser("recorder")
     parser.add_argument("--viewer-url", default=None)
     parser.add_argument("--part", type=int, default=0, help="a restarted recorder continues in recording-<part>.rrd")
     args = parser.parse_args(argv)
-    setup_logging("recorder")
-    run_dir = RunDir(Path(args.run_dir))
-    scenario = load_scenario(str(run_dir.scenario), allow_no_drones=True)
-    run_dir.register("recorder")
-    stop = threading.Event()
-    stop_on_signals(stop)
-
-    def on_control(_key: str, payload: bytes) -> None:
-        try:
-            if wire.Control.unpack(payload).command == "shutdown":
-                stop.set()
-        except wire.WireError as err:
-            node.rejected(err.kind, f"control: {err}")
-
-    with Bus(BusConfig.client(args.connect), name="recorder") as bus, \
-            Recording(run_dir.recording_part(args.part), recording_id=args.run_id, viewer_url=args.viewer_url) as recording:
+    shell = ProcessShell.from_args("recorder", args)
+    scenario = load_scenario(str(shell.run_dir.scenario), allow_no_drones=True)
+    part = shell.run_dir.recording_part(args.part)
+    with shell.client_bus(args.connect) as bus, \
+            Recording(part, recording_id=args.run_id, viewer_url=args.viewer_url) as recording:
         node = RecorderNode(recording, scenario)
         bus.subscribe(keys.states(args.run_id), node.on_message)
         bus.subscribe(keys.events(args.run_id), node.on_message)
         bus.subscribe(keys.all_plans(args.run_id), node.on_plan)
         bus.subscribe(keys.all_paths(args.run_id), node.on_path)
-        bus.subscribe(keys.control(args.run_id), on_control)
-        token = bus.token(keys.alive(args.run_id, "recorder"))
-        node.drain(stop)
+        shell.stop_on_shutdown(bus, node.rejected)
+        token = shell.alive_token(bus)
+        node.drain(shell.stop)
         token.close()
-    log.info("recording closed: %s (dropped %d, rejected %d)", run_dir.recording_part(args.part), node.dropped,
-             node.rejected.total)
+    log.info("recording closed: %s (dropped %d, rejected %d)", part, node.dropped, node.rejected.total)
     return 0
 
 

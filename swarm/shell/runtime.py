@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 RUNS_DIR = Path("runs")
-EXIT_USAGE = 2
 
 
 class UsageError(Exception):

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from swarm.core.choices import ObstacleKind
+from swarm.core.geometry import Obstacle
 from swarm.recording import reader as recording_read
 from swarm.recording.writer import DEFAULT_BATCH_TICKS, Recording, plane_quads
 
@@ -22,10 +24,10 @@ DT_S = 0.02
 HORIZON = 10  # plan has HORIZON + 1 positions
 TRAIL_EVERY = 4
 OBSTACLES = [
-    ("box", (1.0, 1.0, 1.0), (0.4, 0.6, 2.0)),
-    ("sphere", (-1.0, 0.5, 1.2), 0.5),
-    ("cylinder", (0.0, -1.5, 1.0), (0.3, 0.3, 2.0)),
-    ("box", (2.0, -2.0, 0.5), 1.0),
+    Obstacle(ObstacleKind.BOX, (1.0, 1.0, 1.0), (0.4, 0.6, 2.0)),
+    Obstacle(ObstacleKind.SPHERE, (-1.0, 0.5, 1.2), (0.25,)),
+    Obstacle(ObstacleKind.CYLINDER, (0.0, -1.5, 1.0), (0.15, 2.0)),
+    Obstacle(ObstacleKind.BOX, (2.0, -2.0, 0.5), (1.0, 1.0, 1.0)),
 ]
 
 

@@ -1,0 +1,26 @@
+"""A drone's controller configuration from its scenario: the one place where scenario keys become
+MPC, plane and pilot settings."""
+
+from __future__ import annotations
+
+from agents.control.mpc import MpcSettings
+from agents.control.pilot import PilotConfig
+from agents.control.planes import PlaneSettings
+from swarm.core.scenario import Scenario
+
+
+def pilot_config(scenario: Scenario) -> PilotConfig:
+    m = scenario.mpc
+    q = (m.q_position,) * 3 + (m.q_other,) * 9
+    # Neighbour slots are fixed when the QP is built: room for every scenario drone plus two that may
+    # join later, up to the scenario's cap (empty slots still cost solver time).
+    slots = min(m.max_neighbours, max(len(scenario.drones) - 1, 0) + 2)
+    mpc = MpcSettings(horizon=m.horizon, constraints=m.constraints, max_neighbours=slots,
+                      slack_weight=m.slack_weight, slack_linear_weight=0.1 * m.slack_weight,
+                      q_diag=q, r_diag=(m.r_input,) * 4)
+    planes = PlaneSettings(safety_radius_m=m.safety_radius_m, vertical_scale=m.vertical_scale)
+    return PilotConfig(dt_s=scenario.world.control_dt_s, mpc=mpc, planes=planes,
+                       cruise_speed_mps=scenario.planner.max_speed_mps)
+
+
+__all__ = ["pilot_config"]

@@ -1,0 +1,71 @@
+"""Flag value types shared by every command line of the project (`swarm ...`, `python -m agents`, ...):
+each turns a bad value into one short reason that argparse reports with the flag's name."""
+
+from __future__ import annotations
+
+import argparse
+
+from swarm.core.scenario import MAX_DRONE_ID
+from swarm.shell.runtime import parse_vec3
+
+ENDPOINT_SCHEMES = ("tcp/", "udp/", "quic/", "tls/", "unixsock-stream/")
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def vec3(text: str) -> tuple[float, float, float]:
+    try:
+        return parse_vec3(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def drone_id(text: str) -> int:
+    value = non_negative_int(text)
+    if value > MAX_DRONE_ID:
+        raise argparse.ArgumentTypeError(f"drone ids are 0..{MAX_DRONE_ID}, got {value}")
+    return value
+
+
+def endpoint(text: str) -> str:
+    if not text.startswith(ENDPOINT_SCHEMES) or ":" not in text:
+        raise argparse.ArgumentTypeError(f"expected a Zenoh endpoint like tcp/127.0.0.1:7447, got {text!r}")
+    return text
+
+
+def zenoh_config(text: str) -> str:
+    from swarm.protocol.bus import BusError, load_config_file  # zenoh: only when the flag is used
+
+    try:
+        load_config_file(text)
+    except BusError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    return text

@@ -1,0 +1,95 @@
+"""What every process main of a run does, in one place: its common flags, logging, registering in
+the run directory, a stop on SIGTERM/SIGINT or the supervisor's `shutdown`, its liveliness token and
+an optional cProfile of its loop (SWARM_PROFILE_DIR)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from swarm.core.choices import ControlCommand
+from swarm.protocol import keys, wire
+from swarm.protocol.bus import Bus, BusConfig
+from swarm.shell.runtime import OncePerKind, RunDir, process_name, setup_logging, stop_on_signals
+
+PROFILE_DIR_ENV = "SWARM_PROFILE_DIR"
+
+
+def service_parser(prog: str, *, hosts_router: bool = False) -> argparse.ArgumentParser:
+    """--run-dir, --run-id and --connect (or --listen for the process that hosts the router)."""
+    parser = argparse.ArgumentParser(prog=prog)
+    parser.add_argument("--run-dir", required=True)
+    parser.add_argument("--run-id", required=True)
+    if hosts_router:
+        parser.add_argument("--listen", default="tcp/127.0.0.1:7447")
+    else:
+        parser.add_argument("--connect", required=True)
+    return parser
+
+
+@dataclass
+class ProcessShell:
+    """One process of a run: its name, run directory and stop event (set by signals or `shutdown`)."""
+
+    role: str
+    run_dir: RunDir
+    run_id: str
+    drone_id: int | None = None
+    stop: threading.Event = field(default_factory=threading.Event)
+    log: logging.Logger = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.log = setup_logging(self.name)
+        self.run_dir.register(self.role, self.drone_id)
+        stop_on_signals(self.stop)
+
+    @property
+    def name(self) -> str:
+        return process_name(self.role, self.drone_id)
+
+    @classmethod
+    def from_args(cls, role: str, args: argparse.Namespace) -> ProcessShell:
+        return cls(role, RunDir(Path(args.run_dir)), args.run_id)
+
+    def client_bus(self, endpoint: str) -> Bus:
+        return Bus(BusConfig.client(endpoint), name=self.name)
+
+    def stop_on_shutdown(self, bus: Bus, rejected: OncePerKind, on_stop: Callable[[], None] | None = None) -> None:
+        """Set `stop` when the supervisor's `shutdown` arrives on the run's control key."""
+
+        def on_control(_key: str, payload: bytes) -> None:
+            msg = rejected.unpack(wire.Control, payload)
+            if msg is None:
+                return
+            if msg.command == ControlCommand.SHUTDOWN:
+                self.stop.set()
+                if on_stop is not None:
+                    on_stop()
+            else:
+                rejected("range", f"unknown control command {msg.command!r}")
+
+        bus.subscribe(keys.control(self.run_id), on_control)
+
+    def alive_token(self, bus: Bus):
+        """This process's liveliness token (`alive/<role>[/<id>]`); close it before leaving."""
+        return bus.token(keys.alive(self.run_id, self.role, self.drone_id))
+
+
+def run_profiled(name: str, loop: Callable[[], Any]) -> Any:
+    """loop(), under cProfile into $SWARM_PROFILE_DIR/<name>.prof when that is set (a developer aid)."""
+    profile_dir = os.environ.get(PROFILE_DIR_ENV)
+    if not profile_dir:
+        return loop()
+    import cProfile
+
+    profiler = cProfile.Profile()
+    try:
+        return profiler.runcall(loop)
+    finally:
+        profiler.dump_stats(str(Path(profile_dir) / f"{name}.prof"))
