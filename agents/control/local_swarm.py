@@ -92,10 +92,10 @@ def fly(
                     position_m=states[j, POS].copy(),
                     velocity_mps=states[j, VEL].copy(),
                     state_tick=tick,
-                    plan_positions_m=None if plans[j] is None else plans[j][1],
-                    plan_tick=-10 if plans[j] is None else plans[j][0],
+                    plan_positions_m=None if plan is None else plan[1],
+                    plan_tick=-10 if plan is None else plan[0],
                 )
-                for j in range(n)
+                for j, plan in enumerate(plans)
                 if j != i
             ]
             step = pilot.step(tick, states[i], neighbours, assumed_delay)

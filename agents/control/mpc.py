@@ -466,7 +466,7 @@ class Mpc:
         self._steps_since_plan += self._advance
         age = self._steps_since_plan
         n = self.n
-        if self._last_inputs is not None and age < n and np.all(np.isfinite(x0)):
+        if self._last_inputs is not None and self._last_states is not None and age < n and np.all(np.isfinite(x0)):
             # the plan's input for now, corrected by the LQR gain for how far the drone is off the plan:
             # open loop, an unstable attitude would drift off for the whole rest of the horizon
             du = self._last_inputs[age] - self.lqr.k @ (x0 - self._last_states[age])

@@ -135,7 +135,8 @@ class OccupancyGrid:
         ratio = (np.asarray(upper_m) - np.asarray(lower_m)) / resolution_m
         # 3.0 / 0.1 is 29.999999999999996: round ratios that are integers up to float noise.
         n = np.where(np.abs(ratio - np.round(ratio)) < 1e-9, np.round(ratio), np.ceil(ratio))
-        return tuple(int(max(v, 1)) for v in n)
+        nx, ny, nz = (int(max(v, 1)) for v in n)
+        return nx, ny, nz
 
     @classmethod
     def from_obstacles(

@@ -40,6 +40,10 @@ class DroneTrack:
     mode: int = 0
 
 
+def _rounded(position_m: np.ndarray | None) -> list[float] | None:
+    return None if position_m is None else [round(float(v), 4) for v in position_m]
+
+
 def percentiles_ms(samples: list[float]) -> dict:
     if not samples:
         return {"p50": None, "p99": None, "max": None}
@@ -153,8 +157,7 @@ class RunMetrics:
             "reached_goal": {key(i): tr[i].at_goal for i in ids},
             "time_to_goal_s": {key(i): tr[i].time_to_goal_s for i in ids},
             "path_length_m": {key(i): round(tr[i].path_length_m, 3) for i in ids},
-            "final_position_m": {key(i): None if tr[i].last_position_m is None else
-                                 [round(float(v), 4) for v in tr[i].last_position_m] for i in ids},
+            "final_position_m": {key(i): _rounded(tr[i].last_position_m) for i in ids},
             "tracking_error_m": {key(i): {
                 "rms": round(float(np.sqrt(tr[i].tracking_sq_sum / tr[i].tracking_samples)), 4)
                 if tr[i].tracking_samples else None,
