@@ -25,7 +25,7 @@ from agents.control.planes import NeighbourTrack
 from agents.flags import add_agent_arguments
 from agents.planning import spacetime_reference
 from agents.planning.reference import Reference
-from swarm.core.choices import Clock, ControlCommand, DroneMode, ExitCode
+from swarm.core.choices import Clock, ControlCommand, DroneMode, EventKind, ExitCode
 from swarm.core.scenario import Scenario, scenario_from_toml_text
 from swarm.core.vehicle import POS
 from swarm.protocol import keys, wire
@@ -123,7 +123,7 @@ class AgentNode:
         self.mixer = self.pilot.model.mixer
         self.request_path()
         # only now can it answer every tick: the world holds the drone and does not wait for it until then
-        self._events_pub.put(wire.Event(sim_time_s=0.0, tick=reply.tick, kind="ready", drone_id=self.drone_id,
+        self._events_pub.put(wire.Event(sim_time_s=0.0, tick=reply.tick, kind=EventKind.READY, drone_id=self.drone_id,
                                         text=f"agent of drone {self.drone_id} is ready").pack())
 
     def request_path(self) -> None:
@@ -354,7 +354,7 @@ class AgentNode:
             goal_m=self.pilot.goal_m, reference_m=step.reference_m, lead_ticks=step.lead_ticks))
 
     def leave(self) -> None:
-        ev = wire.Event(sim_time_s=0.0, tick=0, kind="leave", drone_id=self.drone_id,
+        ev = wire.Event(sim_time_s=0.0, tick=0, kind=EventKind.LEAVE, drone_id=self.drone_id,
                         text=f"agent of drone {self.drone_id} leaves ({self.exit_reason or 'stopped'})")
         self._events_pub.put(ev.pack())
 

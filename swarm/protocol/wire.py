@@ -39,7 +39,7 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
-from swarm.core.choices import DroneMode, PathStatus
+from swarm.core.choices import Clock, ControlCommand, DroneMode, EventKind, PathStatus
 
 __all__ = [
     "ERROR_KINDS",
@@ -206,7 +206,7 @@ class _Str(_Spec):
         if len(value) > self.max_chars:
             raise WireError("too_large", f"{name}: {len(value)} chars > {self.max_chars}")
         if self.choices is not None and value not in self.choices:
-            raise WireError("range", f"{name}={value!r} not one of {self.choices}")
+            raise WireError("range", f"{name}={value!r} not one of {', '.join(self.choices)}")
         return value
 
 
@@ -654,7 +654,7 @@ class JoinReply(Message):
     run_id: str = _wire(_Str())
     physics_hz: float = _wire(_Float(nonneg=True))
     control_hz: float = _wire(_Float(nonneg=True))
-    clock: str = _wire(_Str())  # clock mode of the world, e.g. "lockstep" or "realtime"
+    clock: str = _wire(_Str(choices=tuple(Clock)))  # the world's clock
     tick: int = _wire(_TICK)  # world tick at the time of the reply
     scenario_toml: str = _wire(_Str(MAX_SCENARIO_CHARS), default="")  # the run's resolved scenario
 
@@ -695,7 +695,7 @@ class Event(Message):
 
     sim_time_s: float = _wire(_TIME_S)
     tick: int = _wire(_TICK)
-    kind: str = _wire(_Str())  # short stable tag, e.g. "collision"
+    kind: str = _wire(_Str(choices=tuple(EventKind)))  # swarm.core.choices.EventKind, e.g. "collision"
     drone_id: int = _wire(_Int(-1, _MAX_INT32))  # -1 when no drone is concerned
     text: str = _wire(_Str(MAX_TEXT_CHARS))
 
@@ -706,7 +706,7 @@ class Control(Message):
 
     TYPE: ClassVar[str] = "control"
 
-    command: str = _wire(_Str())
+    command: str = _wire(_Str(choices=tuple(ControlCommand)))
     reason: str = _wire(_Str(MAX_TEXT_CHARS), default="")
 
 

@@ -239,13 +239,13 @@ def test_construction_cross_field_checks():
                        planning_ms=0.0, algorithm="a")
     assert info.value.kind == "range"
     with pytest.raises(WireError) as info:
-        wire.Event(sim_time_s=0.0, tick=0, kind="x", drone_id=-1, text="x" * 5000)
+        wire.Event(sim_time_s=0.0, tick=0, kind="collision", drone_id=-1, text="x" * 5000)
     assert info.value.kind == "too_large"
 
 
 def test_long_multibyte_strings_round_trip():
     text = "é✓" * (wire.MAX_TEXT_CHARS // 2)  # 4096 chars, 10 kB of UTF-8
-    event = wire.Event(sim_time_s=0.0, tick=0, kind="note", drone_id=-1, text=text)
+    event = wire.Event(sim_time_s=0.0, tick=0, kind="join", drone_id=-1, text=text)
     assert wire.decode(event.pack()).text == text
     scenario = "[swarm]\n" + "# ✓ comment\n" * 20_000  # ~300 kB: far above MAX_TEXT_CHARS
     reply = wire.JoinReply(ok=True, reason="", run_id="r", physics_hz=240.0, control_hz=48.0,
@@ -405,7 +405,7 @@ def test_huge_but_consistent_arrays_are_too_large():
     rows = wire.MAX_HORIZON + 2
     big = {"dtype": "<f8", "shape": [rows, 3], "data": bytes(rows * 24)}
     expect(wire.raw_pack({**plan, "positions_m": big, "velocities_mps": big}), "too_large")
-    ev = raw_of(wire.Event(sim_time_s=0, tick=0, kind="k", drone_id=1, text=""))
+    ev = raw_of(wire.Event(sim_time_s=0, tick=0, kind="leave", drone_id=1, text=""))
     expect(wire.raw_pack({**ev, "text": "x" * (wire.MAX_TEXT_CHARS + 1)}), "too_large")
 
 
