@@ -51,6 +51,7 @@ def _start_viewer() -> str:
 
 def up(args) -> int:
     from swarm.cli.status_table import StatusTable
+    from swarm.core.choices import StopReason
     from swarm.services.supervisor import Supervisor, new_run_id
 
     scenario = _resolve_scenario(args)
@@ -63,11 +64,10 @@ def up(args) -> int:
     sup = Supervisor(scenario, run_dir, run_id, listen=args.listen, until_done=args.until_done,
                      duration_s=args.duration, viewer_url=viewer_url,
                      status_table=None if args.quiet else (lambda sup: StatusTable(sup, console)))
-    interrupted = threading.Event()
 
     def on_signal(signum, _frame):
-        interrupted.set()
-        sup.finish("interrupted" if signum == signal.SIGINT else "stopped by swarm down")
+        sup.interrupted = True
+        sup.finish(StopReason.INTERRUPTED if signum == signal.SIGINT else StopReason.SWARM_DOWN)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     console.print(f"[bold]swarm[/] run {run_id}: {len(scenario.drones)} drones, scenario {scenario.name}, "
@@ -77,19 +77,14 @@ def up(args) -> int:
         sup.watch()
     except RuntimeError as err:
         sup.failure_reason = str(err)
-        sup.finish("start-up failed")
+        sup.finish(StopReason.STARTUP_FAILED)
     finally:
         sup.shutdown()
         for s, handler in old.items():
             signal.signal(s, handler)
-    planned = args.until_done or args.duration is not None or scenario.world.duration_s is not None
-    if interrupted.is_set() and planned and not sup.failure_reason:
-        sup.failure_reason = sup.stop_reason
     summary = sup.write_summary()
     _print_summary(console, summary, run_dir)
-    if planned or sup.failure_reason:
-        return 0 if summary["success"] else 1
-    return 0
+    return sup.verdict.exit_code  # OK: it succeeded, or an open-ended run stopped by Ctrl-C or `swarm down`
 
 
 def _print_summary(console, s: dict, run_dir: RunDir) -> None:
@@ -102,7 +97,7 @@ def _print_summary(console, s: dict, run_dir: RunDir) -> None:
         f"solve p50 {solve['p50']} ms p99 {solve['p99']} ms · QP failures {s['qp_failures']} · "
         f"deadline misses {s['deadline_misses']}")
     reached = ", ".join(f"{k}: {s['time_to_goal_s'][k]}" for k in s["reached_goal"])
-    console.print(f"time to goal [s]: {reached}")
+    console.print(f"time to goal [s]: {reached}", markup=False)  # "[s]" is no rich style
     restarts = ", ".join(f"{r['process']} ({r['exit']})" for r in s.get("restarts", []))
     if restarts:
         console.print(f"restarted: {restarts}")
@@ -181,15 +176,9 @@ def add(args) -> int:
 
 
 def agent(args) -> int:
-    from agents.node import main as agent_main
+    from agents.node import run as run_agent
 
-    argv = ["--run", args.run, "--id", str(args.id),
-            "--start=" + ",".join(map(str, args.start)), "--goal=" + ",".join(map(str, args.goal))]
-    argv += ["--connect", args.connect] if args.connect else []
-    argv += ["--zenoh-config", args.zenoh_config] if args.zenoh_config else []
-    if args.run_dir:
-        argv += ["--run-dir", args.run_dir]
-    return agent_main(argv)
+    return run_agent(args)
 
 
 def kill(args) -> int:

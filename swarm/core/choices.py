@@ -117,6 +117,7 @@ class StopReason(enum.StrEnum):
     WORLD_EXITED = "world exited"
     WORLD_LOST = "world lost"
     AGENT_START_FAILED = "agent failed to start"
+    STARTUP_FAILED = "start-up failed"
 
 
 class ExitCode(enum.IntEnum):

@@ -21,12 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.core.choices import ControlCommand, EventKind, ExitCode, HoldReason, StopReason
 from swarm.core.scenario import Scenario, to_toml
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig, BusError, free_tcp_endpoint
 from swarm.services.fault_injection import SignalInjector
 from swarm.services.metrics import RunMetrics
+from swarm.services.processes import describe_exit, pid_alive, process_usage, signal_group, spawn  # spawn: `swarm add`
 from swarm.services.restarts import RESTARTABLE, Restart, Restarter
+from swarm.services.verdict import GoalFigures, KillRecord, Observation, Verdict, WorldReport, judge
 from swarm.shell.runtime import RunDir, process_name, write_json_atomic
 
 log = logging.getLogger("supervisor")
@@ -35,6 +38,10 @@ GRACE_S = 5.0
 WORLD_LOSS_SETTLE_S = 0.05  # an agent's token that vanishes this close to the world's went with the router
 UNTIL_DONE_SETTLE_S = 0.25  # all drones must stay at their goals this long
 DEFAULT_UNTIL_DONE_LIMIT_S = 120.0
+WORLD_STATS_WAIT_S = 1.0  # how long shutdown() waits for a world that stopped by itself to write its statistics
+WORLD_LOST_FAULT = "world_lost"  # the supervisor's fault kind when the world vanished
+# an agent's exit that is no loss: a graceful leave, a refused start, or its world was gone
+AGENT_EXITS_NO_LOSS = (ExitCode.OK, ExitCode.USAGE, ExitCode.WORLD_GONE)
 
 
 def new_run_id() -> str:
@@ -75,16 +82,6 @@ def agent_command(endpoint: str, run_id: str, drone_id: int, start, goal, run_di
     return cmd
 
 
-def spawn(name: str, cmd: list[str], log_path: Path, env=None) -> subprocess.Popen:
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    out = open(log_path, "ab", buffering=0)
-    try:
-        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True, env=env)
-    finally:
-        out.close()
-
-
 class Supervisor:
     def __init__(self, scenario: Scenario, run_dir: RunDir, run_id: str, listen: str | None = None,
                  until_done: bool = False, duration_s: float | None = None, viewer_url: str | None = None,
@@ -107,8 +104,10 @@ class Supervisor:
             self.metrics.set_goal(d.id, d.goal)
         self.view = LiveView()
         self.stop = threading.Event()
-        self.stop_reason = ""
+        self.stop_reason: StopReason | None = None
         self.failure_reason = ""
+        self.interrupted = False  # a Ctrl-C or `swarm down` arrived (set by the command line)
+        self.verdict: Verdict | None = None  # summary()'s
         self.faults: list[dict] = []
         self._gone_agents: set[int] = set()  # drones whose agent was lost or left (until one joins again)
         self._faults_lock = threading.Lock()
@@ -147,7 +146,7 @@ class Supervisor:
                                 "detected_wall_unix_s": restart.detected_wall_unix_s})
             self.restarts.append({"t": t, **asdict(restart)})
         text = f"{restart.process} exited ({restart.exit}); restarted as pid {restart.pid}"
-        ev = wire.Event(sim_time_s=max(t, 0.0), tick=max(self.view.tick, 0), kind="restart", drone_id=-1, text=text)
+        ev = wire.Event(sim_time_s=max(t, 0.0), tick=max(self.view.tick, 0), kind=EventKind.RESTART, drone_id=-1, text=text)
         try:
             self.bus.put(keys.events(self.run_id), ev.pack())
         except BusError as err:
@@ -255,20 +254,20 @@ class Supervisor:
             if self._settled_since is None:
                 self._settled_since = msg.sim_time_s
             elif msg.sim_time_s - self._settled_since >= UNTIL_DONE_SETTLE_S:
-                self.finish("every drone reached its goal")
+                self.finish(StopReason.ALL_AT_GOAL)
         else:
             self._settled_since = None
         if self.duration_s is not None and msg.sim_time_s >= self.duration_s - 1e-9:
             if self.until_done:
                 self.failure_reason = f"not every drone reached its goal within {self.duration_s:.1f} s"
-            self.finish("duration reached")
+            self.finish(StopReason.DURATION)
 
     def _inject(self, sim_time_s: float, tick: int) -> None:
         """The scenario's kill / stop / resume faults due by now: signal the agents, tell everybody."""
         for record in self.injector.on_sim_time(sim_time_s):
             text = f"injected {record['kind']}: SIG{record['signal'][3:]} to agent {record['id']}" + \
                 ("" if record["sent"] else " (no live agent)")
-            ev = wire.Event(sim_time_s=sim_time_s, tick=tick, kind="fault_injected", drone_id=record["id"], text=text)
+            ev = wire.Event(sim_time_s=sim_time_s, tick=tick, kind=EventKind.FAULT_INJECTED, drone_id=record["id"], text=text)
             try:
                 self.bus.put(keys.events(self.run_id), ev.pack())
             except BusError as err:
@@ -305,14 +304,15 @@ class Supervisor:
         with self.view.lock:
             self.view.events.append(f"t={ev.sim_time_s:6.2f}s {ev.kind}: {ev.text}")
             del self.view.events[:-6]
-        if ev.kind == "collision":
+        if ev.kind == EventKind.COLLISION:
             self.collisions += 1
-        if ev.kind in ("leave", "join", "rejoin") and ev.drone_id >= 0:
+        if ev.kind in (EventKind.LEAVE, EventKind.JOIN, EventKind.REJOIN) and ev.drone_id >= 0:
             with self._faults_lock:  # a leave is no loss; after a (re)join a loss counts again
-                (self._gone_agents.add if ev.kind == "leave" else self._gone_agents.discard)(ev.drone_id)
-        if ev.kind == "world_stopped":
+                (self._gone_agents.add if ev.kind == EventKind.LEAVE else self._gone_agents.discard)(ev.drone_id)
+        if ev.kind == EventKind.WORLD_STOPPED:
+            # why it stopped is in its statistics (world_stats.json): the verdict reads it from there
             self.world_stopped.set()
-            self.finish("duration reached" if "duration" in ev.text else "the world stopped")
+            self.finish(StopReason.WORLD_STOPPED)
 
     def _on_alive(self, key: str, alive: bool) -> None:
         with self.view.lock:
@@ -343,9 +343,9 @@ class Supervisor:
             if self._world_lost:
                 return
             self._world_lost = True
-            self._world_lost_fault = {"t": round(self.view.sim_time_s, 4), "id": -1, "kind": "world_lost",
+            self._world_lost_fault = {"t": round(self.view.sim_time_s, 4), "id": -1, "kind": WORLD_LOST_FAULT,
                                       "source": "supervisor", "detected_wall_unix_s": time.time()}
-        self.finish("world lost")
+        self.finish(StopReason.WORLD_LOST)
 
     def _watch_exit(self, child: Child) -> None:
         """Notice an agent child's exit the moment it happens (a blocking wait in a thread): sooner
@@ -353,7 +353,7 @@ class Supervisor:
 
         def wait() -> None:
             code = child.popen.wait()
-            if code in (0, 2, 3):  # a graceful leave, a refused start, or the world was gone: no loss
+            if code in AGENT_EXITS_NO_LOSS:
                 with self._faults_lock:
                     self._gone_agents.add(child.drone_id)
                 return
@@ -370,30 +370,22 @@ class Supervisor:
             self._gone_agents.add(drone_id)
             # the latency is worked out in summary(): `swarm kill` writes its record after the signal,
             # which may well be after we noticed
-            self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": "agent_lost",
+            self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": HoldReason.AGENT_LOST,
                                 "source": "supervisor", "detected_wall_unix_s": detected_unix_s})
         log.info("agent of drone %d lost (%s)", drone_id, how)
 
-    def _last_kill_unix(self, drone_id: int, within_s: float = 10.0, before_unix: float | None = None) -> float | None:
-        """When `swarm kill` last signalled this agent (kills.jsonl) within `within_s` before
-        `before_unix` (default: now): the start of a detection latency."""
-        before_unix = time.time() if before_unix is None else before_unix
+    def _kills(self) -> list[KillRecord]:
+        """When `swarm kill` (or a scenario fault) signalled which agent (kills.jsonl): the starts of the
+        detection latencies."""
         try:
-            lines = (self.run_dir.path / "kills.jsonl").read_text().splitlines()
+            return KillRecord.parse_lines((self.run_dir.path / "kills.jsonl").read_text().splitlines())
         except OSError:
-            return None
-        for line in reversed(lines):
-            try:
-                kill = json.loads(line)
-            except ValueError:
-                continue
-            if kill.get("id") == drone_id and 0 <= before_unix - kill.get("wall_unix_s", 0) < within_s:
-                return float(kill["wall_unix_s"])
-        return None
+            return []
 
-    def finish(self, reason: str) -> None:
+    def finish(self, reason: StopReason | str) -> None:
+        """Stop the run for this reason (the first one given counts)."""
         if not self.stop.is_set():
-            self.stop_reason = reason
+            self.stop_reason = StopReason(reason)
             self.stop.set()
 
     # ---- watch / stop ----------------------------------------------------------------------------
@@ -410,11 +402,11 @@ class Supervisor:
                     if child.name == "world":
                         if self._check_world_exit():
                             self._on_world_lost()
-                        self.finish("world exited")
-                    elif child.name.startswith("agent") and code == 2 and child.required:
+                        self.finish(StopReason.WORLD_EXITED)
+                    elif child.name.startswith("agent") and code == ExitCode.USAGE and child.required:
                         child.required = False  # refused or misconfigured at start: nothing will fly it
                         self.failure_reason = f"{child.name} could not start (status {code}); see {child.log_path}"
-                        self.finish("agent failed to start")
+                        self.finish(StopReason.AGENT_START_FAILED)
                 if table:
                     table.refresh()
         finally:
@@ -423,37 +415,39 @@ class Supervisor:
 
     def process_usage(self) -> dict[str, dict]:
         """CPU seconds and peak RSS (MB) of each child still running, read from /proc (Linux)."""
-        usage = {}
-        ticks_per_s = os.sysconf("SC_CLK_TCK")
-        for child in self.children:
-            try:
-                fields = Path(f"/proc/{child.popen.pid}/stat").read_text().rsplit(")", 1)[1].split()
-                status = Path(f"/proc/{child.popen.pid}/status").read_text()
-            except OSError:
-                continue
-            hwm_kb = next((int(line.split()[1]) for line in status.splitlines() if line.startswith("VmHWM:")), 0)
-            usage[child.name] = {"cpu_s": (int(fields[11]) + int(fields[12])) / ticks_per_s, "rss_mb": hwm_kb / 1024}
-        return usage
+        return process_usage((child.name, child.popen.pid) for child in self.children)
 
     def shutdown(self) -> None:
         world_died = self._check_world_exit()
+        if self.stop_reason == StopReason.WORLD_STOPPED:
+            self._await_world_stats()
         if self.bus is not None:
             try:
-                self.bus.put(keys.control(self.run_id), wire.Control(command="shutdown", reason=self.stop_reason).pack())
+                control = wire.Control(command=ControlCommand.SHUTDOWN, reason=str(self.stop_reason or ""))
+                self.bus.put(keys.control(self.run_id), control.pack())
             except BusError as err:  # the bus may already be gone with the world; we still stop children
                 log.warning("could not send shutdown: %s", err)
         if world_died:  # its router is gone with it: nobody hears the shutdown message
             for child in self.children:  # (agents notice the world's loss themselves)
                 if child.drone_id is None and child.popen.poll() is None:
-                    _signal_group(child.popen.pid, signal.SIGTERM)
+                    signal_group(child.popen.pid, signal.SIGTERM)
         self._reap(GRACE_S)
         recorder = next((c for c in self.children if c.name == "recorder"), None)
-        if recorder is not None and recorder.popen.returncode not in (0, None):  # it had to be killed
+        if recorder is not None and recorder.popen.returncode not in (ExitCode.OK, None):  # it had to be killed
             self._repair_part(self.restarter.counts.get("recorder", 0))
         for proc in self._stray_processes():
-            _signal_group(proc, signal.SIGTERM)
+            signal_group(proc, signal.SIGTERM)
         if self.bus is not None:
             self.bus.close()
+
+    def _await_world_stats(self, timeout_s: float = WORLD_STATS_WAIT_S) -> None:
+        """The world stopped by itself and is writing its statistics, whose stop reason the verdict takes:
+        our shutdown message must not reach it first (the world takes that message's reason for its own)."""
+        world = next((c for c in self.children if c.name == "world"), None)
+        deadline = time.monotonic() + timeout_s
+        while (world is not None and world.popen.poll() is None and not self.run_dir.world_stats.exists()
+               and time.monotonic() < deadline):
+            time.sleep(0.005)
 
     def _check_world_exit(self) -> bool:
         """Before we stop anything: did the world process die by itself? Then that is the run's failure."""
@@ -464,7 +458,7 @@ class Supervisor:
             code = world.popen.wait(timeout=1.0) if self._world_lost else world.popen.poll()
         except subprocess.TimeoutExpired:
             code = None
-        if code is None or code == 0:  # 0: it stopped and wrote its statistics; summary() judges them
+        if code is None or code == ExitCode.OK:  # it stopped and wrote its statistics; summary() judges them
             return False
         self.failure_reason = f"the world process died ({describe_exit(code)}); see {world.log_path}"
         return True
@@ -479,58 +473,44 @@ class Supervisor:
             try:
                 child.popen.wait(timeout=remaining)
             except subprocess.TimeoutExpired:
-                _signal_group(child.popen.pid, signal.SIGTERM)
+                signal_group(child.popen.pid, signal.SIGTERM)
         for child in order:
             try:
                 child.popen.wait(timeout=2.0)
             except subprocess.TimeoutExpired:
-                _signal_group(child.popen.pid, signal.SIGKILL)
+                signal_group(child.popen.pid, signal.SIGKILL)
                 child.popen.wait(timeout=2.0)
 
     def _stray_processes(self) -> list[int]:
         """Processes of this run not started by us (e.g. `swarm add`) that are still running."""
         mine = {c.popen.pid for c in self.children} | {os.getpid()}
-        return [p["pid"] for p in self.run_dir.processes() if p.get("pid") not in mine and _alive(p.get("pid"))]
+        return [p["pid"] for p in self.run_dir.processes() if p.get("pid") not in mine and pid_alive(p.get("pid"))]
 
     # ---- summary ---------------------------------------------------------------------------------
 
-    def _stopped_open_ended(self) -> bool:
-        """A run without --until-done or a duration, stopped by Ctrl-C or `swarm down`: nobody asked for
-        the goals to be reached, so missing them is no failure."""
-        planned = self.until_done or self.duration_s is not None
-        return not planned and self.stop_reason in ("interrupted", "stopped by swarm down")
+    def _observation(self) -> Observation:
+        """What we saw of the run, for the verdict."""
+        with self._faults_lock:
+            faults, world_lost, world_lost_fault = tuple(self.faults), self._world_lost, self._world_lost_fault
+        return Observation(stop_reason=self.stop_reason, failure_reason=self.failure_reason, world_lost=world_lost,
+                           world_lost_fault=world_lost_fault,
+                           open_ended=not (self.until_done or self.duration_s is not None),
+                           interrupted=self.interrupted, faults=faults, kills=tuple(self._kills()))
 
     def summary(self) -> dict:
+        """The run's summary.json (its verdict in `self.verdict`)."""
         wall = time.monotonic() - self.wall_start
-        world = {}
+        world, report = {}, None
         try:
             world = json.loads(self.run_dir.world_stats.read_text())
+            report = WorldReport.from_stats(world)
         except (OSError, ValueError):
-            self.failure_reason = self.failure_reason or "the world left no statistics"
+            pass  # the verdict says so
         with self._metrics_lock:
             m = self.metrics.summary()
-        if self._world_lost and world.get("stop_reason") and self.stop_reason == "world lost":
-            self.stop_reason = world["stop_reason"]  # it stopped by itself and wrote its statistics
-        if self._world_lost and world.get("stop_reason") not in ("duration reached", "shutdown requested") \
-                and not world.get("stop_reason", "").startswith(("every drone", "duration", "interrupted", "stopped")):
-            self.failure_reason = self.failure_reason or "the world process was lost"
+        self.verdict = verdict = judge(report, GoalFigures.from_summary(m), self._observation())
         sim_time = world.get("sim_time_s", self.metrics.sim_time_s)
         collisions = world.get("contacts", [])
-        success = (not self.failure_reason and not collisions and bool(m["reached_goal"])
-                   and all(m["reached_goal"].values()))
-        if not self.failure_reason and not success:
-            if collisions:
-                self.failure_reason = f"{len(collisions)} collision(s)"
-            elif not all(m["reached_goal"].values()) and not self._stopped_open_ended():
-                missed = [k for k, v in m["reached_goal"].items() if not v]
-                self.failure_reason = f"drone(s) {', '.join(missed)} did not reach their goal"
-        faults = world.get("faults", []) + self.faults
-        if self._world_lost_fault is not None and not world:
-            faults.append(self._world_lost_fault)
-        for fault in faults:
-            if "detected_wall_unix_s" in fault and "detected_after_s" not in fault:
-                killed = self._last_kill_unix(fault["id"], before_unix=fault["detected_wall_unix_s"])
-                fault["detected_after_s"] = None if killed is None else round(fault["detected_wall_unix_s"] - killed, 4)
         rtf = None
         if self._first_states and self._last_states and self._last_states[0] > self._first_states[0]:
             # over the ticking only: start-up (imports, joins) and shutdown are not simulation speed
@@ -544,8 +524,8 @@ class Supervisor:
             "wall_time_s": round(wall, 3),
             "real_time_factor": None if rtf is None else round(rtf, 3),
             "startup_s": None if self._first_states is None else round(self._first_states[0] - self.wall_start, 3),
-            "success": bool(success),
-            "reason": self.failure_reason or self.stop_reason,
+            "success": verdict.success,
+            "reason": verdict.reason,
             "collisions": len(collisions),
             "contacts": collisions,
             **{k: m[k] for k in ("min_separation_m", "min_separation_pair", "reached_goal", "time_to_goal_s",
@@ -554,7 +534,7 @@ class Supervisor:
                                  "fallbacks", "plans")},
             "deadline_misses": world.get("deadline_misses"),
             "too_late_commands": world.get("too_late_commands"),
-            "faults": faults,
+            "faults": verdict.faults,
             "rejected_messages": world.get("rejected_messages", {}),
             "losses": world.get("losses", {}),
             "injected_faults": self.injector.sent,
@@ -575,34 +555,3 @@ class Supervisor:
                             separation=separation, plans=plans, plan_columns=np.array(RunMetrics.PLAN_COLUMNS))
         return summary
 
-
-def describe_exit(code: int) -> str:
-    """A child's return code in words: "exit status 1", "killed by SIGKILL"."""
-    if code >= 0:
-        return f"exit status {code}"
-    try:
-        return f"killed by {signal.Signals(-code).name}"
-    except ValueError:
-        return f"killed by signal {-code}"
-
-
-def _alive(pid) -> bool:
-    if not isinstance(pid, int) or pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _signal_group(pid: int, sig: int) -> None:
-    try:
-        os.killpg(pid, sig)
-    except (ProcessLookupError, PermissionError):
-        try:
-            os.kill(pid, sig)
-        except (ProcessLookupError, PermissionError):
-            pass
