@@ -15,15 +15,13 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig, BusError, free_tcp_endpoint
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
+from tests.helpers import REPO_ROOT, wait_until
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -58,17 +56,7 @@ class Inbox:
             return list(self.items)
 
 
-def wait_until(condition: Callable[[], object], timeout_s: float, what: str, poll_s=0.005):
-    """Poll ``condition`` until truthy (returned) or fail after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    idle = threading.Event()  # never set: an interruptible, bounded poll interval
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        idle.wait(poll_s)
+POLL_S = 0.005  # bus events take milliseconds: poll these conditions finely
 
 
 PROBE = b"probe"
@@ -80,7 +68,7 @@ def prime(pub, inbox: Inbox) -> None:
     ``has_subscribers`` (declaration seen) comes first but does not guarantee that the
     route is in place, so it is only the cheap first step.
     """
-    wait_until(lambda: pub.has_subscribers, 5.0, "subscriber declaration to propagate")
+    wait_until(lambda: pub.has_subscribers, 5.0, "subscriber declaration to propagate", poll_s=POLL_S)
     wait_until(lambda: pub.put(PROBE) or any(p == PROBE for _, p in inbox.items), 5.0,
                "a probe to get through", poll_s=0.01)
 
@@ -180,7 +168,7 @@ def test_pub_sub_delivers_in_order(open_bus, run_id, mode):
         # Peers exchange data over direct links that gossip sets up after open;
         # samples sent while the route changes over can be lost.
         wait_until(lambda: agent.zid in world.connected_peers()
-                   and world.zid in agent.connected_peers(), 5.0, "a direct peer link")
+                   and world.zid in agent.connected_peers(), 5.0, "a direct peer link", poll_s=POLL_S)
     else:
         assert world.connected_peers() == [] and len(world.connected_routers()) == 1
     prime(pub, inbox)
@@ -249,7 +237,7 @@ def test_raising_callback_does_not_stop_deliveries(open_bus, run_id, caplog):
             pub.put(str(i).encode())
         evens = [0, 2, 6, 8, 10, 12, 14, 16, 18]  # 4 raises KeyError
         good.wait_for(lambda xs: [v for _, v in xs if v != PROBE] == evens, 5.0, "evens")
-        wait_until(lambda: receiver.callback_error_count == 11, 5.0, "11 counted errors")
+        wait_until(lambda: receiver.callback_error_count == 11, 5.0, "11 counted errors", poll_s=POLL_S)
     assert receiver.callback_errors == {f"{key}: ValueError": 10, f"{key}: KeyError": 1}
     logged = [r for r in caplog.records if r.name == "swarm.protocol.bus" and r.levelno == logging.ERROR]
     assert len(logged) == 2  # once per exception type, not once per failure
@@ -276,7 +264,7 @@ def test_queryable_answers(open_bus, run_id):
                                host="localhost")
     # The queryable's declaration propagates asynchronously: ask until it answers.
     replies = wait_until(lambda: agent.query(keys.join(run_id), request.pack(), 0.5), 5.0,
-                         "a join reply")
+                         "a join reply", poll_s=POLL_S)
     assert len(replies) == 1
     reply = wire.JoinReply.unpack(replies[0])
     assert reply.ok and reply.run_id == run_id and reply.tick == 50
@@ -307,7 +295,7 @@ def test_slow_queryable_hits_the_timeout(open_bus, run_id):
     planner.queryable(keys.planner(run_id), handler)
     try:
         wait_until(lambda: agent.query(keys.planner(run_id), b"ping", 0.5) == [b"pong"], 5.0,
-                   "the queryable to be reachable")
+                   "the queryable to be reachable", poll_s=POLL_S)
         started = time.monotonic()
         with pytest.raises(TimeoutError):
             agent.query_one(keys.planner(run_id), b"slow", timeout_s=0.3)
@@ -325,12 +313,12 @@ def test_raising_queryable_sends_error_reply_fast(open_bus, run_id):
 
     planner.queryable(keys.planner(run_id), broken)
     wait_until(lambda: agent.query(keys.planner(run_id), b"x", 0.5) == []
-               and planner.callback_error_count > 0, 5.0, "the handler to be invoked")
+               and planner.callback_error_count > 0, 5.0, "the handler to be invoked", poll_s=POLL_S)
     started = time.monotonic()
     assert agent.query(keys.planner(run_id), b"x", timeout_s=5.0) == []
     assert time.monotonic() - started < 1.0  # the error reply finalizes the query early
     wait_until(lambda: planner.callback_errors.get(f"{keys.planner(run_id)}: RuntimeError", 0)
-               >= 2, 5.0, "two counted handler errors")
+               >= 2, 5.0, "two counted handler errors", poll_s=POLL_S)
 
 
 # --------------------------------------------------------------------------- liveliness
@@ -364,7 +352,7 @@ def test_liveliness_token_seen_and_lost_on_close(open_bus, run_id):
 
     agent.close()  # closing the session drops its remaining tokens
     changes.wait_for(lambda xs: (key2, False) in xs, 5.0, "token 2 lost with its session")
-    wait_until(lambda: watcher.alive_keys(keys.alive_all(run_id)) == [], 5.0, "no tokens")
+    wait_until(lambda: watcher.alive_keys(keys.alive_all(run_id)) == [], 5.0, "no tokens", poll_s=POLL_S)
 
 
 _CHILD = r"""

@@ -13,52 +13,34 @@ import os
 import signal
 import subprocess
 import sys
-import threading
-import time
 import uuid
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from agents.control.config import pilot_config
 from agents.control.pilot import Pilot
-from agents.node import AgentNode, pilot_config
+from agents.node import AgentNode
 from agents.planning import obstacle_distance, spacetime_reference
-from swarm.core.scenario import scenario_from_toml_text
+from swarm.core.scenario import load_scenario
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig, free_tcp_endpoint
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
+from tests.helpers import REPO_ROOT, copy_scenario, scenario_file, wait_until
 
 pytestmark = pytest.mark.timeout(60)
 
-RESOLUTION_M = 0.1
-SAFETY_RADIUS_M = 0.2
-SPEED_MPS = 0.6
-PILLAR = ("box", np.array([0.0, 0.0, 1.25]), np.array([0.4, 0.4, 2.5]))
+# the map and the margins are the fixture file's (tests/scenarios/planner-pillar.toml): one box pillar
+SCENARIO_PATH = scenario_file("planner-pillar")
+SCENARIO = load_scenario(SCENARIO_PATH)
+(_PILLAR,) = SCENARIO.world.obstacles
+RESOLUTION_M = SCENARIO.planner.resolution_m
+SAFETY_RADIUS_M = SCENARIO.mpc.safety_radius_m
+SPEED_MPS = SCENARIO.planner.max_speed_mps
+PILLAR = (str(_PILLAR.kind), np.array(_PILLAR.center), np.array(_PILLAR.size))
 # the planner's inflation: drone radius + safety / 2 + h sqrt(3) / 2; what its paths keep from obstacles
 INFLATION_M = 0.06 + SAFETY_RADIUS_M / 2 + RESOLUTION_M * math.sqrt(3) / 2
 GUARANTEED_CLEARANCE_M = INFLATION_M - RESOLUTION_M * math.sqrt(3) / 2 - RESOLUTION_M / 4  # checks at h/2
-
-SCENARIO_TOML = f"""
-name = "planner-test"
-
-[world]
-bounds = [[-2.0, -2.0, 0.0], [2.0, 2.0, 2.5]]
-
-[[world.obstacles]]
-kind = "box"
-center = {PILLAR[1].tolist()}
-size = {PILLAR[2].tolist()}
-
-[mpc]
-safety_radius_m = {SAFETY_RADIUS_M}
-
-[planner]
-algorithm = "astar"
-resolution_m = {RESOLUTION_M}
-max_speed_mps = {SPEED_MPS}
-"""
 
 
 class PlannerClient:
@@ -79,23 +61,11 @@ class PlannerClient:
         return wire.PathReply.unpack(self.bus.query_one(keys.planner(self.run_id), payload, timeout_s=15.0))
 
 
-def wait_until(condition, timeout_s: float, what: str, poll_s: float = 0.05):
-    deadline = time.monotonic() + timeout_s
-    idle = threading.Event()  # never set: a bounded, interruptible poll interval
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        idle.wait(poll_s)
-
-
 @pytest.fixture(scope="module")
 def planner(tmp_path_factory):
     run_id = f"t{uuid.uuid4().hex[:12]}"
     run_dir = tmp_path_factory.mktemp("planner-run")
-    (run_dir / "scenario.toml").write_text(SCENARIO_TOML)
+    copy_scenario("planner-pillar", run_dir / "scenario.toml")
     log_path = run_dir / "planner.log"
     endpoint = free_tcp_endpoint()
     with Bus(BusConfig.router([endpoint]), name="router") as bus, open(log_path, "wb") as log_file:
@@ -242,8 +212,7 @@ def agent(planner):
 
     def make(drone_id: int, start, goal, algorithm: str = "astar") -> AgentNode:
         node = AgentNode(planner.bus, planner.run_id, drone_id, start, goal)
-        scenario = scenario_from_toml_text(SCENARIO_TOML, source="test")
-        node.scenario = dataclasses.replace(scenario, planner=dataclasses.replace(scenario.planner,
+        node.scenario = dataclasses.replace(SCENARIO, planner=dataclasses.replace(SCENARIO.planner,
                                                                                   algorithm=algorithm))
         node.pilot = Pilot(drone_id, start, goal, pilot_config(node.scenario))
         made.append(node)

@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from .conftest import swarm_cmd
+from tests.system.processes import swarm_cmd
 
 pytestmark = [pytest.mark.timeout(300)]
 

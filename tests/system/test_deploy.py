@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 
 from swarm.protocol.bus import Bus, BusConfig, BusError, free_tcp_endpoint, load_config_file
+from tests.helpers import REPO_ROOT, load_summary, wait_until
+from tests.system.processes import swarm_cmd
 
-from .conftest import REPO, load_summary, swarm_cmd, wait_for
-
-DEPLOY = REPO / "deploy"
+DEPLOY = REPO_ROOT / "deploy"
 
 
 @pytest.mark.parametrize("name", sorted(p.name for p in (DEPLOY / "zenoh").glob("*.json5")))
@@ -30,7 +30,7 @@ def test_a_client_from_the_one_host_file_reaches_a_router_and_a_bad_file_is_one_
         got = []
         router.subscribe("deploy/test", lambda _key, payload: got.append(bytes(payload)))
         with Bus(BusConfig(mode="client", config_file=str(client_file)), name="client") as client:
-            wait_for(lambda: (client.put("deploy/test", b"hello"), got)[1], 5, "a message through the file's endpoint")
+            wait_until(lambda: (client.put("deploy/test", b"hello"), got)[1], 5, "a message through the file's endpoint")
     assert got[0] == b"hello"
     (tmp_path / "bad.json5").write_text("{ mode: 'client', connect: { endpoints: [ }")
     with pytest.raises(BusError) as err:
@@ -43,10 +43,10 @@ def _realtime_run(swarm_run, tmp_path: Path):
     run_dir = tmp_path / "run"
     proc = swarm_run("--drones", "1", "--clock", "realtime", "--duration", "12", "--listen", endpoint,
                      "--run-dir", str(run_dir))
-    wait_for(lambda: (run_dir / "run.json").exists(), 30, "run.json")
+    wait_until(lambda: (run_dir / "run.json").exists(), 30, "run.json")
     run_id = json.loads((run_dir / "run.json").read_text())["run_id"]
     world_log = run_dir / "logs" / "world.log"
-    wait_for(lambda: world_log.exists() and "event world_started" in world_log.read_text(), 30, "the world ticking")
+    wait_until(lambda: world_log.exists() and "event world_started" in world_log.read_text(), 30, "the world ticking")
     return proc, run_dir, run_id, endpoint
 
 

@@ -18,8 +18,8 @@ import pytest
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig
 from swarm.recording.reader import read_component, verify
-
-from .conftest import load_states, load_summary, swarm_cmd, wait_for
+from tests.helpers import Table, load_states, load_summary, scenario_file, wait_until
+from tests.system.processes import swarm_cmd
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
@@ -32,7 +32,7 @@ class RunWatch:
 
     def __init__(self, run_dir: Path, timeout_s: float = 30.0):
         self.run_dir = run_dir
-        self.info = wait_for(lambda: _read_json(run_dir / "run.json"), timeout_s, "run.json")
+        self.info = wait_until(lambda: _read_json(run_dir / "run.json"), timeout_s, "run.json")
         self.run_id = self.info["run_id"]
         self.bus = Bus(BusConfig.client(self.info["endpoint"]), name="test-watch")
         self.lock = threading.Lock()
@@ -62,7 +62,7 @@ class RunWatch:
             return self.states[-1].tick if self.states else -1
 
     def wait_tick(self, tick: int, timeout_s: float = 60.0) -> None:
-        wait_for(lambda: self.tick() >= tick, timeout_s, f"tick {tick}")
+        wait_until(lambda: self.tick() >= tick, timeout_s, f"tick {tick}")
 
     def event(self, kind: str, drone_id: int | None = None, after_unix_s: float = 0.0):
         with self.lock:
@@ -71,7 +71,7 @@ class RunWatch:
 
     def wait_event(self, kind: str, drone_id: int | None = None, after_unix_s: float = 0.0,
                    timeout_s: float = 10.0) -> wire.Event:
-        return wait_for(lambda: self.event(kind, drone_id, after_unix_s), timeout_s, f"event {kind} of {drone_id}")
+        return wait_until(lambda: self.event(kind, drone_id, after_unix_s), timeout_s, f"event {kind} of {drone_id}")
 
     def close(self) -> None:
         self.bus.close()
@@ -92,9 +92,9 @@ def faults_of(summary: dict, kind: str, drone_id: int) -> list[dict]:
     return [f for f in summary["faults"] if f["kind"] == kind and f["id"] == drone_id]
 
 
-def modes_of(run_dir: Path, drone_id: int) -> np.ndarray:
-    """(T, 2) rows of (sim_time_s, mode) of one drone from states.npz."""
-    return load_states(run_dir)[drone_id][:, [1, 9]]
+def after(rows: Table, t_s: float) -> Table:
+    """The rows (of one drone, from states.npz) later than sim time t_s."""
+    return rows.where(rows.column("sim_time_s") > t_s)
 
 
 def test_a_crashed_agent_is_held_at_once_and_a_new_agent_takes_the_drone_back(swarm_run, tmp_path):
@@ -108,8 +108,8 @@ def test_a_crashed_agent_is_held_at_once_and_a_new_agent_takes_the_drone_back(sw
         assert killed.returncode == 0, killed.stderr
         kill_unix = time.time()
         watch.wait_event("agent_lost", 1)
-        held = wait_for(lambda: next((s for s in reversed(watch.states) if 1 in s and s.mode[s.index_of(1)] == HOLD),
-                                     None), 5, "drone 1 held")
+        held = wait_until(lambda: next((s for s in reversed(watch.states) if 1 in s and s.mode[s.index_of(1)] == HOLD),
+                                       None), 5, "drone 1 held")
         position = held.position_m[held.index_of(1)]
         goal = _antipode(run_dir, 1)
         added = swarm(tmp_path, "add", "--run", str(run_dir), "--id", "1",
@@ -124,13 +124,14 @@ def test_a_crashed_agent_is_held_at_once_and_a_new_agent_takes_the_drone_back(sw
         lost = [f for f in faults_of(s, "agent_lost", 1) if f["source"] == source]
         assert len(lost) == 1 and lost[0]["detected_after_s"] is not None, s["faults"]
         assert 0 <= lost[0]["detected_after_s"] < 0.05, lost
-    modes = modes_of(run_dir, 1)
+    drone_1 = load_states(run_dir).rows_of(1)
     lost_t = faults_of(s, "agent_lost", 1)[0]["t"]
-    after = modes[modes[:, 0] > lost_t + 0.1]
-    assert (after[:, 1] == HOLD).any(), "the world never held drone 1"
-    first_hold = after[np.argmax(after[:, 1] == HOLD), 0]
-    assert (after[after[:, 0] > first_hold, 1] == FLOWN).any(), "the new agent never flew drone 1"
-    assert modes[-1, 1] == FLOWN
+    since_lost = after(drone_1, lost_t + 0.1)
+    held = since_lost.column("mode") == HOLD
+    assert held.any(), "the world never held drone 1"
+    first_hold_t = since_lost.column("sim_time_s")[np.argmax(held)]
+    assert (after(since_lost, first_hold_t).column("mode") == FLOWN).any(), "the new agent never flew drone 1"
+    assert drone_1.column("mode")[-1] == FLOWN
     assert s["collisions"] == 0 and s["contacts"] == [], s["contacts"]
     assert s["reached_goal"]["1"] is True, s["reached_goal"]
 
@@ -171,8 +172,8 @@ def test_a_hung_agent_is_held_within_half_a_second_and_takes_its_drone_back_when
     resume = faults_of(s, "resume", 2)
     assert len(resume) == 1 and 0 <= resume[0]["detected_after_s"] < 0.2, resume
     assert s["success"] is True and s["collisions"] == 0, s["reason"]
-    modes = modes_of(run_dir, 2)
-    assert (modes[:, 1] == HOLD).sum() >= 40 and modes[-1, 1] == FLOWN
+    modes = load_states(run_dir).rows_of(2).column("mode")
+    assert (modes == HOLD).sum() >= 40 and modes[-1] == FLOWN
 
 
 def _pid_of(run_dir: Path, name: str) -> int:
@@ -277,7 +278,7 @@ def _samples(run_id: str) -> dict[str, bytes]:
                             max_speed_mps=1.0, request_id=1)
     return {keys.states(run_id): states.pack(), keys.command(run_id, 0): command.pack(),
             keys.plan(run_id, 0): plan.pack(), keys.events(run_id): event.pack(),
-            keys.control(run_id): wire.Control(command="noop").pack(),
+            keys.control(run_id): wire.raw_pack({"v": 1, "type": "control", "command": "noop", "reason": ""}),
             keys.join(run_id): join.pack(), keys.planner(run_id): path.pack()}
 
 
@@ -299,7 +300,7 @@ def test_garbage_on_every_key_is_counted_and_harms_nobody(swarm_run, tmp_path):
                 sent += 1
         forged = wire.MotorCommand(drone_id=0, tick=watch.tick(), rpm=np.zeros(4), seq=1).pack()
         bus.put(keys.command(run_id, 1), forged)  # drone 0's command on drone 1's key
-        bus.put(keys.control(run_id), wire.Control(command="self_destruct").pack())
+        bus.put(keys.control(run_id), wire.raw_pack({"v": 1, "type": "control", "command": "self_destruct", "reason": ""}))
     finally:
         watch.close()
     assert sent > 100
@@ -333,35 +334,16 @@ def test_ctrl_c_stops_the_run_cleanly_and_leaves_nothing_behind(swarm_run, tmp_p
     assert ok, text
     pids = [json.loads(p.read_text())["pid"] for p in (run_dir / "procs").glob("*.json")]
     assert len(pids) >= 7  # supervisor, world, planner, recorder, 4 agents
-    wait_for(lambda: not any(_alive(pid) for pid in pids), 5, "every process of the run to be gone")
+    wait_until(lambda: not any(_alive(pid) for pid in pids), 5, "every process of the run to be gone")
     # a process still holding a token would connect to whoever listens on the run's endpoint again
     with Bus(BusConfig.router(watch.info["endpoint"]), name="test-router") as bus:
         assert bus.alive_keys(keys.alive_all(watch.run_id), timeout_s=1.0) == []
 
 
-OVERLAP = """name = "overlap"
-description = "Two drones spawned inside each other's safety margin, hard constraints: every QP is infeasible"
-[world]
-duration_s = 3.0
-[mpc]
-constraints = "hard"
-safety_radius_m = 0.2
-[[drones]]
-id = 0
-start = [-0.07, 0.0, 1.0]
-goal = [1.0, 0.0, 1.0]
-[[drones]]
-id = 1
-start = [0.07, 0.0, 1.0]
-goal = [-1.0, 0.0, 1.0]
-"""
-
-
 @pytest.mark.parametrize("scenario, infeasible", [("crossing-hard", False), ("overlap", True)])
 def test_every_tick_gets_a_bounded_command_even_when_the_qp_fails(swarm_run, tmp_path, scenario, infeasible):
-    if scenario == "overlap":
-        (tmp_path / "overlap.toml").write_text(OVERLAP)
-        scenario = str(tmp_path / "overlap.toml")
+    if scenario == "overlap":  # tests/scenarios/overlap.toml: spawned inside each other's margin
+        scenario = str(scenario_file("overlap"))
     run_dir = tmp_path / "run"
     proc = swarm_run("--scenario", scenario, "--run-dir", str(run_dir))
     watch = RunWatch(run_dir)
@@ -392,29 +374,9 @@ def test_every_tick_gets_a_bounded_command_even_when_the_qp_fails(swarm_run, tmp
         assert "Traceback" not in text and "exits: shutdown" in text, text[-2000:]
 
 
-LONG_HAUL = """name = "long-haul"
-description = "Two drones on parallel 3 m lines, far apart, in real time: long enough to lose a process on the way"
-[world]
-clock = "realtime"
-duration_s = 20.0
-bounds = [[-2.5, -2.5, 0.0], [2.5, 2.5, 2.5]]
-[planner]
-max_speed_mps = 0.5
-[[drones]]
-id = 0
-start = [-1.5, -0.6, 1.0]
-goal = [1.5, -0.6, 1.0]
-[[drones]]
-id = 1
-start = [1.5, 0.6, 1.0]
-goal = [-1.5, 0.6, 1.0]
-"""
-
-
 def test_a_dead_planner_and_recorder_are_restarted_and_the_recording_goes_on(swarm_run, tmp_path):
-    (tmp_path / "long-haul.toml").write_text(LONG_HAUL)
     run_dir = tmp_path / "run"
-    proc = swarm_run("--scenario", str(tmp_path / "long-haul.toml"), "--until-done", "--run-dir", str(run_dir))
+    proc = swarm_run("--scenario", str(scenario_file("long-haul")), "--until-done", "--run-dir", str(run_dir))
     watch = RunWatch(run_dir)
     try:
         watch.wait_tick(24)
@@ -422,11 +384,11 @@ def test_a_dead_planner_and_recorder_are_restarted_and_the_recording_goes_on(swa
         for name in old:
             os.kill(old[name], signal.SIGKILL)
         for name in old:
-            wait_for(lambda: (p := _read_json(run_dir / "procs" / f"{name}.json")) and p["pid"] != old[name],
-                     15, f"a new {name}")
+            wait_until(lambda: (p := _read_json(run_dir / "procs" / f"{name}.json")) and p["pid"] != old[name],
+                       15, f"a new {name}")
         assert watch.wait_event("restart", timeout_s=15)
-        wait_for(lambda: watch.bus.alive_keys(keys.alive(watch.run_id, "recorder"), timeout_s=0.5), 15,
-                 "the new recorder on the bus")
+        wait_until(lambda: watch.bus.alive_keys(keys.alive(watch.run_id, "recorder"), timeout_s=0.5), 15,
+                   "the new recorder on the bus")
         tick_restarted = watch.tick()
         added = swarm(tmp_path, "add", "--run", str(run_dir), "--id", "5", "--start=0,1.8,1", "--goal=0,1.2,1")
         assert added.returncode == 0, added.stdout + added.stderr  # its path comes from the new planner
@@ -447,59 +409,20 @@ def test_a_dead_planner_and_recorder_are_restarted_and_the_recording_goes_on(swa
     assert "path 0 from the planner" in (run_dir / "logs" / "agent-5.log").read_text()
 
 
-SWAP4 = """name = "swap4-faults"
-description = "Four drones swap through the centre while the scenario injects faults"
-[world]
-duration_s = {duration_s}
-[[drones]]
-id = 0
-start = [1.0, 0.0, 1.0]
-goal = [-1.0, 0.0, 1.0]
-[[drones]]
-id = 1
-start = [0.0, 1.0, 1.0]
-goal = [0.0, -1.0, 1.0]
-[[drones]]
-id = 2
-start = [-1.0, 0.0, 1.0]
-goal = [1.0, 0.0, 1.0]
-[[drones]]
-id = 3
-start = [0.0, -1.0, 1.0]
-goal = [0.0, 1.0, 1.0]
-"""
-
-LOSSY = """
-[[faults]]
-at_s = 0.0
-kind = "drop"
-key = "states"
-fraction = 0.1
-delay_ms = 20.0
-[[faults]]
-at_s = 0.0
-kind = "drop"
-key = "plans"
-fraction = 0.1
-delay_ms = 20.0
-"""
-
-SIGNALLED = """
-[[faults]]
-at_s = 0.8
-kind = "stop"
-drone_id = 1
-duration_s = 1.0
-[[faults]]
-at_s = 1.5
-kind = "kill"
-drone_id = 2
-"""
+# faults each test adds to tests/scenarios/swap4-faults.toml (with_overrides, through scenario_variant)
+LOSSY = [  # a tenth of the states and of the plans dropped, the rest 20 ms late, from the start
+    {"at_s": 0.0, "kind": "drop", "key": "states", "fraction": 0.1, "delay_ms": 20.0},
+    {"at_s": 0.0, "kind": "drop", "key": "plans", "fraction": 0.1, "delay_ms": 20.0},
+]
+SIGNALLED = [  # drone 1's agent stopped for a second, drone 2's killed
+    {"at_s": 0.8, "kind": "stop", "drone_id": 1, "duration_s": 1.0},
+    {"at_s": 1.5, "kind": "kill", "drone_id": 2},
+]
 
 
-def test_a_swap_over_a_lossy_slow_bus_ends_without_collision_and_counts_the_losses(swarm_run, tmp_path):
-    path = tmp_path / "lossy.toml"
-    path.write_text(SWAP4.format(duration_s=30.0) + LOSSY)
+def test_a_swap_over_a_lossy_slow_bus_ends_without_collision_and_counts_the_losses(swarm_run, scenario_variant,
+                                                                                   tmp_path):
+    path = scenario_variant("swap4-faults", faults=LOSSY)
     run_dir = tmp_path / "run"
     proc = swarm_run("--scenario", str(path), "--until-done", "--run-dir", str(run_dir))
     assert proc.wait(90) == 0, proc.output()[-3000:]
@@ -512,11 +435,11 @@ def test_a_swap_over_a_lossy_slow_bus_ends_without_collision_and_counts_the_loss
     assert s["losses"]["commands"]["messages"] == 0
 
 
-def test_a_realtime_swap_over_a_lossy_slow_bus_plans_ahead_for_the_delay_and_ends_without_collision(swarm_run, tmp_path):
+def test_a_realtime_swap_over_a_lossy_slow_bus_plans_ahead_for_the_delay_and_ends_without_collision(
+        swarm_run, scenario_variant, tmp_path):
     """Realtime: the 20 ms make every answer miss its own tick, and a one-tick delay alone unsettles an
     MPC that plans from the state it measured. The agents plan for when their commands are flown."""
-    path = tmp_path / "lossy-realtime.toml"
-    path.write_text(SWAP4.format(duration_s=30.0).replace("[world]\n", '[world]\nclock = "realtime"\n') + LOSSY)
+    path = scenario_variant("swap4-faults", clock="realtime", faults=LOSSY)
     run_dir = tmp_path / "run"
     proc = swarm_run("--scenario", str(path), "--until-done", "--run-dir", str(run_dir))
     assert proc.wait(90) == 0, proc.output()[-3000:]
@@ -532,9 +455,8 @@ def test_a_realtime_swap_over_a_lossy_slow_bus_plans_ahead_for_the_delay_and_end
         assert "Traceback" not in (run_dir / "logs" / f"agent-{drone_id}.log").read_text()
 
 
-def test_scenario_faults_kill_and_stop_agents_at_their_sim_times(swarm_run, tmp_path):
-    path = tmp_path / "signalled.toml"
-    path.write_text(SWAP4.format(duration_s=6.0) + SIGNALLED)
+def test_scenario_faults_kill_and_stop_agents_at_their_sim_times(swarm_run, scenario_variant, tmp_path):
+    path = scenario_variant("swap4-faults", duration_s=6.0, faults=SIGNALLED)
     run_dir = tmp_path / "run"
     proc = swarm_run("--scenario", str(path), "--run-dir", str(run_dir))
     proc.wait(90)
@@ -547,39 +469,14 @@ def test_scenario_faults_kill_and_stop_agents_at_their_sim_times(swarm_run, tmp_
     assert len(resume) == 1 and resume[0]["detected_after_s"] < 0.2, s["faults"]
     lost = faults_of(s, "agent_lost", 2)
     assert len(lost) == 2 and all(f["detected_after_s"] < 0.05 for f in lost), lost
-    modes = modes_of(run_dir, 2)
-    assert (modes[modes[:, 0] > lost[0]["t"] + 0.1, 1] == HOLD).all()  # held to the end
+    assert (after(load_states(run_dir).rows_of(2), lost[0]["t"] + 0.1).column("mode") == HOLD).all()  # held to the end
     assert s["reached_goal"]["0"] and s["reached_goal"]["1"] and s["reached_goal"]["3"], s["reached_goal"]
     assert s["collisions"] == 0, s["contacts"]
 
 
-SLOW_LINK = """name = "slow-link"
-description = "Two drones in real time; drone 0's commands take 120 ms (six ticks) for two seconds"
-[world]
-clock = "realtime"
-duration_s = 12.0
-[[drones]]
-id = 0
-start = [-1.0, -0.4, 1.0]
-goal = [1.0, -0.4, 1.0]
-[[drones]]
-id = 1
-start = [1.0, 0.4, 1.0]
-goal = [-1.0, 0.4, 1.0]
-[[faults]]
-at_s = 1.0
-kind = "delay"
-key = "commands"
-drone_id = 0
-delay_ms = 120.0
-duration_s = 2.0
-"""
-
-
 def test_an_agent_whose_commands_come_too_late_to_fly_has_its_drone_held_until_they_are_in_time(swarm_run, tmp_path):
-    (tmp_path / "slow.toml").write_text(SLOW_LINK)
-    run_dir = tmp_path / "run"
-    proc = swarm_run("--scenario", str(tmp_path / "slow.toml"), "--until-done", "--run-dir", str(run_dir))
+    run_dir = tmp_path / "run"  # tests/scenarios/slow-link.toml: drone 0's commands 120 ms late from 1 s to 3 s
+    proc = swarm_run("--scenario", str(scenario_file("slow-link")), "--until-done", "--run-dir", str(run_dir))
     assert proc.wait(90) == 0, proc.output()[-3000:]
     s = load_summary(run_dir)
     assert s["success"] is True and s["collisions"] == 0, (s["reason"], s["contacts"])
@@ -588,7 +485,8 @@ def test_an_agent_whose_commands_come_too_late_to_fly_has_its_drone_held_until_t
     assert len(resume) == 1 and 3.0 < resume[0]["t"] <= 4.2, s["faults"]  # once it is in time again
     assert not faults_of(s, "agent_late", 1)
     assert s["too_late_commands"] >= 48, s["too_late_commands"]  # 2 s of commands 6 ticks late
-    modes = modes_of(run_dir, 0)
-    held = modes[(modes[:, 0] > late[0]["t"] + 0.05) & (modes[:, 0] < resume[0]["t"] - 0.05), 1]
+    drone_0 = load_states(run_dir).rows_of(0)
+    t_s = drone_0.column("sim_time_s")
+    held = drone_0.column("mode")[(t_s > late[0]["t"] + 0.05) & (t_s < resume[0]["t"] - 0.05)]
     assert len(held) > 20 and (held == HOLD).all()
     assert "could not keep up" in proc.output()

@@ -11,22 +11,18 @@ import pytest
 
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig
-
-from .conftest import load_states, load_summary, swarm_cmd, wait_for
+from tests.helpers import load_states, load_summary, scenario_file, wait_until
+from tests.system.processes import swarm_cmd
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 
 def test_a_drone_added_during_a_run_is_flown_to_its_goal_and_avoided(swarm_run, tmp_path):
-    scenario = tmp_path / "cross.toml"
-    scenario.write_text(
-        'name = "cross"\n[world]\nduration_s = 16.0\nclock = "realtime"\nbounds = [[-2.5, -2.5, 0.0], [2.5, 2.5, 2.5]]\n'
-        '[[drones]]\nid = 0\nstart = [-1.5, 0.0, 1.0]\ngoal = [1.0, 0.0, 1.0]\n'
-        '[[drones]]\nid = 1\nstart = [1.5, 0.3, 1.0]\ngoal = [-1.5, 0.3, 1.0]\n')
+    scenario = scenario_file("live-join-cross")  # drones 0 and 1 cross along x; drone 0 stops at (1, 0, 1)
     run_dir = tmp_path / "run"
     proc = swarm_run("--scenario", str(scenario), "--run-dir", str(run_dir))
-    info = wait_for(lambda: (run_dir / "run.json").exists() and json.loads((run_dir / "run.json").read_text()),
-                    30, "run.json")
+    info = wait_until(lambda: (run_dir / "run.json").exists() and json.loads((run_dir / "run.json").read_text()),
+                      30, "run.json")
     ticks = []
     with Bus(BusConfig.client(info["endpoint"]), name="test") as bus:
         seen = threading.Event()
@@ -56,12 +52,13 @@ def test_a_drone_added_during_a_run_is_flown_to_its_goal_and_avoided(swarm_run, 
     assert all(s["reached_goal"].values()) and s["collisions"] == 0, s
     assert s["min_separation_m"] >= 0.18, s["min_separation_m"]
     states = load_states(run_dir)
-    first_tick = states[7][0, 0]
+    drone_0, drone_7 = states.rows_of(0), states.rows_of(7)
+    first_tick = drone_7.column("tick")[0]
     assert first_tick >= 20  # it really joined mid-run
     # they met and were kept apart: 7 came close to drone 0, never inside the margin
-    common = np.intersect1d(states[0][:, 0], states[7][:, 0])
-    p0 = states[0][np.isin(states[0][:, 0], common), 3:6]
-    p7 = states[7][np.isin(states[7][:, 0], common), 3:6]
+    common = np.intersect1d(drone_0.column("tick"), drone_7.column("tick"))
+    p0 = drone_0.where(np.isin(drone_0.column("tick"), common)).select("x", "y", "z")
+    p7 = drone_7.where(np.isin(drone_7.column("tick"), common)).select("x", "y", "z")
     closest = np.linalg.norm(p0 - p7, axis=1).min()
     assert 0.18 <= closest < 0.4, closest
 

@@ -10,8 +10,7 @@ import pytest
 from agents.planning import obstacle_distance
 from swarm.core.scenario import load_scenario
 from swarm.recording.reader import entity_paths
-
-from .conftest import load_states, load_summary
+from tests.helpers import load_states, load_summary
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -19,8 +18,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 def min_obstacle_clearance_m(run_dir) -> float:
     """Smallest distance (m) from any drone centre to any obstacle surface over the whole run."""
     scenario = load_scenario(str(run_dir / "scenario.toml"))
-    rows = np.vstack(list(load_states(run_dir).values()))
-    return min(float(obstacle_distance(rows[:, 3:6], o.kind, np.array(o.center), np.array(o.size)).min())
+    positions = load_states(run_dir).select("x", "y", "z")  # every drone at every tick
+    return min(float(obstacle_distance(positions, o.kind, np.array(o.center), np.array(o.size)).min())
                for o in scenario.world.obstacles)
 
 

@@ -9,7 +9,7 @@ import subprocess
 import pytest
 
 from swarm.analysis import study
-from tests.system.conftest import _kill_run_processes, swarm_cmd
+from tests.system.processes import kill_run_processes, swarm_cmd
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -30,7 +30,7 @@ def test_quick_horizon_study_writes_one_row_per_horizon_and_pngs(tmp_path):
         done = subprocess.run(swarm_cmd("study", "horizon", "--quick", "--out", str(out)), cwd=tmp_path,
                               capture_output=True, text=True, timeout=240, stdin=subprocess.DEVNULL)
     finally:
-        _kill_run_processes(tmp_path)
+        kill_run_processes(tmp_path)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     comments, rows = _csv_rows(out / "horizon.csv")
     assert [int(r["horizon"]) for r in rows] == list(study.HORIZONS_QUICK)

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
+from swarm.core.scenario import load_scenario
 from swarm.recording.reader import entity_paths, verify
-
-from .conftest import load_states, load_summary
+from tests.helpers import load_states, load_summary, scenario_file
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -44,34 +46,42 @@ def test_lockstep_runs_of_the_same_scenario_fly_the_same_trajectories(swarm_run,
     for name in ("a", "b"):
         run_dir = tmp_path / name
         proc = swarm_run("--scenario", "crossing-soft", "--duration", "4", "--run-dir", str(run_dir))
-        assert proc.wait(120) == 0 or load_summary(run_dir)["collisions"] == 0, proc.output()[-2000:]
+        # crossing-soft for 4 s: both drones give way, pass and are at their goals after about 3.3 s (in
+        # lockstep every run is this run), so the run succeeds: exit 0 (success = every goal reached, no
+        # contact) and no collision. Trajectories of a failed run would prove nothing about determinism.
+        assert proc.wait(120) == 0, proc.output()[-2000:]
+        s = load_summary(run_dir)
+        assert s["success"] is True and s["reason"] == "duration reached", s["reason"]
+        assert s["collisions"] == 0 and s["contacts"] == [], s["contacts"]
+        assert all(s["reached_goal"].values()) and len(s["reached_goal"]) == 2, s["reached_goal"]
         runs.append(load_states(run_dir))
     a, b = runs
-    assert a.keys() == b.keys() and len(a) == 2
-    for drone_id in a:
-        assert a[drone_id].shape == b[drone_id].shape and len(a[drone_id]) >= 190
-        np.testing.assert_allclose(a[drone_id][:, 3:6], b[drone_id][:, 3:6], atol=1e-9)
+    assert a.ids == b.ids == [0, 1]
+    for drone_id in a.ids:
+        drone_a, drone_b = a.rows_of(drone_id), b.rows_of(drone_id)
+        assert drone_a.shape == drone_b.shape and len(drone_a) >= 190
+        np.testing.assert_allclose(drone_a.select("x", "y", "z"), drone_b.select("x", "y", "z"), atol=1e-9)
     # and they did move (the comparison is not of two idle drones)
-    assert np.ptp(a[0][:, 3]) > 0.5
+    assert np.ptp(a.rows_of(0).column("x")) > 0.5
 
 
-def test_the_loop_goes_through_pybullet_physics_a_heavier_drone_sags_first(swarm_run, tmp_path):
+def test_the_loop_goes_through_pybullet_physics_a_heavier_drone_sags_first(swarm_run, scenario_variant, tmp_path):
     """The world flies a drone 20 % heavier than the MPC's model: it sinks until the disturbance
     observer has learnt the missing thrust, then climbs back, while a nominal drone in the same spot
     stays put. With nominal thrust it would fall g/6: 7 m in 3 s."""
-    common = "[world]\nduration_s = 3.0\n[planner]\nalgorithm = \"straight\"\n"
-    z = {}
-    for name, mass in (("nominal", 0.027), ("heavy", 0.0324)):
-        path = tmp_path / f"{name}.toml"
-        path.write_text(f'name = "{name}"\n{common}[[drones]]\nid = 0\nstart = [0.0, 0.0, 1.0]\n'
-                        f'goal = [0.0, 0.0, 1.0]\nmass_kg = {mass}\n')
+    nominal = scenario_file("hover-nominal")  # one drone of the model's mass, 27 g, holding (0, 0, 1)
+    (drone,) = load_scenario(nominal).drones
+    heavy = scenario_variant("hover-nominal", name="heavy", drones=[dataclasses.replace(drone, mass_kg=0.0324)])
+    z, vz = {}, {}
+    for name, path in (("nominal", nominal), ("heavy", heavy)):
         run_dir = tmp_path / name
         proc = swarm_run("--scenario", str(path), "--run-dir", str(run_dir))
         proc.wait(120)
-        z[name] = load_states(run_dir)[0][:, [5, 8]]  # z, vz
-    sag_heavy = 1.0 - z["heavy"][:, 0].min()
-    sag_nominal = 1.0 - z["nominal"][:, 0].min()
+        rows = load_states(run_dir).rows_of(0)
+        z[name], vz[name] = rows.column("z"), rows.column("vz")
+    sag_heavy = 1.0 - z["heavy"].min()
+    sag_nominal = 1.0 - z["nominal"].min()
     assert sag_nominal < 0.005, sag_nominal
     assert 0.005 < sag_heavy < 0.06, sag_heavy  # the model does not know the mass: physics does
-    assert abs(z["heavy"][-48:, 1]).max() < 0.01  # caught: it hovers again
-    assert abs(z["heavy"][-1, 0] - 1.0) < 0.3 * sag_heavy  # and, offset-free, back where it should be
+    assert abs(vz["heavy"][-48:]).max() < 0.01  # caught: it hovers again
+    assert abs(z["heavy"][-1] - 1.0) < 0.3 * sag_heavy  # and, offset-free, back where it should be

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from swarm.services.metrics import RunMetrics
+from tests.helpers import Table
 
 DT = 1 / 48
 
@@ -33,8 +34,9 @@ def test_min_separation_time_to_goal_and_path_length():
     assert s["time_to_goal_s"]["0"] == pytest.approx(100 * DT, abs=1e-4)  # within 0.1 m but moving before that
     assert s["reached_goal"] == {"0": True, "1": False}
     assert s["time_to_goal_s"]["1"] is None
-    table = m.state_table()
-    assert table.shape == (2 * len(t), 10) and np.array_equal(np.unique(table[:, 2]), [0, 1])
+    table = Table(m.state_table(), RunMetrics.STATE_COLUMNS)
+    assert table.shape == (2 * len(t), 10) and table.ids == [0, 1]
+    np.testing.assert_allclose(table.rows_of(1).select("x", "y", "z"), b)  # the columns hold what they are named
 
 
 def test_goal_needs_to_be_slow_and_close_and_reached_means_still_there_at_the_end():
@@ -63,4 +65,7 @@ def test_solve_percentiles_failures_tracking_and_slack():
     assert s["tracking_error_m"]["3"]["max"] == pytest.approx(0.03, abs=1e-4)
     assert s["tracking_error_m"]["3"]["rms"] == pytest.approx(np.sqrt(np.mean((0.01 * (np.arange(100) % 4)) ** 2)), abs=1e-4)
     assert s["slack_max_m"]["3"] == pytest.approx(0.099, abs=1e-4)
-    assert m.plan_table().shape == (100, 5)
+    plans = Table(m.plan_table(), RunMetrics.PLAN_COLUMNS)
+    assert plans.shape == (100, 5) and plans.ids == [3]
+    np.testing.assert_allclose(plans.column("solve_ms"), np.arange(100.0))
+    np.testing.assert_allclose(plans.column("ok"), np.arange(100) % 10 != 0)

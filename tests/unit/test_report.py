@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from swarm.analysis import report
+from swarm.core.scenario import load_scenario
 from swarm.shell.runtime import UsageError
+from tests.helpers import copy_scenario, load_states
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 MIN_PNG_BYTES = 5_000
@@ -18,39 +20,6 @@ CONTROL_HZ = 48
 DURATION_S = 4.0
 STARTS = {0: (-1.0, 0.0, 1.0), 1: (1.0, 0.0, 1.0)}
 GOALS = {0: (1.0, 0.0, 1.0), 1: (-1.0, 0.0, 1.0)}
-
-SCENARIO_TOML = """
-name = "synthetic-crossing"
-description = "Two drones swap along x around a sphere"
-
-[world]
-control_hz = 48
-duration_s = 4.0
-
-[[world.obstacles]]
-kind = "sphere"
-center = [0.0, 1.0, 1.0]
-size = [0.2]
-
-[[world.obstacles]]
-kind = "box"
-center = [0.0, -1.2, 1.0]
-size = [0.3, 0.3, 2.0]
-
-[mpc]
-safety_radius_m = 0.2
-
-[[drones]]
-id = 0
-start = [-1.0, 0.0, 1.0]
-goal = [1.0, 0.0, 1.0]
-
-[[drones]]
-id = 1
-start = [1.0, 0.0, 1.0]
-goal = [-1.0, 0.0, 1.0]
-"""
-
 
 def _path(drone_id: int, t_s: np.ndarray) -> np.ndarray:
     """A smooth swap along x with a sideways bulge (drone 0 to +y, drone 1 to -y)."""
@@ -99,7 +68,8 @@ def run_dir(tmp_path: Path) -> Path:
     run = tmp_path / "run"
     run.mkdir()
     (run / "summary.json").write_text(json.dumps(SUMMARY))
-    (run / "scenario.toml").write_text(SCENARIO_TOML)
+    scenario = load_scenario(copy_scenario("synthetic-crossing", run / "scenario.toml"))
+    assert {d.id: (d.start, d.goal) for d in scenario.drones} == {i: (STARTS[i], GOALS[i]) for i in STARTS}
     table, separation = _states_table()
     columns = np.array(["tick", "sim_time_s", "id", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "mode"])
     np.savez_compressed(run / "states.npz", states=table, columns=columns, separation=separation)
@@ -134,8 +104,8 @@ def test_report_writes_every_figure_and_the_markdown(run_dir: Path, tmp_path: Pa
 
 
 def test_single_drone_run_has_no_separation_figure_and_defaults_to_run_dir_report(run_dir: Path):
-    table = np.load(run_dir / "states.npz")["states"]
-    np.savez(run_dir / "states.npz", states=table[table[:, 2] == 0], separation=np.zeros((0, 2)))
+    drone_0 = load_states(run_dir).rows_of(0).rows  # saved without `columns`: read in the default order
+    np.savez(run_dir / "states.npz", states=drone_0, separation=np.zeros((0, 2)))
     assert report.main(_args(run_dir)) == 0
     out = run_dir / "report"
     _assert_png(out / "trajectories_top.png")

@@ -22,41 +22,26 @@ from swarm.core.scenario import (
     to_toml,
     with_overrides,
 )
+from tests.helpers import scenario_file, scenario_text
 
 EXPECTED_BUILTINS = {
     "hover", "track", "crossing-soft", "crossing-hard", "swap4", "swap8", "swap16",
     "mass-mismatch", "pillar", "wall-gap", "forest",
 }
 
-GOOD = """\
-name = "t"
-
-[world]
-physics_hz = 240
-control_hz = 48
-
-[[world.obstacles]]
-kind = "box"
-center = [0.0, 0.0, 1.0]
-size = [0.4, 0.4, 2.0]
-
-[mpc]
-horizon = 20
-
-[planner]
-algorithm = "straight"
-
-[[drones]]
-id = 0
-start = [-1.0, 0.0, 1.0]
-goal = [1.0, 0.0, 1.0]
-"""
+# the good file each bad input below is made from by one edit (tests/scenarios/validation-base.toml)
+GOOD = scenario_text("validation-base")
 
 
 def _edit(old: str, new: str) -> str:
     """GOOD with one snippet replaced (the snippet must be present)."""
     assert old in GOOD, old
     return GOOD.replace(old, new, 1)
+
+
+def _line_of(snippet: str) -> int:
+    """The 1-based line of GOOD that holds the snippet (the one _edit would change)."""
+    return GOOD[: GOOD.index(snippet)].count("\n") + 1
 
 
 def _second_drone(start: str = "[1.0, 1.0, 1.0]", drone_id: int = 0) -> str:
@@ -109,8 +94,8 @@ BAD_INPUTS = [
     ("no-drones", GOOD.split("[[drones]]")[0], ["drones:", "at least one"]),
     ("world-not-table", 'world = 3\n[[drones]]\nid = 0\nstart = [0, 0, 1]\ngoal = [0, 0, 1]\n', ["world:", "table"]),
     ("drones-not-array", 'drones = 3\n', ["drones:", "array of tables"]),
-    ("name-not-string", "name = 3\n" + GOOD.split("\n", 1)[1], ["name:", "string"]),
-    ("malformed-toml", _edit("horizon = 20", "horizon = = 20"), ["invalid TOML", "line 13"]),
+    ("name-not-string", _edit('name = "t"', "name = 3"), ["name:", "string"]),
+    ("malformed-toml", _edit("horizon = 20", "horizon = = 20"), ["invalid TOML", f"line {_line_of('horizon = 20')}"]),
 ]
 
 
@@ -127,10 +112,8 @@ def test_bad_input_is_one_line_error_naming_the_key(tmp_path: Path, text: str, e
         assert fragment in message
 
 
-def test_good_base_loads(tmp_path: Path) -> None:
-    path = tmp_path / "good.toml"
-    path.write_text(GOOD)
-    scenario = load_scenario(str(path))
+def test_good_base_loads() -> None:
+    scenario = load_scenario(str(scenario_file("validation-base")))
     assert scenario.world.obstacles == (Obstacle("box", (0.0, 0.0, 1.0), (0.4, 0.4, 2.0)),)
     assert scenario.drones == (DroneSpec(0, (-1.0, 0.0, 1.0), (1.0, 0.0, 1.0)),)
     assert scenario.mpc == MpcConfig()
