@@ -1,8 +1,18 @@
-"""`swarm bench swarm`: headless swarms of several sizes; real-time factor, solve times, CPU and memory."""
+"""`swarm bench swarm`: headless swarms of several sizes; real-time factor, solve times, CPU and memory.
+
+`cpu_s` and `rss_mb` are each process's totals (start-up included) from /proc/<pid>/stat and status.
+`cpu_ms_per_tick` is the CPU time (user + system, all threads) each process spent while the world
+ticked, divided by the ticks stepped meanwhile: from the first tick the supervisor saw to the end of
+the run, so imports and joins do not count. Children are read from /proc/<pid>/task/*/schedstat
+(nanoseconds), the supervisor (this process) from `time.process_time()`. `plot` draws the rows.
+"""
 
 from __future__ import annotations
 
+import os
 import tempfile
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -11,19 +21,103 @@ from swarm.core.scenario import circle_swap, with_overrides
 from swarm.services.supervisor import Supervisor, new_run_id
 from swarm.shell.runtime import RunDir
 
+CPU_PROCESSES = ("world", "agent_p50", "agent_p99", "supervisor", "recorder", "planner")  # cpu_ms_per_tick keys
+
+
+def thread_cpu_ns(pid: int) -> dict[int, int]:
+    """CPU time (ns, user + system) of each live thread of a process; empty if it is gone."""
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return {}
+    out = {}
+    for tid in tids:
+        try:
+            out[int(tid)] = int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0])
+        except (OSError, ValueError, IndexError):
+            continue  # a thread that just ended
+    return out
+
+
+@dataclass
+class CpuSample:
+    tick: int
+    supervisor_s: float
+    children: dict[str, dict[int, int]]  # name -> thread id -> ns
+
+
+def sample(sup: Supervisor, children_first: bool) -> CpuSample:
+    """The CPU of every process of the run now (reading /proc is left out of the supervisor's share)."""
+    with sup.view.lock:
+        tick = sup.view.tick
+    if not children_first:
+        own = time.process_time()
+    children = {child.name: thread_cpu_ns(child.popen.pid) for child in sup.children}
+    if children_first:
+        own = time.process_time()
+    return CpuSample(tick, own, children)
+
+
+class TickingProbe:
+    """Plugged into Supervisor.watch() as its status table: takes the CPU sample at the first tick seen."""
+
+    def __init__(self, sup: Supervisor):
+        self.sup = sup
+        self.start: CpuSample | None = None
+
+    def refresh(self) -> None:
+        if self.start is None and self.sup.view.tick >= 0:
+            self.start = sample(self.sup, children_first=True)
+
+    def close(self) -> None:
+        pass
+
+
+def cpu_ms_per_tick(start: CpuSample | None, end: CpuSample) -> tuple[dict, int]:
+    """({world, agent_p50, agent_p99, supervisor, recorder, planner}, ticks) between two samples."""
+    ticks = 0 if start is None else end.tick - start.tick
+    if start is None or ticks <= 0:
+        return dict.fromkeys(CPU_PROCESSES), max(ticks, 0)
+
+    def per_tick_ms(name: str) -> float | None:
+        before, after = start.children.get(name), end.children.get(name)
+        if not before or not after:
+            return None  # not running at one of the samples
+        ns = sum(t - before.get(tid, 0) for tid, t in after.items())  # a new thread counts from 0
+        return ns / 1e6 / ticks
+
+    agents = [v for name in end.children if name.startswith("agent") and (v := per_tick_ms(name)) is not None]
+    values = {
+        "world": per_tick_ms("world"),
+        "agent_p50": float(np.percentile(agents, 50)) if agents else None,
+        "agent_p99": float(np.percentile(agents, 99)) if agents else None,
+        "supervisor": (end.supervisor_s - start.supervisor_s) * 1e3 / ticks,
+        "recorder": per_tick_ms("recorder"),
+        "planner": per_tick_ms("planner"),
+    }
+    return {k: None if v is None else round(v, 4) for k, v in values.items()}, ticks
+
 
 def run_one(n_drones: int, duration_s: float, clock: str, root: Path) -> dict:
     scenario = with_overrides(circle_swap(n_drones), clock=clock, duration_s=duration_s)
     run_id = new_run_id()
-    sup = Supervisor(scenario, RunDir(root / run_id), run_id, duration_s=duration_s)
-    usage = {}
+    probe: TickingProbe | None = None
+
+    def make_probe(sup: Supervisor) -> TickingProbe:
+        nonlocal probe
+        probe = TickingProbe(sup)
+        return probe
+
+    sup = Supervisor(scenario, RunDir(root / run_id), run_id, duration_s=duration_s, status_table=make_probe)
     try:
         sup.start()
         sup.watch()
+        end = sample(sup, children_first=False)
         usage = sup.process_usage()
     finally:
         sup.shutdown()
     s = sup.write_summary()
+    per_tick, cpu_ticks = cpu_ms_per_tick(probe.start if probe else None, end)
     agents = [u for name, u in usage.items() if name.startswith("agent")]
     ticks = max(1, round(s["sim_time_s"] * scenario.world.control_hz))
     return {
@@ -42,6 +136,8 @@ def run_one(n_drones: int, duration_s: float, clock: str, root: Path) -> dict:
             "recorder": round(usage.get("recorder", {}).get("cpu_s", float("nan")), 3),
             "agents_mean": round(float(np.mean([a["cpu_s"] for a in agents])), 3) if agents else None,
         },
+        "cpu_ms_per_tick": per_tick,
+        "cpu_ticks": cpu_ticks,  # the ticks cpu_ms_per_tick is measured over
         "rss_mb": {
             "world": round(usage.get("world", {}).get("rss_mb", float("nan")), 1),
             "agents_max": round(max(a["rss_mb"] for a in agents), 1) if agents else None,
@@ -57,3 +153,35 @@ def run(counts: list[int], duration_s: float, clock: str = "lockstep", progress=
                 progress(f"{n} drones, {duration_s:g} s simulated, {clock}")
             results.append(run_one(n, duration_s, clock, Path(tmp)))
     return {"results": results}
+
+
+def plot(results: list[dict], path: Path) -> Path:
+    """Two log-log panels over the drone count: the real-time factor; CPU ms per tick of each process."""
+    from matplotlib.figure import Figure  # the object API: Agg canvas, no pyplot, no display
+    from matplotlib.ticker import FuncFormatter
+
+    drones = np.array([r["drones"] for r in results], float)
+    fig = Figure(figsize=(11.0, 4.5), dpi=110, layout="constrained")
+    rtf_ax, cpu_ax = fig.subplots(1, 2)
+    rtf = np.array([np.nan if r["real_time_factor"] is None else r["real_time_factor"] for r in results], float)
+    rtf_ax.plot(drones, rtf, "o-", color="black")
+    rtf_ax.axhline(1.0, color="grey", lw=0.8, ls="--")
+    rtf_ax.set(xscale="log", yscale="log", xlabel="drones", ylabel="real-time factor (sim s / wall s)",
+               title=f"real-time factor ({results[0]['clock'] if results else ''})")
+    for name in CPU_PROCESSES:
+        values = np.array([np.nan if (v := r["cpu_ms_per_tick"].get(name)) is None or v <= 0 else v for r in results], float)
+        if np.isfinite(values).any():
+            cpu_ax.plot(drones, values, "o-", label=name.replace("_", " "))
+    cpu_ax.set(xscale="log", yscale="log", xlabel="drones", ylabel="CPU per tick [ms]", title="CPU per tick per process")
+    cpu_ax.legend(fontsize=8)
+    plain = FuncFormatter(lambda v, _pos: f"{v:g}")
+    two_five = FuncFormatter(lambda v, _pos: f"{v:g}" if v > 0 and round(v / 10 ** np.floor(np.log10(v))) in (2, 5) else "")
+    for ax in (rtf_ax, cpu_ax):
+        ax.set_xticks(drones, [str(int(n)) for n in drones])
+        ax.set_xticks([], minor=True)
+        ax.yaxis.set_major_formatter(plain)
+        ax.yaxis.set_minor_formatter(two_five)
+        ax.grid(True, which="both", alpha=0.3)
+    path = Path(path)
+    fig.savefig(path, format="png")
+    return path

@@ -88,6 +88,13 @@ def up(args) -> int:
 
 
 def _print_summary(console, s: dict, run_dir: RunDir) -> None:
+    def _breach_text(breaches: dict | None) -> str:
+        if not breaches or not breaches["pair_ticks"]:
+            return ""
+        a, b = breaches["worst_pair"]
+        return (f" · [yellow]safety radius {breaches['safety_radius_m']:g} m breached: {breaches['pair_ticks']} "
+                f"pair-ticks, worst {breaches['worst_m']} m (drones {a}-{b})[/]")
+
     console.print()
     ok = "[green]success[/]" if s["success"] else f"[red]failed[/]: {s['reason']}"
     solve = s["solve_ms"]
@@ -95,7 +102,7 @@ def _print_summary(console, s: dict, run_dir: RunDir) -> None:
         f"{ok} · {s['drones']} drones · sim {s['sim_time_s']:.2f} s in {s['wall_time_s']:.2f} s "
         f"(RTF {s['real_time_factor']}) · collisions {s['collisions']} · min separation {s['min_separation_m']} m · "
         f"solve p50 {solve['p50']} ms p99 {solve['p99']} ms · QP failures {s['qp_failures']} · "
-        f"deadline misses {s['deadline_misses']}")
+        f"deadline misses {s['deadline_misses']}{_breach_text(s.get('separation_breaches'))}")
     reached = ", ".join(f"{k}: {s['time_to_goal_s'][k]}" for k in s["reached_goal"])
     console.print(f"time to goal [s]: {reached}", markup=False)  # "[s]" is no rich style
     restarts = ", ".join(f"{r['process']} ({r['exit']})" for r in s.get("restarts", []))

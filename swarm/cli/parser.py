@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from agents.flags import add_agent_arguments
 from swarm.core.choices import Clock, ExitCode
@@ -82,6 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--duration", type=positive_float, default=10.0)
     sw.add_argument("--clock", choices=[c.value for c in Clock], default="lockstep")
     sw.add_argument("--json", action="store_true")
+    sw.add_argument("--plot", default=None, metavar="FILE.png",
+                    help="also write a PNG: real-time factor and CPU ms per tick per process vs drone count")
     return parser
 
 
@@ -99,6 +102,9 @@ def _bench_mpc(args) -> int:
     return 0
 
 
+MAX_BENCH_DRONES = 64  # largest count `swarm bench swarm --drones` takes (inclusive)
+
+
 def _bench_swarm(args) -> int:
     from swarm.analysis import bench_swarm
 
@@ -106,10 +112,17 @@ def _bench_swarm(args) -> int:
         counts = [int(x) for x in args.drones.split(",") if x.strip()]
     except ValueError:
         raise UsageError(f"swarm bench swarm: --drones: expected counts like 1,4,16, got {args.drones!r}") from None
-    if not counts or min(counts) < 1 or max(counts) > 64:
-        raise UsageError(f"swarm bench swarm: --drones: counts must be 1..64, got {args.drones!r}")
+    if not counts or min(counts) < 1 or max(counts) > MAX_BENCH_DRONES:
+        raise UsageError(f"swarm bench swarm: --drones: counts must be 1..{MAX_BENCH_DRONES}, got {args.drones!r}")
+    plot = None
+    if args.plot is not None:  # checked before minutes of benchmark, not after
+        plot = Path(args.plot)
+        if plot.suffix.lower() != ".png" or not plot.parent.is_dir():
+            raise UsageError(f"swarm bench swarm: --plot: expected FILE.png in an existing directory, got {args.plot!r}")
     progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr))
     result = bench_swarm.run(counts, args.duration, args.clock, progress)
+    if plot is not None:
+        bench_swarm.plot(result["results"], plot)
     print(json.dumps(result, indent=None if args.json else 2))
     return 0
 

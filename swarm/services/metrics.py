@@ -5,6 +5,8 @@ Definitions (also in the README):
   `speed_tolerance_mps` (0.1 m/s); `time_to_goal_s` is the first sim time that happened, and
   `reached_goal` says whether it still holds at the end of the run;
 - `min_separation_m`: smallest centre-to-centre distance of any pair at any tick;
+- a separation breach: a pair whose centres are closer than the scenario's `safety_radius_m` at a
+  tick (`separation_breaches` counts (pair, tick), with the closest one and the first time);
 - tracking error: distance between a drone and the reference point its MPC tracked at that tick;
 - path length: the distance each drone flew.
 """
@@ -15,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm.core.geometry import closest_pair
+from swarm.core.scenario import MpcConfig
 
 GOAL_TOLERANCE_M = 0.1
 SPEED_TOLERANCE_MPS = 0.1
@@ -52,13 +54,24 @@ def percentiles_ms(samples: list[float]) -> dict:
             "max": round(float(a.max()), 4)}
 
 
+def pair_distances(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(distances, rows i, rows j) of every pair of points (N, 3), i < j, in `np.triu_indices` order."""
+    i, j = np.triu_indices(len(points_m), 1)
+    return np.linalg.norm(points_m[i] - points_m[j], axis=-1), i, j
+
+
 @dataclass
 class RunMetrics:
     goal_tolerance_m: float = GOAL_TOLERANCE_M
     speed_tolerance_mps: float = SPEED_TOLERANCE_MPS
+    safety_radius_m: float = MpcConfig.safety_radius_m  # the scenario's [mpc] safety_radius_m
     drones: dict[int, DroneTrack] = field(default_factory=dict)
     min_separation_m: float = float("inf")
     min_separation_pair: tuple[int, int] | None = None
+    breach_pair_ticks: int = 0  # (pair, tick) closer than safety_radius_m
+    breach_worst_m: float = float("inf")
+    breach_worst_pair: tuple[int, int] | None = None
+    breach_first_t_s: float | None = None
     separation_series: list[tuple[float, float]] = field(default_factory=list)
     solve_ms: list[float] = field(default_factory=list)
     last_tick: int = -1
@@ -103,13 +116,24 @@ class RunMetrics:
                                   and speeds[row] < self.speed_tolerance_mps)
                 if tr.at_goal and tr.time_to_goal_s is None:
                     tr.time_to_goal_s = round(float(sim_time_s), 4)
-        pair = closest_pair(positions_m)
-        if pair is not None:
-            closest, i, j = pair
-            self.separation_series.append((sim_time_s, closest))
-            if closest < self.min_separation_m:
-                self.min_separation_m = closest
-                self.min_separation_pair = (int(ids[i]), int(ids[j]))
+        if len(ids) >= 2:
+            self._add_separation(sim_time_s, ids, np.asarray(positions_m, float))
+
+    def _add_separation(self, sim_time_s: float, ids, positions_m: np.ndarray) -> None:
+        """Every pair at one tick (vectorised): the closest pair, and the pairs inside the safety radius."""
+        distances, rows_i, rows_j = pair_distances(positions_m)
+        k = int(np.argmin(distances))
+        closest, pair = float(distances[k]), (int(ids[rows_i[k]]), int(ids[rows_j[k]]))
+        self.separation_series.append((sim_time_s, closest))
+        if closest < self.min_separation_m:
+            self.min_separation_m, self.min_separation_pair = closest, pair
+        breaches = int(np.count_nonzero(distances < self.safety_radius_m))
+        if breaches:  # then the closest pair is one of them
+            self.breach_pair_ticks += breaches
+            if self.breach_first_t_s is None:
+                self.breach_first_t_s = round(float(sim_time_s), 4)
+            if closest < self.breach_worst_m:
+                self.breach_worst_m, self.breach_worst_pair = closest, pair
 
     def add_plan(self, drone_id: int, solve_ms: float, ok: bool, fallback: bool, goal_m=None,
                  tracking_error_m: float | None = None, slack_max_m: float = 0.0, tick: int = -1,
@@ -154,6 +178,12 @@ class RunMetrics:
         return {
             "min_separation_m": None if not np.isfinite(self.min_separation_m) else round(self.min_separation_m, 4),
             "min_separation_pair": list(self.min_separation_pair) if self.min_separation_pair else None,
+            "separation_breaches": {
+                "safety_radius_m": self.safety_radius_m,
+                "pair_ticks": self.breach_pair_ticks,
+                "worst_pair": list(self.breach_worst_pair) if self.breach_worst_pair else None,
+                "worst_m": round(self.breach_worst_m, 4) if self.breach_worst_pair else None,
+                "first_t_s": self.breach_first_t_s},
             "reached_goal": {key(i): tr[i].at_goal for i in ids},
             "time_to_goal_s": {key(i): tr[i].time_to_goal_s for i in ids},
             "path_length_m": {key(i): round(tr[i].path_length_m, 3) for i in ids},

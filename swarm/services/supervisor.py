@@ -99,7 +99,7 @@ class Supervisor:
         self.viewer_url = viewer_url
         self.status_table = status_table
         self.children: list[Child] = []
-        self.metrics = RunMetrics()
+        self.metrics = RunMetrics(safety_radius_m=scenario.mpc.safety_radius_m)
         for d in scenario.drones:
             self.metrics.set_goal(d.id, d.goal)
         self.view = LiveView()
@@ -528,8 +528,8 @@ class Supervisor:
             "reason": verdict.reason,
             "collisions": len(collisions),
             "contacts": collisions,
-            **{k: m[k] for k in ("min_separation_m", "min_separation_pair", "reached_goal", "time_to_goal_s",
-                                 "path_length_m", "final_position_m", "tracking_error_m", "slack_max_m",
+            **{k: m[k] for k in ("min_separation_m", "min_separation_pair", "separation_breaches", "reached_goal",
+                                 "time_to_goal_s", "path_length_m", "final_position_m", "tracking_error_m", "slack_max_m",
                                  "planned_ahead_ticks", "solve_ms", "qp_failures",
                                  "fallbacks", "plans")},
             "deadline_misses": world.get("deadline_misses"),

@@ -67,3 +67,35 @@ def test_bench_swarm_prints_one_row_per_drone_count(tmp_path):
         assert r["real_time_factor"] > 0 and r["collisions"] == 0
         assert {"world", "agents_mean"} <= r["cpu_s"].keys() and {"world", "agents_max"} <= r["rss_mb"].keys()
         assert r["solve_ms"]["p50"] is not None
+
+
+@pytest.mark.slow
+def test_bench_swarm_reports_cpu_per_tick_per_process_and_writes_the_plot(tmp_path):
+    png = tmp_path / "b.png"
+    result = run(tmp_path, "bench", "swarm", "--drones", "1", "--duration", "1", "--json", "--plot", str(png))
+    assert result.returncode == 0, result.stderr
+    (row,) = json.loads(result.stdout)["results"]
+    cpu = row["cpu_ms_per_tick"]
+    assert set(cpu) == {"world", "agent_p50", "agent_p99", "supervisor", "recorder", "planner"}, cpu
+    assert cpu["world"] > 0 and cpu["agent_p50"] > 0 and cpu["agent_p99"] >= cpu["agent_p50"], cpu
+    assert all(v is not None and v >= 0 for v in cpu.values()), cpu
+    assert 0 < row["cpu_ticks"] <= 48 + 1  # 1 s at 48 Hz, counted from the first tick the supervisor saw
+    assert {"world", "recorder", "agents_mean"} <= row["cpu_s"].keys()  # the totals are still there
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_bench_swarm_takes_up_to_64_drones_and_checks_the_plot_path_before_running(tmp_path, monkeypatch, capsys):
+    from swarm.analysis import bench_swarm
+    from swarm.cli import parser
+
+    asked = []
+    monkeypatch.setattr(bench_swarm, "run", lambda counts, *a, **k: asked.append(counts) or {"results": []})
+    monkeypatch.setattr(bench_swarm, "plot", lambda results, path: asked.append(path))
+    assert parser.main(["bench", "swarm", "--drones", "1,64", "--json", "--plot", str(tmp_path / "p.png")]) == 0
+    assert asked == [[1, 64], tmp_path / "p.png"]
+    for bad in (["--drones", "65"], ["--drones", "0"], ["--plot", str(tmp_path / "p.svg")],
+                ["--plot", str(tmp_path / "missing" / "p.png")]):
+        assert parser.main(["bench", "swarm", *bad]) == 2, bad
+        assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert asked == [[1, 64], tmp_path / "p.png"]  # nothing ran for a bad flag

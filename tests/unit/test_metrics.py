@@ -69,3 +69,57 @@ def test_solve_percentiles_failures_tracking_and_slack():
     assert plans.shape == (100, 5) and plans.ids == [3]
     np.testing.assert_allclose(plans.column("solve_ms"), np.arange(100.0))
     np.testing.assert_allclose(plans.column("ok"), np.arange(100) % 10 != 0)
+
+
+def test_no_breach_of_the_safety_radius_gives_zeros_and_nulls():
+    t = np.arange(20) * DT
+    a = np.c_[t, np.zeros_like(t), np.ones_like(t)]
+    b = np.c_[t, np.full_like(t, 0.25), np.ones_like(t)]  # always 0.25 m apart
+    m = RunMetrics(safety_radius_m=0.2)
+    feed(m, np.stack([a, b], axis=1))
+    s = m.summary()
+    assert s["separation_breaches"] == {"safety_radius_m": 0.2, "pair_ticks": 0, "worst_pair": None, "worst_m": None,
+                                        "first_t_s": None}
+    assert s["min_separation_m"] == pytest.approx(0.25)
+    m1 = RunMetrics(safety_radius_m=0.2)
+    feed(m1, a[:, None, :])  # one drone: no pairs at all
+    assert m1.summary()["separation_breaches"]["pair_ticks"] == 0
+
+
+def test_a_pair_inside_the_radius_for_three_ticks_is_three_pair_ticks_with_its_worst_distance_and_first_time():
+    gaps = np.array([0.5, 0.3, 0.19, 0.15, 0.18, 0.2, 0.4])  # inside 0.2 at ticks 2, 3, 4 (0.2 itself is no breach)
+    positions = np.zeros((len(gaps), 3, 3))
+    positions[:, :, 2] = 1.0
+    positions[:, 0, 0] = 5.0  # drone 0 far away from both
+    positions[:, 2, 1] = gaps  # drones 1 and 2 close in along y
+    m = RunMetrics(safety_radius_m=0.2)
+    feed(m, positions)
+    s = m.summary()["separation_breaches"]
+    assert s["pair_ticks"] == 3 and s["worst_pair"] == [1, 2]
+    assert s["worst_m"] == pytest.approx(0.15, abs=1e-9) and s["first_t_s"] == pytest.approx(2 * DT, abs=1e-4)
+
+
+def test_three_drones_all_inside_the_radius_are_three_pair_ticks_per_tick():
+    ticks = 5
+    triangle = 0.1 * np.array([[0.0, 0, 1], [1, 0, 1], [0.5, np.sqrt(3) / 2, 1]])  # 0.1 m sides
+    positions = np.repeat(triangle[None], ticks, axis=0)
+    positions[:, 2, 1] += 0.01 * np.arange(ticks)  # drone 2 drifts away a little: pair 0-1 stays the closest
+    m = RunMetrics(safety_radius_m=0.2)
+    feed(m, positions)
+    s = m.summary()["separation_breaches"]
+    assert s["pair_ticks"] == 3 * ticks and s["first_t_s"] == 0.0
+    assert s["worst_pair"] == [0, 1] and s["worst_m"] == pytest.approx(0.1)
+
+
+def test_breaches_are_counted_against_the_radius_given_and_vectorised_for_64_drones():
+    rng = np.random.default_rng(7)
+    positions = rng.uniform(-1.0, 1.0, (3, 64, 3))
+    m = RunMetrics(safety_radius_m=0.3)
+    feed(m, positions)
+    d = np.linalg.norm(positions[:, :, None, :] - positions[:, None, :, :], axis=-1)
+    i, j = np.triu_indices(64, 1)
+    expected = d[:, i, j]
+    s = m.summary()
+    assert s["separation_breaches"]["pair_ticks"] == int((expected < 0.3).sum())
+    assert s["separation_breaches"]["worst_m"] == pytest.approx(expected.min(), abs=1e-4)
+    assert s["min_separation_m"] == pytest.approx(expected.min(), abs=1e-4)
