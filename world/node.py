@@ -3,100 +3,47 @@
 Run as `python -m world --run-dir DIR --run-id RUN --listen ENDPOINT`. It hosts the run's Zenoh
 router (every other process connects to its endpoint), answers join requests, watches the agents'
 liveliness, and holds any drone whose agent died or went silent with an on-board hover-hold.
+
+This is the shell: the bus callbacks, the tick loop, the physics and the publishing. Who flies each
+drone, and what it flies each tick, is world.arbiter's to decide.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
-import os
 import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from swarm.core.command_buffer import MAX_DELAY_TICKS, CommandBuffer
+from swarm.core.choices import Clock, ControlCommand, EventKind, ExitCode, StopReason
 from swarm.core.hold import HoverHold
 from swarm.core.scenario import Scenario, load_scenario, to_toml
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig
-from swarm.shell.runtime import OncePerKind, RunDir, setup_logging, stop_on_signals, write_json_atomic
+from swarm.shell.process import ProcessShell, run_profiled, service_parser
+from swarm.shell.runtime import OncePerKind, write_json_atomic
+from world.arbiter import HANG_TIMEOUT_S, Arbiter, FlyRow, Report
 from world.link_faults import DelayLine, LinkFaults
 from world.physics import PhysicsWorld
 
 log = logging.getLogger("world")
 
-# An agent whose last command is older than this goes to hover-hold (and is no longer waited for):
-# a stopped agent is held within HANG_TIMEOUT_S of its stop, and so within half a second.
-HANG_TIMEOUT_S = 0.4
-# A gap in a drone's commands (late, lost) is bridged by the hover-hold controller following the
-# agent's own predicted trajectory, closed loop on the true state, for at most this many ticks past
-# the tick the trajectory was made at; after that it stops where the plan got to.
-BRIDGE_TICKS = 12
-LOSS_CONFIRM_S = 0.1  # a lost agent is reported this long after it is held (unless the run is stopping)
-# ... but every agent gets at least this long to answer a tick, however old its last command (after a
-# tick that waited for a slow neighbour, the fast ones' last commands are old already)
-ANSWER_GRACE_S = 0.25
-
-# Realtime: an agent whose commands came in time to be flown (for their tick or the one after) for
-# fewer than LATE_HOLD_FRACTION of the last LATE_WINDOW_TICKS ticks cannot fly its drone (an
-# overloaded machine: it answers late and rarely, the gaps between are bridged); the world holds the
-# drone until its commands come in time for LATE_RESUME_FRACTION of the ticks again.
-LATE_WINDOW_TICKS = 48
-LATE_HOLD_FRACTION = 0.5
-LATE_RESUME_FRACTION = 0.8
-
-FLOWN, HOVER_HOLD, WAITING = int(wire.DroneMode.FLOWN), int(wire.DroneMode.HOVER_HOLD), int(wire.DroneMode.WAITING)
-
-
-@dataclass
-class Slot:
-    """One drone body and what the world knows of the agent that flies it."""
-
-    drone_id: int
-    start_m: np.ndarray
-    goal_m: np.ndarray
-    mode: int = WAITING  # until its agent says "ready": held in place, not waited for
-    # the motor speeds of the last few commands: rpm for their first tick and the planned ones after
-    rpm_plans: CommandBuffer = field(default_factory=CommandBuffer)
-    command_tick: int = -1  # the state tick the latest command answers
-    command_lag_ticks: int = -1  # how late it came (world tick it arrived for - command_tick)
-    command_wall_s: float = 0.0
-    agent_alive: bool = True
-    hold_position_m: np.ndarray | None = None
-    hold_yaw_rad: float = 0.0
-    joined_tick: int = 0
-    pid: int = 0
-    misses_in_row: int = 0
-    ready: bool = False
-    trajectory_m: np.ndarray | None = None  # the agent's last predicted positions, relayed to all
-    gap_hold_m: np.ndarray | None = None  # flown, but no command covers the tick: held here meanwhile
-    gap_yaw_rad: float = 0.0
-    hold_kind: str = ""  # why it is in hover-hold (agent_lost, agent_silent, agent_late)
-    # realtime: the first tick of each recent command that came in time to be flown, by tick % LATE_WINDOW
-    in_time_ticks: np.ndarray = field(default_factory=lambda: np.full(LATE_WINDOW_TICKS, -1, dtype=np.int64))
-    flown_since_tick: int = 0
-    trajectory_tick: int = -1
-
 
 @dataclass
 class WorldStats:
     ticks: int = 0
-    deadline_misses: int = 0
-    too_late: int = 0  # commands not flown: more than MAX_DELAY_TICKS late
     collisions: int = 0
     contacts: list = field(default_factory=list)
     faults: list = field(default_factory=list)
-    joins: int = 0
-    leaves: int = 0
 
 
 class WorldNode:
     def __init__(self, scenario: Scenario, run_id: str, bus: Bus, wait_for: int = 0,
-                 command_deadline_s: float = 2.0, hang_timeout_s: float = HANG_TIMEOUT_S):
+                 command_deadline_s: float = 2.0, hang_timeout_s: float = HANG_TIMEOUT_S,
+                 stop: threading.Event | None = None):
         self.scenario = scenario
         self.run_id = run_id
         self.bus = bus
@@ -107,22 +54,18 @@ class WorldNode:
         self.duration_s = w.duration_s
         self.wait_for = wait_for
         self.command_deadline_s = command_deadline_s
-        self.hang_timeout_s = hang_timeout_s
-        self.hang_grace_s = min(ANSWER_GRACE_S, hang_timeout_s)
+        self.arbiter = Arbiter(w.contains, self.control_dt_s, hang_timeout_s)
         self.physics = PhysicsWorld(physics_hz=w.physics_hz, bounds=w.bounds, aero=w.aero)
         self.obstacle_bodies = {}
         for ob in w.obstacles:
             self.obstacle_bodies[self.physics.add_obstacle(ob.kind, ob.center, ob.size)] = ob
         self.hover_hold = HoverHold(self.control_dt_s)
         self.masses = {d.id: d.mass_kg for d in scenario.drones}
-        self.slots: dict[int, Slot] = {}
-        self.pending: list[Slot] = []
         self.lock = threading.Lock()
         self.commands_changed = threading.Condition(self.lock)
-        self.stop = threading.Event()
+        self.stop = threading.Event() if stop is None else stop  # set by a shutdown, a signal or the duration
         self.stop_reason = ""
         self.tick = 0
-        self._open_tick = 0  # the tick whose step has not taken its commands yet
         self.stats = WorldStats()
         self.rejected = OncePerKind(log, "message")
         self.link_faults = LinkFaults.from_scenario(scenario)
@@ -152,26 +95,10 @@ class WorldNode:
             self.rejected(err.kind, str(err))
             return self._join_reply(False, f"bad join request: {err}")
         with self.lock:
-            slot = self.slots.get(req.drone_id)
-            queued = any(p.drone_id == req.drone_id for p in self.pending)
-            if queued or (slot is not None and slot.agent_alive and slot.mode in (FLOWN, WAITING)):
-                return self._join_reply(False, f"drone id {req.drone_id} is already flown by a live agent")
-            if not self.scenario.world.contains(tuple(req.start_m)):
-                return self._join_reply(False, f"start {list(req.start_m)} is outside the world bounds")
-            if slot is not None:  # a restarted agent takes its drone back from the hover-hold
-                slot.agent_alive, slot.pid, slot.ready = True, req.pid, False
-                slot.mode = WAITING
-                slot.goal_m = req.goal_m.copy()
-                slot.command_wall_s = time.monotonic()
-                slot.misses_in_row = 0
-                # nothing of the previous agent is applied or relayed for the new one
-                slot.trajectory_m, slot.trajectory_tick = None, -1
-                slot.rpm_plans.clear()
-                slot.in_time_ticks.fill(-1)
-                slot.command_lag_ticks = -1
-                self._event("rejoin", req.drone_id, f"agent pid {req.pid} on {req.host} took drone {req.drone_id} back")
-            else:
-                self.pending.append(Slot(req.drone_id, req.start_m.copy(), req.goal_m.copy(), pid=req.pid))
+            outcome = self.arbiter.join(req.drone_id, req.start_m, req.goal_m, req.pid, req.host, time.monotonic())
+            if outcome.refusal:
+                return self._join_reply(False, outcome.refusal)
+            self._report(outcome.reports)
             self.commands_changed.notify_all()
         return self._join_reply(True, "")
 
@@ -211,71 +138,36 @@ class WorldNode:
     def _accept_trajectory(self, cmd: wire.MotorCommand) -> None:
         """A trajectory that came late over a lossy link (its command went ahead)."""
         with self.lock:
-            slot = self.slots.get(cmd.drone_id)
-            if slot is not None and slot.agent_alive and cmd.tick > slot.trajectory_tick:
-                slot.trajectory_m, slot.trajectory_tick = cmd.trajectory_m, cmd.tick
+            self.arbiter.accept_trajectory(cmd.drone_id, cmd.tick, cmd.trajectory_m)
 
     def _accept_command(self, cmd: wire.MotorCommand, take_rpm: bool, take_trajectory: bool) -> None:
         """The agent answered tick cmd.tick; its rpm and trajectory take effect unless they were lost."""
         with self.lock:
-            slot = self.slots.get(cmd.drone_id)
-            if slot is None or not slot.agent_alive:
-                return
-            if cmd.tick < slot.command_tick:
-                return  # older than what we have: out of order
-            if take_rpm:
-                slot.command_lag_ticks = max(self._open_tick - cmd.tick, 0)
-                # one that came later than an agent can plan ahead for is not flown: an overloaded
-                # machine or a slow link is better served by the hover-hold than by stale plans
-                if slot.command_lag_ticks <= MAX_DELAY_TICKS:
-                    rows = np.vstack((cmd.rpm, cmd.rpm_ahead)) if len(cmd.rpm_ahead) else cmd.rpm[None, :]
-                    slot.rpm_plans.add(cmd.first_tick, rows)
-                else:
-                    self.stats.too_late += 1
-            if take_trajectory and len(cmd.trajectory_m):
-                slot.trajectory_m, slot.trajectory_tick = cmd.trajectory_m, cmd.tick
-            slot.command_tick = cmd.tick
-            slot.command_wall_s = time.monotonic()
-            # flown at all: in time for its tick, or the one after (a command covers that one too)
-            if take_rpm and self._open_tick <= cmd.first_tick + 1 and slot.command_lag_ticks <= MAX_DELAY_TICKS:
-                slot.in_time_ticks[cmd.first_tick % LATE_WINDOW_TICKS] = cmd.first_tick
-            # a hung agent that speaks again takes its drone back (a late one must be in time again)
-            if slot.mode == HOVER_HOLD and slot.hold_kind != "agent_late":
-                slot.mode, slot.hold_kind, slot.flown_since_tick = FLOWN, "", self.tick
-                self._record_fault(slot.drone_id, "resume")
-                self._event("resume", slot.drone_id, f"agent of drone {slot.drone_id} answers again")
-            self.commands_changed.notify_all()
+            outcome = self.arbiter.accept_command(cmd, self.tick, time.monotonic(), take_rpm, take_trajectory)
+            if outcome.changed:
+                self._report(outcome.reports)
+                self.commands_changed.notify_all()
 
     def _on_control(self, _key: str, payload: bytes) -> None:
         msg = self.rejected.unpack(wire.Control, payload)
         if msg is None:
             return
-        if msg.command != "shutdown":
+        if msg.command != ControlCommand.SHUTDOWN:
             self.rejected("range", f"unknown control command {msg.command!r}")
             return
-        self.stop_reason = msg.reason or "shutdown requested"
+        self.stop_reason = msg.reason or StopReason.SHUTDOWN
         self.stop.set()
         with self.lock:
             self.commands_changed.notify_all()
 
     def _on_event(self, _key: str, payload: bytes) -> None:
         ev = self.rejected.unpack(wire.Event, payload)
-        if ev is None:
+        if ev is None or ev.drone_id < 0 or ev.kind not in (EventKind.READY, EventKind.LEAVE):
             return
-        if ev.kind == "ready" and ev.drone_id >= 0:
-            with self.lock:
-                slot = self.slots.get(ev.drone_id) or next((p for p in self.pending if p.drone_id == ev.drone_id), None)
-                if slot is not None and slot.mode == WAITING:
-                    slot.ready = True
-                    self.commands_changed.notify_all()
-            return
-        if ev.kind == "leave" and ev.drone_id >= 0:
-            with self.lock:
-                slot = self.slots.get(ev.drone_id)
-                if slot is not None:
-                    slot.agent_alive = False
-                    slot.mode = -1  # removed at the next tick
-                    self.commands_changed.notify_all()
+        with self.lock:
+            outcome = self.arbiter.ready(ev.drone_id) if ev.kind == EventKind.READY else self.arbiter.leave(ev.drone_id)
+            if outcome.changed:
+                self.commands_changed.notify_all()
 
     def _on_agent_alive(self, key: str, alive: bool) -> None:
         try:
@@ -287,92 +179,72 @@ class WorldNode:
                 self.commands_changed.notify_all()
             return
         with self.lock:
-            slot = self.slots.get(drone_id)
-            if slot is None or not slot.agent_alive:
-                return
-            slot.agent_alive = False
-            if slot.mode != -1:
-                # held at once; reported a moment later unless a shutdown came meanwhile (the agents
-                # hear it too and may be gone before the world's own copy of it is handled)
-                self._hold(slot, "agent_lost", "", report=False)
-                timer = threading.Timer(LOSS_CONFIRM_S, self._report_loss, args=(drone_id, time.time()))
-                timer.daemon = True
-                timer.start()
-            self.commands_changed.notify_all()
+            # held at once; reported a moment later unless a shutdown came meanwhile (the agents
+            # hear it too and may be gone before the world's own copy of it is handled)
+            outcome = self.arbiter.agent_lost(drone_id, self._state_of)
+            if outcome.changed:
+                self._report(outcome.reports)
+                self.commands_changed.notify_all()
 
-    def _report_loss(self, drone_id: int, noticed_wall_unix_s: float) -> None:
+    def _report_later(self, report: Report, noticed_wall_unix_s: float) -> None:
         if self.stop.is_set():
             return
         with self.lock:
-            self._record_fault(drone_id, "agent_lost", noticed_wall_unix_s)
-            self._event("agent_lost", drone_id, f"agent of drone {drone_id} is gone (liveliness lost)")
+            self._record_fault(report.drone_id, report.kind, noticed_wall_unix_s)
+            self._event(report.kind, report.drone_id, report.text)
 
-    # ---- helpers (called with the lock held where they touch slots) --------------------------------
+    # ---- helpers (called with the lock held) -------------------------------------------------------
 
-    def _hold(self, slot: Slot, kind: str, text: str, report: bool = True) -> None:
-        slot.mode = HOVER_HOLD
-        slot.hold_kind = kind
+    def _state_of(self, drone_id: int) -> np.ndarray | None:
+        """A drone's (12,) state as PyBullet has it now; None when it has no body."""
         try:
-            state = self.physics.state_vector(slot.drone_id)
-            slot.hold_position_m = state[:3].copy()
-            slot.hold_yaw_rad = float(state[8])
+            return self.physics.state_vector(drone_id)
         except KeyError:
-            slot.hold_position_m = slot.start_m.copy()
-        if report:
-            self._record_fault(slot.drone_id, kind)
-            self._event(kind, slot.drone_id, text)
+            return None
+
+    def _report(self, reports: list[Report]) -> None:
+        """Publish what the arbiter decided to tell (at once, or a moment later)."""
+        for report in reports:
+            if report.after_s > 0:
+                timer = threading.Timer(report.after_s, self._report_later, args=(report, time.time()))
+                timer.daemon = True
+                timer.start()
+                continue
+            if report.fault:
+                self._record_fault(report.drone_id, report.kind)
+            self._event(report.kind, report.drone_id, report.text)
 
     def _record_fault(self, drone_id: int, kind: str, noticed_wall_unix_s: float | None = None) -> None:
         """A fault (or the recovery from one) as the world saw it, with the wall time it noticed it."""
-        self.stats.faults.append({"t": round(self.tick * self.control_dt_s, 4), "id": drone_id, "kind": kind,
+        self.stats.faults.append({"t": round(self.tick * self.control_dt_s, 4), "id": drone_id, "kind": str(kind),
                                   "source": "world",
                                   "detected_wall_unix_s": noticed_wall_unix_s or time.time()})
 
     def _event(self, kind: str, drone_id: int, text: str) -> None:
         log.info("event %s drone %s: %s", kind, drone_id, text)
-        ev = wire.Event(sim_time_s=self.tick * self.control_dt_s, tick=self.tick, kind=kind, drone_id=drone_id, text=text)
+        ev = wire.Event(sim_time_s=self.tick * self.control_dt_s, tick=self.tick, kind=str(kind), drone_id=drone_id,
+                        text=text)
         self._events_pub.put(ev.pack())
 
     # ---- the loop ---------------------------------------------------------------------------------
 
     def _admit_pending(self) -> None:
         with self.lock:
-            pending, self.pending = self.pending, []
-            for slot in pending:
+            admission = self.arbiter.admit(self.tick, time.monotonic())
+            for slot in admission.spawned:
                 self.physics.add_drone(slot.drone_id, slot.start_m, mass_kg=self.masses.get(slot.drone_id))
-                slot.joined_tick = self.tick
-                slot.command_wall_s = time.monotonic()
-                self.slots[slot.drone_id] = slot
-                self.stats.joins += 1
-                self._event("join", slot.drone_id, f"drone {slot.drone_id} spawned at {np.round(slot.start_m, 3).tolist()}")
-            for slot in self.slots.values():
-                if slot.mode == WAITING and slot.ready:
-                    slot.mode, slot.hold_kind, slot.flown_since_tick = FLOWN, "", self.tick
-                    slot.command_wall_s = time.monotonic()
-                    slot.command_tick = self.tick - 1
-            for drone_id in [i for i, s in self.slots.items() if s.mode == -1]:
+            for drone_id in admission.removed:
                 self.physics.remove_drone(drone_id)
-                del self.slots[drone_id]
-                self.stats.leaves += 1
-                self._event("leave", drone_id, f"drone {drone_id} left; its body was removed")
+            self._report(admission.reports)
 
     def _publish_states(self) -> np.ndarray:
         st = self.physics.states()
         trajectories = self._trajectories
         trajectories.fill(0.0)
-        ticks = np.full(len(st.ids), -1, dtype=np.int32)
         with self.lock:
-            modes = np.array([self.slots[i].mode for i in st.ids], dtype=np.int32)
-            lags = np.array([self.slots[i].command_lag_ticks for i in st.ids], dtype=np.int32)
             if trajectories.shape[0] != len(st.ids):
                 self._trajectories = trajectories = np.zeros((len(st.ids), self._trajectory_len, 3))
-            for row, drone_id in enumerate(st.ids):
-                slot = self.slots[int(drone_id)]
-                if slot.trajectory_m is not None and slot.mode == FLOWN:
-                    take = min(len(slot.trajectory_m), self._trajectory_len)
-                    trajectories[row, :take] = slot.trajectory_m[:take]
-                    trajectories[row, take:] = slot.trajectory_m[take - 1]  # a shorter horizon: hold the end
-                    ticks[row] = slot.trajectory_tick
+            modes, lags, ticks = self.arbiter.relay(st.ids, trajectories)
         # straight from PyBullet's arrays, unvalidated on the way out (receivers validate)
         self._states_pub.put(wire.DroneStates.pack_fields(
             tick=self.tick, sim_time_s=self.tick * self.control_dt_s, ids=st.ids, position_m=st.position,
@@ -381,114 +253,36 @@ class WorldNode:
             command_lag_ticks=lags, rpm_flown=self.physics.all_rpm()))
         return st.state12
 
-    def _waiting_on(self) -> list[Slot]:
-        return [s for s in self.slots.values() if s.mode == FLOWN and s.agent_alive and s.command_tick < self.tick]
-
     def _collect_commands(self, tick_start_wall: float) -> None:
         """Lockstep: wait for this tick's command of every live agent.
 
-        A missing agent whose last command is older than hang_timeout_s (and that has had at least
-        hang_grace_s of this tick to answer) goes to hover-hold at once and is no longer waited for;
-        the others are waited for up to command_deadline_s."""
+        A missing agent whose last command is older than the hang timeout (and that has had at least
+        the answer grace of this tick to answer) goes to hover-hold at once and is no longer waited
+        for; the others are waited for up to command_deadline_s."""
         deadline = tick_start_wall + self.command_deadline_s
         with self.lock:
             while not self.stop.is_set():
                 now = time.monotonic()
-                missing = self._hold_silent(self._waiting_on(), now, tick_start_wall)
-                if not missing:
+                awaited = self.arbiter.hold_silent(self.tick, now, tick_start_wall, self._state_of)
+                self._report(awaited.reports)
+                if not awaited.drone_ids:
                     return
                 remaining = deadline - now
                 if remaining <= 0:
                     break
-                first_silent_s = min(self._silent_at(s, tick_start_wall) for s in missing) - now
+                first_silent_s = awaited.silent_at - now
                 self.commands_changed.wait(timeout=max(0.001, min(remaining, first_silent_s, 0.05)))
             if not self.stop.is_set():  # a shutdown is no miss of anybody's
-                self._count_misses(self._waiting_on())
-
-    def _silent_at(self, slot: Slot, asked_wall: float) -> float:
-        """Monotonic time at which a slot that has not answered the tick asked at asked_wall is silent."""
-        return max(slot.command_wall_s + self.hang_timeout_s, asked_wall + self.hang_grace_s)
-
-    def _hold_silent(self, missing: list[Slot], now: float, asked_wall: float) -> list[Slot]:
-        """Put every missing slot that has gone silent in hover-hold; returns the ones still awaited."""
-        awaited = []
-        for slot in missing:
-            if now < self._silent_at(slot, asked_wall):
-                awaited.append(slot)
-                continue
-            self.stats.deadline_misses += 1
-            slot.misses_in_row += 1
-            self._hold(slot, "agent_silent", f"no command from drone {slot.drone_id}'s agent for "
-                                             f"{now - slot.command_wall_s:.3f} s")
-        return awaited
-
-    def _count_misses(self, late: list[Slot]) -> None:
-        now = time.monotonic()
-        for slot in late:
-            self.stats.deadline_misses += 1
-            slot.misses_in_row += 1
-            if now - slot.command_wall_s > self.hang_timeout_s and slot.mode == FLOWN:
-                self._hold(slot, "agent_silent", f"no command from drone {slot.drone_id}'s agent for "
-                                                 f"{now - slot.command_wall_s:.2f} s")
-
-    def _judge_lateness(self) -> None:
-        """Realtime, once a tick: hold the drones whose agents cannot keep up; give them back once
-        they do again."""
-        window_start = self.tick - LATE_WINDOW_TICKS
-        for slot in self.slots.values():
-            if not slot.agent_alive or slot.mode not in (FLOWN, HOVER_HOLD):
-                continue
-            in_time = int(np.count_nonzero(slot.in_time_ticks > window_start))
-            fraction = in_time / LATE_WINDOW_TICKS
-            if slot.mode == FLOWN and self.tick - slot.flown_since_tick >= LATE_WINDOW_TICKS \
-                    and fraction < LATE_HOLD_FRACTION:
-                self._hold(slot, "agent_late", f"drone {slot.drone_id}'s agent answered only {100 * fraction:.0f} % "
-                                               f"of the last {LATE_WINDOW_TICKS} ticks in time: held")
-            elif slot.mode == HOVER_HOLD and slot.hold_kind == "agent_late" and fraction >= LATE_RESUME_FRACTION:
-                slot.mode, slot.hold_kind, slot.flown_since_tick = FLOWN, "", self.tick
-                self._record_fault(slot.drone_id, "resume")
-                self._event("resume", slot.drone_id, f"drone {slot.drone_id}'s agent is in time again")
-
-    def _late(self) -> list[Slot]:
-        """Realtime: flown drones with no command aimed at this tick (it was late, lost or not sent)."""
-        return [s for s in self.slots.values()
-                if s.mode == FLOWN and s.agent_alive and not s.rpm_plans.row_for(self.tick)[1]]
-
-    def _planned_point(self, slot: Slot) -> tuple[np.ndarray, np.ndarray] | None:
-        """Where the agent's latest predicted trajectory puts its drone at this tick, and how fast it
-        moves there; None when there is none covering the tick (or it is older than BRIDGE_TICKS)."""
-        trajectory = slot.trajectory_m
-        if trajectory is None or slot.trajectory_tick < 0:
-            return None
-        k = self.tick - slot.trajectory_tick
-        if not 0 <= k <= min(BRIDGE_TICKS, len(trajectory) - 2):
-            return None
-        return trajectory[k], (trajectory[k + 1] - trajectory[k]) / self.control_dt_s
+                self._report(self.arbiter.miss_deadline(self.tick, time.monotonic(), self._state_of))
 
     def _apply_commands(self, state12: np.ndarray, ids: np.ndarray) -> None:
         with self.lock:
-            self._open_tick = self.tick + 1  # what arrives from now on is for the next step
-            for row, drone_id in enumerate(ids):
-                slot = self.slots[int(drone_id)]
-                rpm, fresh = slot.rpm_plans.row_for(self.tick) if slot.mode == FLOWN else (None, False)
-                if rpm is not None:
-                    self.physics.set_rpm(slot.drone_id, rpm)
-                    slot.misses_in_row = 0 if fresh else slot.misses_in_row
-                    slot.gap_hold_m = None
-                    continue
-                velocity = None
-                if slot.mode == FLOWN:  # a gap in its commands: follow its plan closed loop, else stop
-                    if slot.gap_hold_m is None:
-                        slot.gap_hold_m, slot.gap_yaw_rad = state12[row, :3].copy(), float(state12[row, 8])
-                    hold, yaw = slot.gap_hold_m, slot.gap_yaw_rad
-                    planned = self._planned_point(slot)
-                    if planned is not None:
-                        hold, velocity = planned
-                        slot.gap_hold_m = hold  # where it stops if the plan runs out
+            for row, flight in enumerate(self.arbiter.decide(self.tick, ids, state12)):
+                if isinstance(flight, FlyRow):
+                    self.physics.set_rpm(flight.drone_id, flight.rpm)
                 else:
-                    hold = slot.hold_position_m if slot.hold_position_m is not None else slot.start_m
-                    yaw = slot.hold_yaw_rad
-                self.physics.set_rpm(slot.drone_id, self.hover_hold.rpm(state12[row], hold, yaw, velocity))
+                    self.physics.set_rpm(flight.drone_id, self.hover_hold.rpm(state12[row], flight.position_m,
+                                                                              flight.yaw_rad, flight.velocity_mps))
 
     def _check_contacts(self) -> None:
         touching = set()
@@ -499,7 +293,7 @@ class WorldNode:
                 what = f"obstacle {b}" if kind == "drone-obstacle" else ("the ground" if kind == "drone-ground" else f"drone {b}")
                 self.stats.collisions += 1
                 self.stats.contacts.append({"t": self.tick * self.control_dt_s, "kind": kind, "a": int(a), "b": int(b)})
-                self._event("collision", int(a), f"{kind}: drone {a} touches {what}")
+                self._event(EventKind.COLLISION, int(a), f"{kind}: drone {a} touches {what}")
         self._touching = touching
 
     def _wait_for_agents(self, timeout_s: float = 60.0) -> None:
@@ -507,17 +301,15 @@ class WorldNode:
         deadline = time.monotonic() + timeout_s
         while not self.stop.is_set() and time.monotonic() < deadline:
             with self.lock:
-                ready = sum(s.ready for s in self.pending) + sum(s.ready for s in self.slots.values())
-                if ready >= self.wait_for:
+                if self.arbiter.ready_count() >= self.wait_for:
                     return
                 self.commands_changed.wait(timeout=0.05)
         if not self.stop.is_set():
             log.warning("starting with %d of %d agents ready after %.0f s",
-                        sum(s.ready for s in self.pending) + sum(s.ready for s in self.slots.values()),
-                        self.wait_for, timeout_s)
+                        self.arbiter.ready_count(), self.wait_for, timeout_s)
 
     def run(self) -> None:
-        self._event("world_started", -1, f"world up: {self.clock} clock, {self.scenario.world.physics_hz} Hz physics")
+        self._event(EventKind.WORLD_STARTED, -1, f"world up: {self.clock} clock, {self.scenario.world.physics_hz} Hz physics")
         self._wait_for_agents()
         wall_start = time.monotonic()
         while not self.stop.is_set():
@@ -525,14 +317,13 @@ class WorldNode:
             self._admit_pending()
             state12 = self._publish_states()
             ids = np.array(self.physics.drone_ids, dtype=np.int64)
-            if self.clock == "lockstep":
+            if self.clock == Clock.LOCKSTEP:
                 self._collect_commands(tick_wall)
             else:
                 target = wall_start + (self.tick + 1) * self.control_dt_s
                 with self.lock:
                     self.commands_changed.wait_for(self.stop.is_set, timeout=max(0.0, target - time.monotonic()))
-                    self._count_misses(self._late())
-                    self._judge_lateness()
+                    self._report(self.arbiter.judge_realtime(self.tick, time.monotonic(), self._state_of))
             if self.stop.is_set():
                 break
             self._apply_commands(state12, ids)
@@ -541,11 +332,12 @@ class WorldNode:
             self.tick += 1
             self.stats.ticks = self.tick
             if self.duration_s is not None and self.tick * self.control_dt_s >= self.duration_s - 1e-9:
-                self.stop_reason = "duration reached"
+                self.stop_reason = StopReason.DURATION
                 break
-        self._event("world_stopped", -1, f"world stopped at tick {self.tick}: {self.stop_reason or 'stopped'}")
+        self._event(EventKind.WORLD_STOPPED, -1, f"world stopped at tick {self.tick}: {self.stop_reason or 'stopped'}")
         if not self.stop.is_set():  # it stopped by itself: say so before its token vanishes (no "world lost")
-            self.bus.put(keys.control(self.run_id), wire.Control(command="shutdown", reason=self.stop_reason).pack())
+            self.bus.put(keys.control(self.run_id),
+                         wire.Control(command=ControlCommand.SHUTDOWN, reason=self.stop_reason).pack())
 
     def wait_agents_gone(self, timeout_s: float = 2.0) -> None:
         """After the loop: the world hosts the router, so it leaves last. Agents that were told to stop
@@ -570,49 +362,36 @@ class WorldNode:
             return {key: dict(counts) for key, counts in self.link_faults.counts.items()}
 
     def summary(self) -> dict:
+        counts = self.arbiter.counts
         return {"ticks": self.tick, "sim_time_s": self.tick * self.control_dt_s,
-                "deadline_misses": self.stats.deadline_misses, "too_late_commands": self.stats.too_late,
+                "deadline_misses": counts.deadline_misses, "too_late_commands": counts.too_late,
                 "collisions": self.stats.collisions,
-                "contacts": self.stats.contacts, "faults": self.stats.faults, "joins": self.stats.joins,
-                "leaves": self.stats.leaves, "rejected_messages": dict(self.rejected.counts),
+                "contacts": self.stats.contacts, "faults": self.stats.faults, "joins": counts.joins,
+                "leaves": counts.leaves, "rejected_messages": dict(self.rejected.counts),
                 "losses": self._loss_counts(),
-                "stop_reason": self.stop_reason}
+                "stop_reason": str(self.stop_reason)}
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="world")
-    parser.add_argument("--run-dir", required=True)
-    parser.add_argument("--run-id", required=True)
-    parser.add_argument("--listen", default="tcp/127.0.0.1:7447")
+    parser = service_parser("world", hosts_router=True)
     parser.add_argument("--wait-for", type=int, default=0, help="agents to wait for before time starts")
     parser.add_argument("--command-deadline-s", type=float, default=2.0)
     parser.add_argument("--hang-timeout-s", type=float, default=HANG_TIMEOUT_S,
                         help="an agent silent this long goes to hover-hold")
     args = parser.parse_args(argv)
-    setup_logging("world")
-    run_dir = RunDir(Path(args.run_dir))
-    scenario = load_scenario(str(run_dir.scenario))
-    run_dir.register("world")
+    shell = ProcessShell.from_args("world", args)
+    scenario = load_scenario(str(shell.run_dir.scenario))
     with Bus(BusConfig.router(args.listen), name="world") as bus:
         node = WorldNode(scenario, args.run_id, bus, wait_for=args.wait_for, command_deadline_s=args.command_deadline_s,
-                         hang_timeout_s=args.hang_timeout_s)
-        stop_on_signals(node.stop)
-        profile_dir = os.environ.get("SWARM_PROFILE_DIR")  # developer aid: cProfile of the world loop
+                         hang_timeout_s=args.hang_timeout_s, stop=shell.stop)
         try:
-            if profile_dir:
-                import cProfile
-
-                profiler = cProfile.Profile()
-                profiler.runcall(node.run)
-                profiler.dump_stats(str(Path(profile_dir) / "world.prof"))
-            else:
-                node.run()
+            run_profiled("world", node.run)
         finally:
-            write_json_atomic(run_dir.world_stats, node.summary())
+            write_json_atomic(shell.run_dir.world_stats, node.summary())
             node.wait_agents_gone()
             node.close()
     log.info("world exits after %d ticks (%s)", node.tick, node.stop_reason)
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

@@ -1,0 +1,424 @@
+"""world.arbiter without processes: joins and their refusals, ready and leave, the lockstep hang rule,
+the realtime lateness judge, late and out-of-order commands, gap bridging, lost and silent agents."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from swarm.core.choices import DroneMode, EventKind, HoldReason
+from swarm.protocol import wire
+from world.arbiter import (
+    ANSWER_GRACE_S,
+    BRIDGE_TICKS,
+    HANG_TIMEOUT_S,
+    LATE_WINDOW_TICKS,
+    LOSS_CONFIRM_S,
+    Arbiter,
+    FlyRow,
+    HoverAt,
+    SlotState,
+)
+
+DT_S = 1 / 48
+GOAL = np.array([0.0, 0.0, 1.0])
+RPM = np.array([15000.0, 15001.0, 15002.0, 15003.0])
+
+
+def inside(point) -> bool:
+    return all(-5.0 <= c <= 5.0 for c in point)
+
+
+def start(drone_id: int) -> np.ndarray:
+    return np.array([float(drone_id), 0.0, 1.0])
+
+
+def flown(*drone_ids: int, now: float = 0.0, tick: int = 0) -> Arbiter:
+    """An arbiter whose drones joined, said ready and are flown from `tick` on."""
+    arbiter = Arbiter(inside, DT_S)
+    for drone_id in drone_ids:
+        assert arbiter.join(drone_id, start(drone_id), GOAL, pid=100 + drone_id, host="h", now=now).changed
+        assert arbiter.ready(drone_id).changed
+    arbiter.admit(tick, now)
+    assert all(arbiter.slots[i].state is SlotState.FLOWN for i in drone_ids)
+    return arbiter
+
+
+def physics(arbiter: Arbiter, yaw_rad: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+    """(ids, state12) of the arbiter's drones, each at its start with heading yaw_rad."""
+    ids = np.array(sorted(arbiter.slots), dtype=np.int64)
+    state12 = np.zeros((len(ids), 12))
+    for row, drone_id in enumerate(ids):
+        state12[row, :3] = start(int(drone_id))
+        state12[row, 8] = yaw_rad
+    return ids, state12
+
+
+def state_of(arbiter: Arbiter, yaw_rad: float = 0.3):
+    ids, state12 = physics(arbiter, yaw_rad)
+    return dict(zip((int(i) for i in ids), state12, strict=True)).get
+
+
+def flight(arbiter: Arbiter, tick: int, drone_id: int = 1):
+    ids, state12 = physics(arbiter)
+    flights = arbiter.decide(tick, ids, state12)
+    return flights[list(ids).index(drone_id)]
+
+
+def command(drone_id: int, tick: int, rpm=RPM, aim_tick: int = -1, trajectory_m=None, rpm_ahead=None) -> wire.MotorCommand:
+    return wire.MotorCommand(drone_id=drone_id, tick=tick, rpm=np.asarray(rpm, float), seq=tick, aim_tick=aim_tick,
+                             trajectory_m=np.zeros((0, 3)) if trajectory_m is None else trajectory_m,
+                             rpm_ahead=np.zeros((0, 4)) if rpm_ahead is None else rpm_ahead)
+
+
+# ---- joins ----------------------------------------------------------------------------------------
+
+
+def test_a_join_is_refused_while_a_live_agent_flies_the_drone_or_one_is_queued_for_it():
+    arbiter = flown(1)
+    refused = arbiter.join(1, start(1), GOAL, pid=7, host="h", now=1.0)
+    assert not refused.changed and refused.refusal == "drone id 1 is already flown by a live agent"
+    assert arbiter.join(2, start(2), GOAL, pid=8, host="h", now=1.0).changed  # queued until the next tick
+    assert arbiter.join(2, start(2), GOAL, pid=9, host="h", now=1.0).refusal == "drone id 2 is already flown by a live agent"
+    arbiter.admit(1, 1.0)
+    assert arbiter.slots[2].state is SlotState.WAITING and arbiter.slots[2].pid == 8
+    assert arbiter.join(2, start(2), GOAL, pid=9, host="h", now=1.0).refusal  # waiting for its ready: still its agent's
+
+
+def test_a_join_whose_start_is_outside_the_bounds_is_refused():
+    arbiter = Arbiter(inside, DT_S)
+    refused = arbiter.join(3, np.array([0.0, 6.0, 1.0]), GOAL, pid=7, host="h", now=0.0)
+    # the start as the old world wrote it (a list of numpy floats)
+    assert refused.refusal == "start [0.0, 6.0, 1.0] is outside the world bounds"
+    assert not arbiter.pending and not arbiter.admit(0, 0.0).spawned
+    assert arbiter.join(3, np.array([0.0, 5.0, 1.0]), GOAL, pid=7, host="h", now=0.0).changed  # faces included
+
+
+def test_a_join_is_spawned_at_the_next_admit_and_reported():
+    arbiter = Arbiter(inside, DT_S)
+    outcome = arbiter.join(4, start(4), GOAL, pid=7, host="h", now=0.0)
+    assert outcome.changed and not outcome.reports and not arbiter.slots
+    admission = arbiter.admit(5, 2.0)
+    assert [s.drone_id for s in admission.spawned] == [4] and admission.removed == []
+    assert [(r.kind, r.drone_id, r.text) for r in admission.reports] == [
+        (EventKind.JOIN, 4, "drone 4 spawned at [4.0, 0.0, 1.0]")]
+    assert arbiter.slots[4].joined_tick == 5 and arbiter.counts.joins == 1
+    assert arbiter.admit(6, 2.1).spawned == []
+
+
+def test_a_rejoin_of_a_held_drone_drops_the_previous_agents_command_and_trajectory():
+    arbiter = flown(1)
+    trajectory = np.cumsum(np.full((20, 3), 0.01), axis=0) + start(1)
+    arbiter.accept_command(command(1, 0, trajectory_m=trajectory, rpm_ahead=np.tile(RPM, (5, 1))), tick=0, now=0.0)
+    arbiter.decide(0, *physics(arbiter))
+    arbiter.agent_lost(1, state_of(arbiter))
+    assert arbiter.slots[1].state is SlotState.HELD
+
+    outcome = arbiter.join(1, start(1), np.array([1.0, 2.0, 3.0]), pid=200, host="box", now=1.0)
+    assert outcome.changed and not outcome.refusal
+    assert [(r.kind, r.text) for r in outcome.reports] == [(EventKind.REJOIN, "agent pid 200 on box took drone 1 back")]
+    slot = arbiter.slots[1]
+    assert slot.state is SlotState.WAITING and slot.agent_alive and slot.pid == 200 and not slot.ready
+    assert slot.trajectory_m is None and slot.trajectory_tick == -1 and slot.command_lag_ticks == -1
+    assert slot.rpm_plans.row_for(1) == (None, False) and (slot.in_time_ticks == -1).all()
+    assert slot.goal_m.tolist() == [1.0, 2.0, 3.0] and slot.command_wall_s == 1.0
+    modes, lags, ticks = arbiter.relay(np.array([1]), np.zeros((1, 21, 3)))
+    assert modes.tolist() == [DroneMode.WAITING] and lags.tolist() == [-1] and ticks.tolist() == [-1]
+    # flown again once ready, but nothing of the old agent's rows or plan: it holds where it is
+    arbiter.ready(1)
+    arbiter.admit(1, 1.0)
+    assert arbiter.slots[1].state is SlotState.FLOWN
+    hold = flight(arbiter, 1)
+    assert isinstance(hold, HoverAt) and hold.velocity_mps is None and hold.position_m.tolist() == start(1).tolist()
+
+
+# ---- ready and leave ------------------------------------------------------------------------------
+
+
+def test_ready_is_flown_from_the_next_admit_on():
+    arbiter = Arbiter(inside, DT_S)
+    arbiter.join(1, start(1), GOAL, pid=7, host="h", now=0.0)
+    arbiter.admit(0, 0.0)
+    assert arbiter.ready_count() == 0 and isinstance(flight(arbiter, 0), HoverAt)  # waiting: held at its start
+    assert arbiter.ready(1).changed and arbiter.ready_count() == 1
+    assert arbiter.slots[1].state is SlotState.WAITING  # not before the next tick
+    arbiter.accept_command(command(1, 1), tick=1, now=0.5)
+    arbiter.admit(1, 0.6)
+    slot = arbiter.slots[1]
+    assert slot.state is SlotState.FLOWN and slot.flown_since_tick == 1 and slot.command_tick == 0
+    assert slot.command_wall_s == 0.6
+    assert isinstance(flight(arbiter, 1), FlyRow)
+    assert not arbiter.ready(1).changed  # flown already
+    assert not arbiter.ready(9).changed  # nobody's
+
+
+def test_ready_before_the_spawn_counts():
+    arbiter = Arbiter(inside, DT_S)
+    arbiter.join(1, start(1), GOAL, pid=7, host="h", now=0.0)
+    assert arbiter.ready(1).changed and arbiter.ready_count() == 1
+    arbiter.admit(3, 0.0)
+    assert arbiter.slots[1].state is SlotState.FLOWN and arbiter.slots[1].flown_since_tick == 3
+
+
+def test_a_leave_holds_the_drone_until_it_is_removed_at_the_next_tick_and_reported():
+    arbiter = flown(1, 2)
+    assert arbiter.leave(1).changed
+    slot = arbiter.slots[1]
+    assert slot.state is SlotState.LEAVING and not slot.agent_alive
+    modes, _, _ = arbiter.relay(np.array([1, 2]), np.zeros((2, 5, 3)))
+    assert modes.tolist() == [DroneMode.HOVER_HOLD, DroneMode.FLOWN]  # the wire modes stay 0, 1, 2
+    assert isinstance(flight(arbiter, 0, 1), HoverAt)
+    assert not arbiter.agent_lost(1, state_of(arbiter)).reports  # its token goes with it: no fault
+    assert not arbiter.ready(1).changed
+    assert not arbiter.accept_command(command(1, 0), tick=0, now=0.0).changed
+    admission = arbiter.admit(1, 0.1)
+    assert admission.removed == [1] and 1 not in arbiter.slots and 2 in arbiter.slots
+    assert [(r.kind, r.drone_id, r.text) for r in admission.reports] == [
+        (EventKind.LEAVE, 1, "drone 1 left; its body was removed")]
+    assert arbiter.counts.leaves == 1
+    assert arbiter.admit(2, 0.2).removed == []
+    assert not arbiter.leave(1).changed
+
+
+# ---- the lockstep hang rule -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("last_command_s", "asked_s", "silent_s"), [
+    (10.0, 10.05, 10.0 + HANG_TIMEOUT_S),  # a recent command: silent HANG_TIMEOUT_S after it
+    (5.0, 10.0, 10.0 + ANSWER_GRACE_S),  # an old one: the tick's grace still counts
+])
+def test_an_unanswering_agent_is_held_silent_at_the_later_of_its_timeout_and_the_grace(last_command_s, asked_s, silent_s):
+    arbiter = flown(1, 2, now=last_command_s)
+    for drone_id in (1, 2):
+        arbiter.accept_command(command(drone_id, 0), tick=0, now=last_command_s)
+    arbiter.decide(0, *physics(arbiter))
+    arbiter.accept_command(command(2, 1), tick=1, now=asked_s + 0.01)  # drone 2 answers tick 1, drone 1 not
+
+    before = arbiter.hold_silent(1, silent_s - 1e-6, asked_s, state_of(arbiter))
+    assert before.drone_ids == [1] and before.silent_at == pytest.approx(silent_s) and not before.reports
+    assert arbiter.slots[1].state is SlotState.FLOWN and arbiter.counts.deadline_misses == 0
+
+    at = arbiter.hold_silent(1, silent_s + 1e-6, asked_s, state_of(arbiter, yaw_rad=0.7))
+    assert at.drone_ids == [] and at.silent_at is None
+    assert [(r.kind, r.drone_id, r.fault) for r in at.reports] == [(EventKind.AGENT_SILENT, 1, True)]
+    assert at.reports[0].text.startswith("no command from drone 1's agent for ")
+    slot = arbiter.slots[1]
+    assert slot.state is SlotState.HELD and slot.hold_reason is HoldReason.AGENT_SILENT
+    assert slot.hold_position_m.tolist() == start(1).tolist() and slot.hold_yaw_rad == 0.7
+    assert arbiter.counts.deadline_misses == 1
+    assert arbiter.hold_silent(1, silent_s + 1.0, asked_s, state_of(arbiter)).drone_ids == []  # no longer waited for
+    held = flight(arbiter, 1)
+    assert isinstance(held, HoverAt) and held.yaw_rad == 0.7 and held.velocity_mps is None
+
+
+def test_the_deadline_counts_a_miss_of_each_awaited_agent_and_holds_the_silent_ones():
+    arbiter = flown(1, 2, now=0.0)
+    arbiter.accept_command(command(1, 0), tick=0, now=0.0)
+    arbiter.accept_command(command(2, 0), tick=0, now=1.9)
+    arbiter.decide(0, *physics(arbiter))
+    reports = arbiter.miss_deadline(1, 2.0, state_of(arbiter))
+    assert arbiter.counts.deadline_misses == 2
+    assert [(r.kind, r.drone_id) for r in reports] == [(EventKind.AGENT_SILENT, 1)]  # drone 2 answered 0.1 s ago
+    assert arbiter.slots[1].state is SlotState.HELD and arbiter.slots[2].state is SlotState.FLOWN
+
+
+# ---- commands -------------------------------------------------------------------------------------
+
+
+def test_a_command_more_than_three_ticks_late_is_not_flown_and_is_counted():
+    arbiter = flown(1)
+    for tick in range(14):
+        arbiter.decide(tick, *physics(arbiter))  # nothing answered: the world is at tick 14 now
+    ahead = np.tile(RPM + 1.0, (4, 1))
+    assert arbiter.accept_command(command(1, 10, rpm=RPM + 7.0, aim_tick=14, rpm_ahead=ahead), tick=14, now=0.0).changed
+    assert arbiter.counts.too_late == 1 and arbiter.slots[1].command_lag_ticks == 4
+    assert arbiter.slots[1].command_tick == 10
+    assert isinstance(flight(arbiter, 14), HoverAt)
+    assert arbiter.slots[1].in_time_ticks.max() == -1
+
+    arbiter = flown(1)
+    for tick in range(13):
+        arbiter.decide(tick, *physics(arbiter))
+    arbiter.accept_command(command(1, 10, rpm=RPM + 7.0, aim_tick=13), tick=13, now=0.0)  # 3 late: flown
+    assert arbiter.counts.too_late == 0 and arbiter.slots[1].command_lag_ticks == 3
+    fly = flight(arbiter, 13)
+    assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + 7.0).tolist()
+
+
+def test_an_out_of_order_command_is_ignored():
+    arbiter = flown(1)
+    arbiter.accept_command(command(1, 5, rpm=RPM + 5.0), tick=5, now=0.0)
+    assert not arbiter.accept_command(command(1, 4, rpm=RPM + 4.0, aim_tick=5), tick=5, now=0.1).changed
+    slot = arbiter.slots[1]
+    assert slot.command_tick == 5 and slot.command_wall_s == 0.0
+    fly = flight(arbiter, 5)
+    assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + 5.0).tolist()
+
+
+def test_a_command_rides_with_its_trajectory_which_is_relayed_while_the_drone_is_flown():
+    arbiter = flown(1)
+    trajectory = np.arange(9.0).reshape(3, 3)
+    arbiter.accept_command(command(1, 0, trajectory_m=trajectory), tick=0, now=0.0)
+    out = np.zeros((1, 5, 3))
+    modes, lags, ticks = arbiter.relay(np.array([1]), out)
+    assert modes.tolist() == [DroneMode.FLOWN] and lags.tolist() == [0] and ticks.tolist() == [0]
+    assert out[0, :3].tolist() == trajectory.tolist() and out[0, 3:].tolist() == [trajectory[2].tolist()] * 2
+    arbiter.accept_trajectory(1, 0, trajectory + 1.0)  # not newer: kept
+    assert arbiter.slots[1].trajectory_m.tolist() == trajectory.tolist()
+    arbiter.accept_trajectory(1, 1, trajectory + 1.0)
+    assert arbiter.slots[1].trajectory_tick == 1
+    arbiter.agent_lost(1, state_of(arbiter))
+    out.fill(0.0)
+    assert arbiter.relay(np.array([1]), out)[2].tolist() == [-1] and not out.any()  # held: nothing relayed
+
+
+# ---- gap bridging ---------------------------------------------------------------------------------
+
+
+def test_a_gap_follows_the_agents_trajectory_for_up_to_twelve_ticks_then_holds_where_it_got_to():
+    arbiter = flown(1)
+    trajectory = start(1) + np.outer(np.arange(31), [0.01, 0.0, 0.002])
+    arbiter.accept_command(command(1, 0, trajectory_m=trajectory), tick=0, now=0.0)
+    assert isinstance(flight(arbiter, 0), FlyRow)
+    assert isinstance(flight(arbiter, 1), FlyRow)  # a one-row command covers the tick after it too
+    assert BRIDGE_TICKS == 12
+    for tick in range(2, 13):
+        bridge = flight(arbiter, tick)
+        assert isinstance(bridge, HoverAt), tick
+        assert bridge.position_m.tolist() == trajectory[tick].tolist()
+        assert bridge.velocity_mps == pytest.approx(np.array([0.01, 0.0, 0.002]) / DT_S)
+        assert bridge.yaw_rad == 0.3  # the heading it had when the gap began
+    for tick in range(13, 17):
+        stop = flight(arbiter, tick)
+        assert isinstance(stop, HoverAt) and stop.velocity_mps is None
+        assert stop.position_m.tolist() == trajectory[12].tolist()
+    arbiter.accept_command(command(1, 17), tick=17, now=0.0)
+    assert isinstance(flight(arbiter, 17), FlyRow)
+    assert arbiter.slots[1].gap_hold_m is None
+
+
+def test_a_gap_without_a_trajectory_holds_where_it_began():
+    arbiter = flown(1)
+    arbiter.accept_command(command(1, 0), tick=0, now=0.0)
+    for tick in (0, 1):
+        flight(arbiter, tick)
+    ids, state12 = physics(arbiter)
+    state12[0, :3] = [0.5, 0.5, 0.5]
+    hold = arbiter.decide(2, ids, state12)[0]
+    assert isinstance(hold, HoverAt) and hold.position_m.tolist() == [0.5, 0.5, 0.5] and hold.velocity_mps is None
+    state12[0, :3] = [0.9, 0.9, 0.9]
+    assert arbiter.decide(3, ids, state12)[0].position_m.tolist() == [0.5, 0.5, 0.5]
+
+
+# ---- lost, silent and late agents -----------------------------------------------------------------
+
+
+def test_a_lost_agent_is_held_at_once_and_reported_after_the_confirmation_delay():
+    arbiter = flown(1)
+    arbiter.accept_command(command(1, 0), tick=0, now=0.0)
+    ids, state12 = physics(arbiter)
+    state12[0, :3], state12[0, 8] = [1.5, 0.5, 2.0], -0.4
+    outcome = arbiter.agent_lost(1, dict(zip([1], state12, strict=True)).get)
+    assert outcome.changed
+    [report] = outcome.reports
+    assert (report.kind, report.drone_id, report.fault, report.after_s) == (EventKind.AGENT_LOST, 1, True, LOSS_CONFIRM_S)
+    assert report.text == "agent of drone 1 is gone (liveliness lost)"
+    slot = arbiter.slots[1]
+    assert slot.state is SlotState.HELD and slot.hold_reason is HoldReason.AGENT_LOST and not slot.agent_alive
+    hold = arbiter.decide(0, ids, state12)[0]
+    assert isinstance(hold, HoverAt) and hold.position_m.tolist() == [1.5, 0.5, 2.0] and hold.yaw_rad == -0.4
+    assert not arbiter.agent_lost(1, state_of(arbiter)).changed  # once
+    assert not arbiter.accept_command(command(1, 1), tick=1, now=0.1).changed  # a dead agent's command is no resume
+    assert arbiter.slots[1].state is SlotState.HELD
+
+
+def test_a_drone_without_a_body_is_held_at_its_start():
+    arbiter = flown(2)
+    arbiter.agent_lost(2, {}.get)
+    assert arbiter.slots[2].hold_position_m.tolist() == start(2).tolist()
+
+
+def test_a_silent_agent_that_answers_again_takes_its_drone_back():
+    arbiter = flown(1)
+    arbiter.accept_command(command(1, 0), tick=0, now=0.0)
+    arbiter.decide(0, *physics(arbiter))
+    arbiter.hold_silent(1, 1.0, 0.5, state_of(arbiter))
+    assert arbiter.slots[1].state is SlotState.HELD
+    outcome = arbiter.accept_command(command(1, 1), tick=1, now=1.1)
+    assert [(r.kind, r.drone_id, r.fault, r.text) for r in outcome.reports] == [
+        (EventKind.RESUME, 1, True, "agent of drone 1 answers again")]
+    slot = arbiter.slots[1]
+    assert slot.state is SlotState.FLOWN and slot.hold_reason is None and slot.flown_since_tick == 1
+    assert isinstance(flight(arbiter, 1), FlyRow)
+
+
+def realtime(arbiter: Arbiter, ticks: range, answers) -> list[tuple[int, SlotState]]:
+    """Run realtime ticks; the agent's command for tick t comes in time for it when answers(t).
+    Times stay put, so nobody is ever silent: only the lateness judge decides."""
+    history = []
+    for tick in ticks:
+        arbiter.admit(tick, 0.0)
+        if answers(tick):
+            arbiter.accept_command(command(1, tick), tick=tick, now=0.0)
+        arbiter.judge_realtime(tick, 0.0, state_of(arbiter))
+        history.append((tick, arbiter.slots[1].state))
+        arbiter.decide(tick, *physics(arbiter))
+    return history
+
+
+def first_tick_in(history, state: SlotState) -> int | None:
+    return next((tick for tick, s in history if s is state), None)
+
+
+def test_realtime_an_agent_in_time_for_half_the_ticks_keeps_its_drone():
+    arbiter = flown(1)
+    history = realtime(arbiter, range(300), lambda t: t % LATE_WINDOW_TICKS < LATE_WINDOW_TICKS // 2)
+    assert first_tick_in(history, SlotState.HELD) is None
+    assert arbiter.counts.deadline_misses > 0  # the ticks it missed were counted (and bridged)
+
+
+def test_realtime_an_agent_in_time_for_less_than_half_the_ticks_is_held_late_after_a_full_window():
+    arbiter = flown(1)
+    history = realtime(arbiter, range(300), lambda t: t % LATE_WINDOW_TICKS < LATE_WINDOW_TICKS // 2 - 1)
+    assert first_tick_in(history, SlotState.HELD) == LATE_WINDOW_TICKS  # not judged before a window is flown
+    assert arbiter.slots[1].hold_reason is HoldReason.AGENT_LATE
+    assert first_tick_in(history[LATE_WINDOW_TICKS:], SlotState.FLOWN) is None  # an answer is no resume
+
+
+def test_realtime_a_late_held_drone_is_given_back_once_its_agent_is_in_time_for_80_percent():
+    arbiter = flown(1)
+    realtime(arbiter, range(49), lambda t: t < 10)
+    assert arbiter.slots[1].state is SlotState.HELD and arbiter.slots[1].hold_reason is HoldReason.AGENT_LATE
+    # 38 of every 48 ticks (79 %): still held
+    history = realtime(arbiter, range(49, 400), lambda t: t % LATE_WINDOW_TICKS < 38)
+    assert first_tick_in(history, SlotState.FLOWN) is None
+    # 39 of 48 (81 %): given back as soon as the window holds 39
+    reports = []
+    for tick in range(400, 600):
+        arbiter.admit(tick, 0.0)
+        if tick % LATE_WINDOW_TICKS < 39:
+            arbiter.accept_command(command(1, tick), tick=tick, now=0.0)
+        reports = arbiter.judge_realtime(tick, 0.0, state_of(arbiter))
+        if arbiter.slots[1].state is SlotState.FLOWN:
+            break
+        arbiter.decide(tick, *physics(arbiter))
+    else:
+        pytest.fail("never given back")
+    in_time = np.count_nonzero(arbiter.slots[1].in_time_ticks > tick - LATE_WINDOW_TICKS)
+    assert in_time == 39
+    assert [(r.kind, r.fault, r.text) for r in reports] == [(EventKind.RESUME, True, "drone 1's agent is in time again")]
+    assert arbiter.slots[1].flown_since_tick == tick
+
+
+def test_realtime_the_late_hold_is_reported_with_the_fraction():
+    arbiter = flown(1)
+    reports = []
+    for tick in range(LATE_WINDOW_TICKS + 1):
+        arbiter.admit(tick, 0.0)
+        if tick < 12:
+            arbiter.accept_command(command(1, tick), tick=tick, now=0.0)
+        reports += arbiter.judge_realtime(tick, 0.0, state_of(arbiter))
+        arbiter.decide(tick, *physics(arbiter))
+    late = [r for r in reports if r.kind == EventKind.AGENT_LATE]
+    assert [(r.drone_id, r.fault, r.text) for r in late] == [
+        (1, True, "drone 1's agent answered only 23 % of the last 48 ticks in time: held")]

@@ -1,0 +1,445 @@
+"""The world's drone-slot policy: who flies each drone body, and what it flies each tick.
+
+Pure: no bus, no physics engine, no threads, no clock of its own. The world node calls it with its
+lock held, passes in the times (monotonic seconds), the tick and the drones' physics states, and acts
+on what it returns: `Report`s to publish (events, and faults for the statistics), and per drone per
+tick a `FlyRow` (the agent's motor speeds) or a `HoverAt` (the hover-hold controller's target).
+
+A drone's slot goes WAITING (spawned, until its agent says "ready") -> FLOWN -> HELD (agent lost,
+silent or late; a silent one that answers again, or a late one in time again, is FLOWN again), and
+LEAVING once its agent says "leave" (its body is removed at the next tick). A new agent may take a
+drone back that is held, or whose agent is gone.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from swarm.core.choices import DroneMode, EventKind, HoldReason
+from swarm.core.command_buffer import MAX_DELAY_TICKS, CommandBuffer
+
+# An agent whose last command is older than this goes to hover-hold (and is no longer waited for):
+# a stopped agent is held within HANG_TIMEOUT_S of its stop, and so within half a second.
+HANG_TIMEOUT_S = 0.4
+# ... but every agent gets at least this long to answer a tick, however old its last command (after a
+# tick that waited for a slow neighbour, the fast ones' last commands are old already)
+ANSWER_GRACE_S = 0.25
+# A gap in a drone's commands (late, lost) is bridged by the hover-hold controller following the
+# agent's own predicted trajectory, closed loop on the true state, for at most this many ticks past
+# the tick the trajectory was made at; after that it stops where the plan got to.
+BRIDGE_TICKS = 12
+LOSS_CONFIRM_S = 0.1  # a lost agent is reported this long after it is held (unless the run is stopping)
+
+# Realtime: an agent whose commands came in time to be flown (for their tick or the one after) for
+# fewer than LATE_HOLD_FRACTION of the last LATE_WINDOW_TICKS ticks cannot fly its drone (an
+# overloaded machine: it answers late and rarely, the gaps between are bridged); the world holds the
+# drone until its commands come in time for LATE_RESUME_FRACTION of the ticks again.
+LATE_WINDOW_TICKS = 48
+LATE_HOLD_FRACTION = 0.5
+LATE_RESUME_FRACTION = 0.8
+
+_YAW = 8  # index of the yaw in a (12,) state [pos 3, vel 3, roll pitch yaw, body rates 3]
+
+StateOf = Callable[[int], np.ndarray | None]  # a drone's current (12,) state, None when it has no body
+
+
+class SlotState(enum.Enum):
+    WAITING = "waiting"  # spawned, until its agent says "ready": held in place, not waited for
+    FLOWN = "flown"  # flown by its agent's commands (the gaps between them bridged)
+    HELD = "held"  # in hover-hold: its agent is lost, silent or late (see Slot.hold_reason)
+    LEAVING = "leaving"  # its agent left: held until its body is removed at the next tick
+
+    @property
+    def wire_mode(self) -> DroneMode:
+        """What `DroneStates.mode` says of it."""
+        if self is SlotState.FLOWN:
+            return DroneMode.FLOWN
+        if self is SlotState.WAITING:
+            return DroneMode.WAITING
+        return DroneMode.HOVER_HOLD
+
+
+class Command(Protocol):
+    """What the arbiter reads of a motor command (`swarm.protocol.wire.MotorCommand` is one)."""
+
+    drone_id: int
+    tick: int  # the state tick it answers
+    rpm: np.ndarray  # (4,) for its first tick
+    rpm_ahead: np.ndarray  # (K, 4) for the K ticks after
+    trajectory_m: np.ndarray  # (T, 3) the agent's predicted positions, stage 0 = tick; may be empty
+
+    @property
+    def first_tick(self) -> int: ...  # the tick at whose step rpm are flown
+
+
+@dataclass
+class Slot:
+    """One drone body and what the world knows of the agent that flies it."""
+
+    drone_id: int
+    start_m: np.ndarray
+    goal_m: np.ndarray
+    state: SlotState = SlotState.WAITING
+    # the motor speeds of the last few commands: rpm for their first tick and the planned ones after
+    rpm_plans: CommandBuffer = field(default_factory=CommandBuffer)
+    command_tick: int = -1  # the state tick the latest command answers
+    command_lag_ticks: int = -1  # how late it came (world tick it arrived for - command_tick)
+    command_wall_s: float = 0.0
+    agent_alive: bool = True
+    hold_position_m: np.ndarray | None = None
+    hold_yaw_rad: float = 0.0
+    joined_tick: int = 0
+    pid: int = 0
+    misses_in_row: int = 0
+    ready: bool = False
+    trajectory_m: np.ndarray | None = None  # the agent's last predicted positions, relayed to all
+    gap_hold_m: np.ndarray | None = None  # flown, but no command covers the tick: held here meanwhile
+    gap_yaw_rad: float = 0.0
+    hold_reason: HoldReason | None = None  # why it is HELD
+    # realtime: the first tick of each recent command that came in time to be flown, by tick % LATE_WINDOW
+    in_time_ticks: np.ndarray = field(default_factory=lambda: np.full(LATE_WINDOW_TICKS, -1, dtype=np.int64))
+    flown_since_tick: int = 0
+    trajectory_tick: int = -1
+
+
+@dataclass(frozen=True)
+class Report:
+    """Something to publish as an event (and, if `fault`, to record among the world's faults)."""
+
+    kind: EventKind
+    drone_id: int
+    text: str
+    fault: bool = False
+    after_s: float = 0.0  # report it this much later, unless the run is stopping by then
+
+
+@dataclass
+class Outcome:
+    """What a message did to the slots."""
+
+    changed: bool = False  # the slots changed: whoever waits on them looks again
+    reports: list[Report] = field(default_factory=list)
+    refusal: str = ""  # a refused join: why
+
+
+@dataclass
+class Admission:
+    """The start of a tick: bodies to spawn and to remove, and what to report of them."""
+
+    spawned: list[Slot] = field(default_factory=list)
+    removed: list[int] = field(default_factory=list)
+    reports: list[Report] = field(default_factory=list)
+
+
+@dataclass
+class Awaited:
+    """Lockstep: the drones whose command for the tick is still awaited, and when the first of them
+    goes silent (monotonic s; None when none is awaited)."""
+
+    drone_ids: list[int] = field(default_factory=list)
+    silent_at: float | None = None
+    reports: list[Report] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class FlyRow:
+    """Fly these motor speeds (the agent's command) for the tick."""
+
+    drone_id: int
+    rpm: np.ndarray
+
+
+@dataclass(frozen=True)
+class HoverAt:
+    """Fly the hover-hold controller to this position and heading (moving at velocity, if given)."""
+
+    drone_id: int
+    position_m: np.ndarray
+    yaw_rad: float
+    velocity_mps: np.ndarray | None = None
+
+
+Flight = FlyRow | HoverAt
+
+
+@dataclass
+class Counts:
+    deadline_misses: int = 0
+    too_late: int = 0  # commands not flown: more than MAX_DELAY_TICKS late
+    joins: int = 0
+    leaves: int = 0
+
+
+class Arbiter:
+    """The slots of the world's drones and the rules they change by (not thread-safe: the caller locks)."""
+
+    def __init__(self, contains: Callable[[tuple[float, ...]], bool], control_dt_s: float,
+                 hang_timeout_s: float = HANG_TIMEOUT_S):
+        self.contains = contains  # whether a start position lies inside the world's bounds
+        self.control_dt_s = control_dt_s
+        self.hang_timeout_s = hang_timeout_s
+        self.hang_grace_s = min(ANSWER_GRACE_S, hang_timeout_s)
+        self.slots: dict[int, Slot] = {}
+        self.pending: list[Slot] = []  # joined, spawned at the next tick
+        self.open_tick = 0  # the tick whose step has not taken its commands yet
+        self.counts = Counts()
+
+    # ---- messages ---------------------------------------------------------------------------------
+
+    def join(self, drone_id: int, start_m: np.ndarray, goal_m: np.ndarray, pid: int, host: str, now: float) -> Outcome:
+        """An agent asks to fly drone_id; refused (Outcome.refusal) when a live agent flies it or one is
+        queued for it, or the start is out of bounds. A held drone (or one whose agent is gone) is
+        taken back: nothing of the previous agent is flown or relayed for the new one."""
+        slot = self.slots.get(drone_id)
+        queued = any(p.drone_id == drone_id for p in self.pending)
+        if queued or (slot is not None and slot.agent_alive and slot.state in (SlotState.FLOWN, SlotState.WAITING)):
+            return Outcome(refusal=f"drone id {drone_id} is already flown by a live agent")
+        if not self.contains(tuple(start_m)):
+            return Outcome(refusal=f"start {[round(float(v), 3) for v in start_m]} is outside the world bounds")
+        if slot is None:
+            self.pending.append(Slot(drone_id, start_m.copy(), goal_m.copy(), pid=pid))
+            return Outcome(changed=True)
+        slot.agent_alive, slot.pid, slot.ready = True, pid, False
+        slot.state = SlotState.WAITING
+        slot.goal_m = goal_m.copy()
+        slot.command_wall_s = now
+        slot.misses_in_row = 0
+        slot.trajectory_m, slot.trajectory_tick = None, -1
+        slot.rpm_plans.clear()
+        slot.in_time_ticks.fill(-1)
+        slot.command_lag_ticks = -1
+        return Outcome(True, [Report(EventKind.REJOIN, drone_id, f"agent pid {pid} on {host} took drone {drone_id} back")])
+
+    def ready(self, drone_id: int) -> Outcome:
+        """Its agent is ready: a waiting drone is flown from the next tick on."""
+        slot = self.slots.get(drone_id) or next((p for p in self.pending if p.drone_id == drone_id), None)
+        if slot is None or slot.state is not SlotState.WAITING:
+            return Outcome()
+        slot.ready = True
+        return Outcome(changed=True)
+
+    def leave(self, drone_id: int) -> Outcome:
+        """Its agent leaves: the drone is held until its body is removed at the next tick."""
+        slot = self.slots.get(drone_id)
+        if slot is None:
+            return Outcome()
+        slot.agent_alive = False
+        slot.state = SlotState.LEAVING
+        return Outcome(changed=True)
+
+    def agent_lost(self, drone_id: int, state_of: StateOf) -> Outcome:
+        """Its agent's liveliness vanished: held at once, reported LOSS_CONFIRM_S later."""
+        slot = self.slots.get(drone_id)
+        if slot is None or not slot.agent_alive:
+            return Outcome()
+        slot.agent_alive = False  # (a leaving one is not alive already: its token goes with it, no fault)
+        self._hold(slot, HoldReason.AGENT_LOST, state_of)
+        return Outcome(True, [Report(EventKind.AGENT_LOST, drone_id, f"agent of drone {drone_id} is gone (liveliness lost)",
+                                     fault=True, after_s=LOSS_CONFIRM_S)])
+
+    def accept_command(self, cmd: Command, tick: int, now: float, take_rpm: bool = True,
+                       take_trajectory: bool = True) -> Outcome:
+        """The agent answered tick cmd.tick (at `now`, while the world is at `tick`); its rpm and
+        trajectory take effect unless they were lost (take_rpm, take_trajectory False)."""
+        slot = self.slots.get(cmd.drone_id)
+        if slot is None or not slot.agent_alive or cmd.tick < slot.command_tick:
+            return Outcome()  # nobody's, or older than what we have: out of order
+        first_tick = cmd.first_tick
+        if take_rpm:
+            slot.command_lag_ticks = max(self.open_tick - cmd.tick, 0)
+            # one that came later than an agent can plan ahead for is not flown: an overloaded
+            # machine or a slow link is better served by the hover-hold than by stale plans
+            if slot.command_lag_ticks <= MAX_DELAY_TICKS:
+                rows = np.vstack((cmd.rpm, cmd.rpm_ahead)) if len(cmd.rpm_ahead) else cmd.rpm[None, :]
+                slot.rpm_plans.add(first_tick, rows)
+            else:
+                self.counts.too_late += 1
+        if take_trajectory and len(cmd.trajectory_m):
+            slot.trajectory_m, slot.trajectory_tick = cmd.trajectory_m, cmd.tick
+        slot.command_tick = cmd.tick
+        slot.command_wall_s = now
+        # flown at all: in time for its tick, or the one after (a command covers that one too)
+        if take_rpm and self.open_tick <= first_tick + 1 and slot.command_lag_ticks <= MAX_DELAY_TICKS:
+            slot.in_time_ticks[first_tick % LATE_WINDOW_TICKS] = first_tick
+        # a hung agent that speaks again takes its drone back (a late one must be in time again)
+        if slot.state is SlotState.HELD and slot.hold_reason is not HoldReason.AGENT_LATE:
+            return Outcome(True, [self._resume(slot, tick, f"agent of drone {slot.drone_id} answers again")])
+        return Outcome(changed=True)
+
+    def accept_trajectory(self, drone_id: int, tick: int, trajectory_m: np.ndarray) -> None:
+        """A trajectory that came apart from its command (a lossy link delayed it)."""
+        slot = self.slots.get(drone_id)
+        if slot is not None and slot.agent_alive and tick > slot.trajectory_tick:
+            slot.trajectory_m, slot.trajectory_tick = trajectory_m, tick
+
+    def ready_count(self) -> int:
+        """Agents that said "ready" (spawned or not)."""
+        return sum(s.ready for s in self.pending) + sum(s.ready for s in self.slots.values())
+
+    # ---- the tick ---------------------------------------------------------------------------------
+
+    def admit(self, tick: int, now: float) -> Admission:
+        """The start of tick `tick`: spawn the joined drones, fly the ready ones, remove the left ones."""
+        out = Admission()
+        pending, self.pending = self.pending, []
+        for slot in pending:
+            slot.joined_tick = tick
+            slot.command_wall_s = now
+            self.slots[slot.drone_id] = slot
+            self.counts.joins += 1
+            out.spawned.append(slot)
+            out.reports.append(Report(EventKind.JOIN, slot.drone_id,
+                                      f"drone {slot.drone_id} spawned at {np.round(slot.start_m, 3).tolist()}"))
+        for slot in self.slots.values():
+            if slot.state is SlotState.WAITING and slot.ready:
+                slot.state, slot.hold_reason, slot.flown_since_tick = SlotState.FLOWN, None, tick
+                slot.command_wall_s = now
+                slot.command_tick = tick - 1
+        for drone_id in [i for i, s in self.slots.items() if s.state is SlotState.LEAVING]:
+            del self.slots[drone_id]
+            self.counts.leaves += 1
+            out.removed.append(drone_id)
+            out.reports.append(Report(EventKind.LEAVE, drone_id, f"drone {drone_id} left; its body was removed"))
+        return out
+
+    def relay(self, ids: np.ndarray, trajectories_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The states message's per-drone fields, rows in `ids` order: (mode, command_lag_ticks,
+        trajectory_tick); the flown drones' predictions are written into trajectories_m (n, T, 3),
+        which the caller zeroed (a shorter prediction holds its end)."""
+        slots = [self.slots[int(i)] for i in ids]
+        modes = np.array([s.state.wire_mode for s in slots], dtype=np.int32)
+        lags = np.array([s.command_lag_ticks for s in slots], dtype=np.int32)
+        ticks = np.full(len(slots), -1, dtype=np.int32)
+        length = trajectories_m.shape[1]
+        for row, slot in enumerate(slots):
+            if slot.trajectory_m is not None and slot.state is SlotState.FLOWN:
+                take = min(len(slot.trajectory_m), length)
+                trajectories_m[row, :take] = slot.trajectory_m[:take]
+                trajectories_m[row, take:] = slot.trajectory_m[take - 1]
+                ticks[row] = slot.trajectory_tick
+        return modes, lags, ticks
+
+    def silent_at(self, slot: Slot, asked_at: float) -> float:
+        """Monotonic time at which a slot that has not answered the tick asked at asked_at is silent."""
+        return max(slot.command_wall_s + self.hang_timeout_s, asked_at + self.hang_grace_s)
+
+    def _waiting_on(self, tick: int) -> list[Slot]:
+        return [s for s in self.slots.values() if s.state is SlotState.FLOWN and s.agent_alive and s.command_tick < tick]
+
+    def hold_silent(self, tick: int, now: float, asked_at: float, state_of: StateOf) -> Awaited:
+        """Lockstep, while waiting for tick `tick`'s commands (asked at asked_at): hold every flown
+        drone whose agent has not answered and has gone silent; the others are still awaited."""
+        out = Awaited()
+        awaited = []
+        for slot in self._waiting_on(tick):
+            if now < self.silent_at(slot, asked_at):
+                awaited.append(slot)
+                continue
+            self.counts.deadline_misses += 1
+            slot.misses_in_row += 1
+            out.reports.append(self._hold(slot, HoldReason.AGENT_SILENT, state_of,
+                                          f"no command from drone {slot.drone_id}'s agent for "
+                                          f"{now - slot.command_wall_s:.3f} s"))
+        out.drone_ids = [s.drone_id for s in awaited]
+        out.silent_at = min((self.silent_at(s, asked_at) for s in awaited), default=None)
+        return out
+
+    def miss_deadline(self, tick: int, now: float, state_of: StateOf) -> list[Report]:
+        """Lockstep: the wait for tick `tick` timed out; the agents still awaited missed it."""
+        return self._count_misses(self._waiting_on(tick), now, state_of)
+
+    def judge_realtime(self, tick: int, now: float, state_of: StateOf) -> list[Report]:
+        """Realtime, once a tick at its deadline: count the flown drones no command aims at (late, lost
+        or not sent); hold the drones whose agents cannot keep up, give them back once they do again."""
+        late = [s for s in self.slots.values()
+                if s.state is SlotState.FLOWN and s.agent_alive and not s.rpm_plans.row_for(tick)[1]]
+        reports = self._count_misses(late, now, state_of)
+        window_start = tick - LATE_WINDOW_TICKS
+        for slot in self.slots.values():
+            if not slot.agent_alive or slot.state not in (SlotState.FLOWN, SlotState.HELD):
+                continue
+            in_time = int(np.count_nonzero(slot.in_time_ticks > window_start))
+            fraction = in_time / LATE_WINDOW_TICKS
+            if slot.state is SlotState.FLOWN and tick - slot.flown_since_tick >= LATE_WINDOW_TICKS \
+                    and fraction < LATE_HOLD_FRACTION:
+                reports.append(self._hold(slot, HoldReason.AGENT_LATE, state_of,
+                                          f"drone {slot.drone_id}'s agent answered only {100 * fraction:.0f} % "
+                                          f"of the last {LATE_WINDOW_TICKS} ticks in time: held"))
+            elif slot.state is SlotState.HELD and slot.hold_reason is HoldReason.AGENT_LATE \
+                    and fraction >= LATE_RESUME_FRACTION:
+                reports.append(self._resume(slot, tick, f"drone {slot.drone_id}'s agent is in time again"))
+        return reports
+
+    def decide(self, tick: int, ids: np.ndarray, state12: np.ndarray) -> list[Flight]:
+        """What each drone flies at tick `tick` (rows of state12 and of the answer in `ids` order); from
+        now on the commands that arrive are for the next tick."""
+        self.open_tick = tick + 1
+        flights: list[Flight] = []
+        for row, drone_id in enumerate(ids):
+            slot = self.slots[int(drone_id)]
+            flown = slot.state is SlotState.FLOWN
+            rpm, fresh = slot.rpm_plans.row_for(tick) if flown else (None, False)
+            if rpm is not None:
+                slot.misses_in_row = 0 if fresh else slot.misses_in_row
+                slot.gap_hold_m = None
+                flights.append(FlyRow(slot.drone_id, rpm))
+                continue
+            velocity = None
+            if flown:  # a gap in its commands: follow its plan closed loop, else stop
+                if slot.gap_hold_m is None:
+                    slot.gap_hold_m, slot.gap_yaw_rad = state12[row, :3].copy(), float(state12[row, _YAW])
+                hold, yaw = slot.gap_hold_m, slot.gap_yaw_rad
+                planned = self._planned_point(slot, tick)
+                if planned is not None:
+                    hold, velocity = planned
+                    slot.gap_hold_m = hold  # where it stops if the plan runs out
+            else:
+                hold = slot.hold_position_m if slot.hold_position_m is not None else slot.start_m
+                yaw = slot.hold_yaw_rad
+            flights.append(HoverAt(slot.drone_id, hold, yaw, velocity))
+        return flights
+
+    # ---- helpers ----------------------------------------------------------------------------------
+
+    def _planned_point(self, slot: Slot, tick: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """Where the agent's latest predicted trajectory puts its drone at `tick`, and how fast it moves
+        there; None when there is none covering the tick (or it is older than BRIDGE_TICKS)."""
+        trajectory = slot.trajectory_m
+        if trajectory is None or slot.trajectory_tick < 0:
+            return None
+        k = tick - slot.trajectory_tick
+        if not 0 <= k <= min(BRIDGE_TICKS, len(trajectory) - 2):
+            return None
+        return trajectory[k], (trajectory[k + 1] - trajectory[k]) / self.control_dt_s
+
+    def _count_misses(self, late: list[Slot], now: float, state_of: StateOf) -> list[Report]:
+        reports = []
+        for slot in late:
+            self.counts.deadline_misses += 1
+            slot.misses_in_row += 1
+            if now - slot.command_wall_s > self.hang_timeout_s and slot.state is SlotState.FLOWN:
+                reports.append(self._hold(slot, HoldReason.AGENT_SILENT, state_of,
+                                          f"no command from drone {slot.drone_id}'s agent for "
+                                          f"{now - slot.command_wall_s:.2f} s"))
+        return reports
+
+    def _hold(self, slot: Slot, reason: HoldReason, state_of: StateOf, text: str = "") -> Report:
+        """Hold the drone where it is now (its start if it has no body)."""
+        slot.state = SlotState.HELD
+        slot.hold_reason = reason
+        state = state_of(slot.drone_id)
+        if state is None:
+            slot.hold_position_m = slot.start_m.copy()
+        else:
+            slot.hold_position_m = state[:3].copy()
+            slot.hold_yaw_rad = float(state[_YAW])
+        return Report(EventKind(reason), slot.drone_id, text, fault=True)
+
+    def _resume(self, slot: Slot, tick: int, text: str) -> Report:
+        slot.state, slot.hold_reason, slot.flown_since_tick = SlotState.FLOWN, None, tick
+        return Report(EventKind.RESUME, slot.drone_id, text, fault=True)
