@@ -35,6 +35,9 @@ from swarm.shell.runtime import OncePerKind, RunDir, UsageError, process_name, s
 
 log = logging.getLogger("agent")
 
+# a plan goes out at least every this many answered ticks + 1 (an agent that skips ticks may miss
+# every multiple of PLANES_EVERY_TICKS for a while)
+MAX_UNPUBLISHED_TICKS = 2 * wire.PLANES_EVERY_TICKS - 1
 WORLD_SILENT_S = 3.0  # no states for this long (a hung world): stop commanding
 # a crashed world is noticed sooner, by its liveliness token (milliseconds after the process dies)
 
@@ -48,6 +51,9 @@ class AgentNode:
         self.goal_m = np.asarray(goal_m, float)
         self.stop = threading.Event()
         self.exit_reason = ""
+        self._earlier_ticks: list[int] = []  # the ticks answered since the last published plan
+        self._earlier_stats: list[tuple[float, ...]] = []
+        self._unpublished = None  # (states, step) of the last tick answered without a plan
         self.world_lost = False
         self.rejected = OncePerKind(log, "message")
         self._lock = threading.Lock()
@@ -326,23 +332,43 @@ class AgentNode:
         return ExitCode.OK
 
     def _publish(self, states: wire.DroneStates, step) -> None:
-        """The command (with the predicted trajectory the world relays to the neighbours) first: the
-        world waits for it; then the full plan for the recorder and the supervisor."""
-        result = step.result
-        tick, dt_s = int(states.tick), self.pilot.config.dt_s
-        positions = result.states[:, POS]  # from the aimed tick on
+        """The command (with the predicted trajectory the world relays to the neighbours) every tick:
+        the world waits for it. The full plan for the recorder and the supervisor only every
+        PLANES_EVERY_TICKS ticks, carrying the solver figures of the ticks in between."""
+        tick = int(states.tick)
         self._seq += 1
         self._cmd_pub.put(wire.MotorCommand.pack_fields(
             drone_id=self.drone_id, tick=tick, rpm=step.rpm, seq=self._seq, trajectory_m=step.trajectory_m,
             aim_tick=step.aim_tick, rpm_ahead=step.rpm_ahead))
-        if tick % wire.PLANES_EVERY_TICKS:
-            stage = slot = np.zeros(0, dtype=np.int64)
-            coef, offsets = np.zeros((0, 3)), np.zeros(0)
-        else:
-            stage, slot, coef, offsets = self.pilot.controller.mpc.plane_rows(step.planes)
+        if tick % wire.PLANES_EVERY_TICKS and len(self._earlier_ticks) < MAX_UNPUBLISHED_TICKS:
+            self._remember(tick, step)
+            self._unpublished = (states, step)
+            return
+        self._publish_plan(states, step)
+
+    def _remember(self, tick: int, step) -> None:
+        """This tick's solver figures, for the next plan's `earlier_*` rows."""
+        result = step.result
+        positions = result.states[:, POS]
+        tracking = float(np.linalg.norm(positions[0] - step.reference_m[0])) if len(step.reference_m) else -1.0
+        active_slack = result.slack[step.planes.active]
+        self._earlier_ticks.append(tick)
+        self._earlier_stats.append((float(result.solve_ms), float(result.ok), tracking,
+                                    float(active_slack.max()) if active_slack.size else 0.0, float(step.lead_ticks)))
+
+    def _publish_plan(self, states: wire.DroneStates, step) -> None:
+        result = step.result
+        tick, dt_s = int(states.tick), self.pilot.config.dt_s
+        positions = result.states[:, POS]  # from the aimed tick on
+        stage, slot, coef, offsets = self.pilot.controller.mpc.plane_rows(step.planes)
         norms = np.linalg.norm(coef, axis=1) if len(coef) else np.zeros(0)
         norms = np.where(norms > 0, norms, 1.0)
         status = result.status if result.ok else f"{result.fallback}:{result.status}"
+        earlier_ticks = np.array(self._earlier_ticks, dtype=np.int32)
+        earlier_stats = np.array(self._earlier_stats, dtype=float).reshape(-1, len(wire.EARLIER_STATS_COLUMNS))
+        self._earlier_ticks.clear()
+        self._earlier_stats.clear()
+        self._unpublished = None
         self._plan_pub.put(wire.Plan.pack_fields(
             drone_id=self.drone_id, tick=tick, sim_time_s=float(states.sim_time_s), dt_s=dt_s,
             positions_m=positions, velocities_mps=result.states[:, 3:6],
@@ -351,7 +377,16 @@ class AgentNode:
             plane_stage=stage, plane_neighbour=step.planes.neighbour_ids[slot],
             slack_m=result.slack[stage - 1, slot] if len(stage) else np.zeros(0),
             solve_ms=float(result.solve_ms), qp_iterations=int(result.iterations), status=status[:64],
-            goal_m=self.pilot.goal_m, reference_m=step.reference_m, lead_ticks=step.lead_ticks))
+            goal_m=self.pilot.goal_m, reference_m=step.reference_m, lead_ticks=step.lead_ticks,
+            earlier_ticks=earlier_ticks, earlier_stats=earlier_stats))
+
+    def flush_plan(self) -> None:
+        """On leaving: the figures of the last ticks, with the last plan (best effort)."""
+        if self._unpublished is not None and self._earlier_ticks:
+            states, step = self._unpublished
+            self._earlier_ticks.pop()  # the last one is the plan itself
+            self._earlier_stats.pop()
+            self._publish_plan(states, step)
 
     def leave(self) -> None:
         ev = wire.Event(sim_time_s=0.0, tick=0, kind=EventKind.LEAVE, drone_id=self.drone_id,
@@ -395,6 +430,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"swarm agent: {err}") from None
         log.info("drone %d joined run %s (%s clock)", args.id, args.run, node.clock)
         code = run_profiled(name, node.run)
+        node.flush_plan()
         if code == ExitCode.OK and node.exit_reason != ControlCommand.SHUTDOWN:
             node.leave()  # a graceful leave (TERM/INT): the world removes the body
         wait_s, step_s, pub_s, ticks = node.timing_s

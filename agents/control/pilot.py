@@ -37,8 +37,10 @@ class PilotStep:
     planes: PlaneSet
     reference_m: np.ndarray  # (N+1, 3) the position reference window used (stage 0 = aim_tick)
     aim_tick: int = 0  # the tick the plan starts at and rpm are for: the state's tick + the command delay
-    rpm_ahead: np.ndarray = field(default_factory=lambda: _NO_RPM_AHEAD)  # (K, 4) the planned rpm for aim_tick + 1 .. aim_tick + K
-    trajectory_m: np.ndarray = field(default_factory=lambda: _NO_TRAJECTORY)  # (N+1, 3) predicted positions from the state's tick on
+    # (K, 4) the planned rpm for aim_tick + 1 .. aim_tick + K
+    rpm_ahead: np.ndarray = field(default_factory=lambda: _NO_RPM_AHEAD)
+    # (N+1, 3) predicted positions from the state's tick on
+    trajectory_m: np.ndarray = field(default_factory=lambda: _NO_TRAJECTORY)
     tick: int = 0  # the state's tick
 
     @property

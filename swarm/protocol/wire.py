@@ -94,7 +94,10 @@ MAX_REFERENCE_POINTS = 4096
 MAX_WAYPOINTS = 4096
 MAX_TEXT_CHARS = 4096
 MAX_SCENARIO_CHARS = 256 * 1024
-PLANES_EVERY_TICKS = 4  # plans carry their planes (most of their bytes) only on ticks divisible by this
+PLANES_EVERY_TICKS = 4  # an agent publishes its plan (with planes) on ticks divisible by this
+MAX_EARLIER_TICKS = 64  # a plan's `earlier_*` rows: the solver figures of the ticks since the last plan
+# the columns of a plan's `earlier_stats`: one row per answered tick since the agent's previous plan
+EARLIER_STATS_COLUMNS = ("solve_ms", "ok", "tracking_error_m", "slack_max_m", "lead_ticks")
 MAX_LEAD_TICKS = 64  # how far past the answered tick a command may aim, and its planned rpm reach
 _MAX_NAME_CHARS = 64  # short tags: status, algorithm, clock, run id, ...
 _MAX_INT32 = 2**31 - 1
@@ -139,6 +142,7 @@ _N_RELAYED = _Dim("n_relayed", 0, MAX_DRONES)
 _N_LAGGED = _Dim("n_lagged", 0, MAX_DRONES)
 _N_FLOWN = _Dim("n_flown", 0, MAX_DRONES)
 _N_AHEAD = _Dim("n_ahead", 0, MAX_LEAD_TICKS)
+_N_EARLIER = _Dim("n_earlier", 0, MAX_EARLIER_TICKS)
 
 _F64 = np.dtype("<f8")
 _I32 = np.dtype("<i4")
@@ -617,6 +621,12 @@ class Plan(Message):
     # stage 0 of positions/velocities/reference is tick + lead_ticks: an agent whose commands arrive
     # late plans from the state it predicts for the tick they will be flown
     lead_ticks: int = _wire(_Int(0, MAX_LEAD_TICKS), default=0)
+    # the solver figures of the ticks answered since the previous plan (which were not published):
+    # earlier_stats row k (EARLIER_STATS_COLUMNS; tracking_error_m -1 when there was no reference)
+    # belongs to tick earlier_ticks[k]
+    earlier_ticks: np.ndarray = _wire(_Array(_I32, (_N_EARLIER,), lo=0), default_factory=_empty(0, dtype=_I32))
+    earlier_stats: np.ndarray = _wire(_Array(_F64, (_N_EARLIER, len(EARLIER_STATS_COLUMNS))),
+                                      default_factory=_empty(0, len(EARLIER_STATS_COLUMNS)))
 
     def _check(self) -> None:
         if self.dt_s <= 0.0:

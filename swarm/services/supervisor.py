@@ -292,6 +292,11 @@ class Supervisor:
         if len(plan.reference_m):
             tracking = float(np.linalg.norm(plan.positions_m[0] - plan.reference_m[0]))
         with self._metrics_lock:
+            # the ticks answered since the agent's previous plan, then this one
+            for tick, (solve_ms, row_ok, row_tracking, slack_max, lead) in zip(plan.earlier_ticks, plan.earlier_stats):
+                self.metrics.add_plan(plan.drone_id, float(solve_ms), bool(row_ok), not row_ok, plan.goal_m,
+                                      None if row_tracking < 0 else float(row_tracking), float(slack_max),
+                                      tick=int(tick), lead_ticks=int(lead))
             self.metrics.add_plan(plan.drone_id, plan.solve_ms, ok, not ok, plan.goal_m, tracking,
                                   float(plan.slack_m.max()) if len(plan.slack_m) else 0.0, tick=plan.tick,
                                   lead_ticks=plan.lead_ticks)

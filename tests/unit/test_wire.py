@@ -512,3 +512,17 @@ def test_command_lags_need_one_entry_per_drone_and_plans_a_bounded_lead():
         with pytest.raises(wire.WireError) as err:
             dataclasses.replace(make_plan(), lead_ticks=lead)
         assert err.value.kind == "range"
+
+
+def test_plans_carry_the_solver_figures_of_the_ticks_in_between():
+    earlier = np.array([[0.5, 1.0, 0.02, 0.0, 0.0], [0.7, 0.0, -1.0, 0.01, 1.0], [0.6, 1.0, 0.03, 0.0, 0.0]])
+    plan = dataclasses.replace(make_plan(), earlier_ticks=np.array([96, 97, 98], np.int32), earlier_stats=earlier)
+    back = wire.Plan.unpack(plan.pack())
+    np.testing.assert_array_equal(back.earlier_ticks, [96, 97, 98])
+    np.testing.assert_array_equal(back.earlier_stats, earlier)
+    assert wire.Plan.unpack(make_plan().pack()).earlier_stats.shape == (0, len(wire.EARLIER_STATS_COLUMNS))
+    with pytest.raises(wire.WireError) as info:  # one row per earlier tick, and every row whole
+        dataclasses.replace(make_plan(), earlier_ticks=np.array([96, 97], np.int32), earlier_stats=earlier)
+    assert info.value.kind == "shape"
+    with pytest.raises(wire.WireError):
+        dataclasses.replace(make_plan(), earlier_ticks=np.array([96], np.int32), earlier_stats=np.zeros((1, 4)))
