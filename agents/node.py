@@ -64,7 +64,9 @@ class AgentNode:
         self.token = bus.token(keys.alive(run_id, "agent", drone_id))
         self._cmd_pub = bus.publisher(keys.command(run_id, drone_id), express=True, priority="real_time",
                                       block_when_congested=True)
-        self._plan_pub = bus.publisher(keys.plan(run_id, drone_id))
+        # a plan carries the solver figures of up to 8 ticks (the summary counts them): one every 4th
+        # tick is rare enough to wait for the queue rather than drop it
+        self._plan_pub = bus.publisher(keys.plan(run_id, drone_id), block_when_congested=True)
         self._events_pub = bus.publisher(keys.events(run_id), block_when_congested=True)
         bus.subscribe(keys.states(run_id), self._on_states)
         bus.subscribe(keys.control(run_id), self._on_control)

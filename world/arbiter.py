@@ -14,6 +14,7 @@ drone back that is held, or whose agent is gone.
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -22,6 +23,8 @@ import numpy as np
 
 from swarm.core.choices import DroneMode, EventKind, HoldReason
 from swarm.core.command_buffer import MAX_DELAY_TICKS, CommandBuffer
+from swarm.core.scenario import MAX_FAULT_DELAY_MS
+from swarm.core.vehicle import CF2X
 
 # An agent whose last command is older than this goes to hover-hold (and is no longer waited for):
 # a stopped agent is held within HANG_TIMEOUT_S of its stop, and so within half a second.
@@ -42,6 +45,16 @@ LOSS_CONFIRM_S = 0.1  # a lost agent is reported this long after it is held (unl
 LATE_WINDOW_TICKS = 48
 LATE_HOLD_FRACTION = 0.5
 LATE_RESUME_FRACTION = 0.8
+
+# A command must answer a tick the world has published (one from the future would become the slot's
+# latest and make every real command look out of order: the drone frozen), and one no older than
+# this: as long as a scenario's link faults can hold an answer up (its states and its command each
+# delayed by MAX_FAULT_DELAY_MS) and then some for a machine too busy to answer. Anything between
+# MAX_DELAY_TICKS and this late is taken as today: not flown, counted too late.
+MAX_ANSWER_AGE_S = 2 * MAX_FAULT_DELAY_MS / 1000.0 + 10.0
+# A command's rpm above the motor limit (what the world flies, and what an agent's mixer clips to)
+# are refused; this much above it is float noise.
+RPM_TOLERANCE = 1.0
 
 _YAW = 8  # index of the yaw in a (12,) state [pos 3, vel 3, roll pitch yaw, body rates 3]
 
@@ -124,7 +137,7 @@ class Outcome:
 
     changed: bool = False  # the slots changed: whoever waits on them looks again
     reports: list[Report] = field(default_factory=list)
-    refusal: str = ""  # a refused join: why
+    refusal: str = ""  # a refused join, or a command out of range: why
 
 
 @dataclass
@@ -179,9 +192,12 @@ class Arbiter:
     """The slots of the world's drones and the rules they change by (not thread-safe: the caller locks)."""
 
     def __init__(self, contains: Callable[[tuple[float, ...]], bool], control_dt_s: float,
-                 hang_timeout_s: float = HANG_TIMEOUT_S):
+                 hang_timeout_s: float = HANG_TIMEOUT_S, max_rpm: float = CF2X.max_rpm):
         self.contains = contains  # whether a start position lies inside the world's bounds
         self.control_dt_s = control_dt_s
+        # how late (world ticks past the tick answered) a command may come and still be taken
+        self.max_answer_age_ticks = max(math.ceil(MAX_ANSWER_AGE_S / control_dt_s - 1e-9), MAX_DELAY_TICKS + 1)
+        self.max_rpm = max_rpm  # the motor limit the world's physics flies (world.physics: CF2X)
         self.hang_timeout_s = hang_timeout_s
         self.hang_grace_s = min(ANSWER_GRACE_S, hang_timeout_s)
         self.slots: dict[int, Slot] = {}
@@ -244,11 +260,18 @@ class Arbiter:
 
     def accept_command(self, cmd: Command, tick: int, now: float, take_rpm: bool = True,
                        take_trajectory: bool = True) -> Outcome:
-        """The agent answered tick cmd.tick (at `now`, while the world is at `tick`); its rpm and
-        trajectory take effect unless they were lost (take_rpm, take_trajectory False)."""
+        """The agent answered tick cmd.tick (at `now`, while the world is at `tick`, the newest tick
+        whose states it has published); its rpm and trajectory take effect unless they were lost
+        (take_rpm, take_trajectory False). One out of range (see `out_of_range`) is refused
+        (Outcome.refusal): the caller counts it as a rejected message."""
         slot = self.slots.get(cmd.drone_id)
-        if slot is None or not slot.agent_alive or cmd.tick < slot.command_tick:
-            return Outcome()  # nobody's, or older than what we have: out of order
+        if slot is None or not slot.agent_alive:
+            return Outcome()  # nobody's
+        refusal = self.out_of_range(cmd, tick)
+        if refusal:
+            return Outcome(refusal=refusal)
+        if cmd.tick < slot.command_tick:
+            return Outcome()  # older than what we have: out of order
         first_tick = cmd.first_tick
         if take_rpm:
             slot.command_lag_ticks = max(self.open_tick - cmd.tick, 0)
@@ -270,6 +293,24 @@ class Arbiter:
         if slot.state is SlotState.HELD and slot.hold_reason is not HoldReason.AGENT_LATE:
             return Outcome(True, [self._resume(slot, tick, f"agent of drone {slot.drone_id} answers again")])
         return Outcome(changed=True)
+
+    def out_of_range(self, cmd: Command, tick: int) -> str:
+        """Why a well-formed command cannot be an agent's answer ("" if it can): it answers a tick the
+        world (at `tick`) has not published, or one more than max_answer_age_ticks before the tick
+        it is taken at; it aims more than MAX_DELAY_TICKS past its tick (no agent plans further
+        ahead); or it asks a motor for more than the motor limit (an agent's mixer clips to it)."""
+        if cmd.tick > tick:
+            return f"command for tick {cmd.tick}: the world is at tick {tick}"
+        if self.open_tick - cmd.tick > self.max_answer_age_ticks:
+            return (f"command for tick {cmd.tick}: more than {self.max_answer_age_ticks} ticks before "
+                    f"tick {self.open_tick}")
+        lead = cmd.first_tick - cmd.tick
+        if not 0 <= lead <= MAX_DELAY_TICKS:
+            return f"command for tick {cmd.tick} aims at tick {cmd.first_tick}: more than {MAX_DELAY_TICKS} ticks ahead"
+        fastest = max(float(np.max(cmd.rpm)), float(np.max(cmd.rpm_ahead)) if len(cmd.rpm_ahead) else 0.0)
+        if not fastest <= self.max_rpm + RPM_TOLERANCE:
+            return f"command for tick {cmd.tick}: {fastest:.1f} rpm is above the motor limit {self.max_rpm:.1f} rpm"
+        return ""
 
     def accept_trajectory(self, drone_id: int, tick: int, trajectory_m: np.ndarray) -> None:
         """A trajectory that came apart from its command (a lossy link delayed it)."""

@@ -144,7 +144,9 @@ class WorldNode:
         """The agent answered tick cmd.tick; its rpm and trajectory take effect unless they were lost."""
         with self.lock:
             outcome = self.arbiter.accept_command(cmd, self.tick, time.monotonic(), take_rpm, take_trajectory)
-            if outcome.changed:
+            if outcome.refusal:  # a tick not published or too old, aimed too far ahead, rpm over the limit
+                self.rejected("range", outcome.refusal)
+            elif outcome.changed:
                 self._report(outcome.reports)
                 self.commands_changed.notify_all()
 

@@ -1,5 +1,6 @@
 """world.arbiter without processes: joins and their refusals, ready and leave, the lockstep hang rule,
-the realtime lateness judge, late and out-of-order commands, gap bridging, lost and silent agents."""
+the realtime lateness judge, late, out-of-order and out-of-range commands, gap bridging, lost and silent
+agents."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import numpy as np
 import pytest
 
 from swarm.core.choices import DroneMode, EventKind, HoldReason
+from swarm.core.command_buffer import MAX_DELAY_TICKS
+from swarm.core.vehicle import CF2X
 from swarm.protocol import wire
 from world.arbiter import (
     ANSWER_GRACE_S,
@@ -14,6 +17,7 @@ from world.arbiter import (
     HANG_TIMEOUT_S,
     LATE_WINDOW_TICKS,
     LOSS_CONFIRM_S,
+    MAX_ANSWER_AGE_S,
     Arbiter,
     FlyRow,
     HoverAt,
@@ -230,7 +234,8 @@ def test_a_command_more_than_three_ticks_late_is_not_flown_and_is_counted():
     for tick in range(14):
         arbiter.decide(tick, *physics(arbiter))  # nothing answered: the world is at tick 14 now
     ahead = np.tile(RPM + 1.0, (4, 1))
-    assert arbiter.accept_command(command(1, 10, rpm=RPM + 7.0, aim_tick=14, rpm_ahead=ahead), tick=14, now=0.0).changed
+    # aimed as far ahead as an agent aims (MAX_DELAY_TICKS): its rows would cover tick 14
+    assert arbiter.accept_command(command(1, 10, rpm=RPM + 7.0, aim_tick=13, rpm_ahead=ahead), tick=14, now=0.0).changed
     assert arbiter.counts.too_late == 1 and arbiter.slots[1].command_lag_ticks == 4
     assert arbiter.slots[1].command_tick == 10
     assert isinstance(flight(arbiter, 14), HoverAt)
@@ -243,6 +248,98 @@ def test_a_command_more_than_three_ticks_late_is_not_flown_and_is_counted():
     assert arbiter.counts.too_late == 0 and arbiter.slots[1].command_lag_ticks == 3
     fly = flight(arbiter, 13)
     assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + 7.0).tolist()
+
+
+def at_tick(arbiter: Arbiter, tick: int) -> Arbiter:
+    """The world stepped ticks 0 .. tick - 1 (nobody answered): it waits for tick `tick`'s commands."""
+    ids, state12 = physics(arbiter)
+    for t in range(tick):
+        arbiter.decide(t, ids, state12)
+    return arbiter
+
+
+@pytest.mark.parametrize("lag", [0, 1, MAX_DELAY_TICKS, MAX_DELAY_TICKS + 1])
+def test_a_command_up_to_the_delay_limit_late_is_flown_and_a_later_one_counted_as_before(lag):
+    arbiter = at_tick(flown(1), 10)
+    aim_tick = min(10, 10 - lag + MAX_DELAY_TICKS)  # it would cover tick 10 (a one-row command covers one more)
+    outcome = arbiter.accept_command(command(1, 10 - lag, rpm=RPM + lag, aim_tick=aim_tick), tick=10, now=0.0)
+    assert outcome.changed and outcome.refusal == ""
+    slot = arbiter.slots[1]
+    assert slot.command_tick == 10 - lag and slot.command_lag_ticks == lag
+    fly = flight(arbiter, 10)
+    if lag <= MAX_DELAY_TICKS:
+        assert arbiter.counts.too_late == 0
+        assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + lag).tolist()
+    else:
+        assert arbiter.counts.too_late == 1 and isinstance(fly, HoverAt)
+
+
+def test_a_command_for_a_tick_the_world_has_not_published_is_refused_and_does_not_freeze_the_drone():
+    arbiter = at_tick(flown(1), 5)
+    slot = arbiter.slots[1]
+    for future in (10**9, 6):  # absurdly far, and the very next tick (not published while at tick 5)
+        outcome = arbiter.accept_command(command(1, future, rpm=RPM + 9.0), tick=5, now=0.2)
+        assert not outcome.changed and not outcome.reports
+        assert outcome.refusal == f"command for tick {future}: the world is at tick 5"
+        assert slot.command_tick == -1 and slot.command_wall_s == 0.0 and slot.command_lag_ticks == -1
+        assert slot.rpm_plans.row_for(10**9) == (None, False)
+    assert arbiter.hold_silent(5, 0.3, 0.3, state_of(arbiter)).drone_ids == [1]  # still awaited for tick 5
+    # the agent's own command for the tick is taken and flown: the drone is not frozen
+    outcome = arbiter.accept_command(command(1, 5, rpm=RPM + 5.0), tick=5, now=0.3)
+    assert outcome.changed and outcome.refusal == "" and slot.command_tick == 5
+    fly = flight(arbiter, 5)
+    assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + 5.0).tolist()
+    assert arbiter.accept_command(command(1, 6, rpm=RPM + 6.0), tick=6, now=0.4).changed
+    fly = flight(arbiter, 6)
+    assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + 6.0).tolist()
+    assert arbiter.counts.too_late == 0
+
+
+def test_a_command_older_than_the_answer_window_is_refused_and_one_just_inside_it_counted_too_late():
+    arbiter = flown(1)
+    window = arbiter.max_answer_age_ticks
+    assert window == round(MAX_ANSWER_AGE_S * 48) == 1440  # 30 s at 48 Hz: more than any link fault holds one up
+    at_tick(arbiter, window + 2)
+    old = arbiter.accept_command(command(1, 1), tick=window + 2, now=0.5)
+    assert not old.changed and old.refusal == f"command for tick 1: more than {window} ticks before tick {window + 2}"
+    assert arbiter.slots[1].command_tick == -1 and arbiter.counts.too_late == 0
+    inside_window = arbiter.accept_command(command(1, 2), tick=window + 2, now=0.5)
+    assert inside_window.changed and inside_window.refusal == ""
+    assert arbiter.slots[1].command_tick == 2 and arbiter.counts.too_late == 1
+    assert Arbiter(inside, 1.0).max_answer_age_ticks == 30  # in ticks of the run's control rate
+
+
+def test_a_command_aimed_more_than_the_delay_limit_ahead_is_refused():
+    arbiter = at_tick(flown(1), 5)
+    far = arbiter.accept_command(command(1, 5, rpm=RPM + 4.0, aim_tick=5 + MAX_DELAY_TICKS + 1), tick=5, now=0.1)
+    assert not far.changed and far.refusal == "command for tick 5 aims at tick 9: more than 3 ticks ahead"
+    assert arbiter.slots[1].command_tick == -1 and arbiter.slots[1].rpm_plans.row_for(9) == (None, False)
+    # as far ahead as an agent aims: flown from the aimed tick on
+    assert arbiter.accept_command(command(1, 5, rpm=RPM + 3.0, aim_tick=5 + MAX_DELAY_TICKS), tick=5, now=0.1).changed
+    for tick in range(5, 8):
+        assert isinstance(flight(arbiter, tick), HoverAt), tick
+    fly = flight(arbiter, 8)
+    assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + 3.0).tolist()
+
+
+@pytest.mark.parametrize("where", ["rpm", "rpm_ahead"])
+def test_rpm_above_the_motor_limit_are_refused_and_not_flown(where):
+    arbiter = flown(1)
+    over = np.array([15000.0, CF2X.max_rpm + 2.0, 15000.0, 15000.0])
+    bad = command(1, 0, rpm=over) if where == "rpm" else command(1, 0, rpm_ahead=np.vstack((RPM, over)))
+    outcome = arbiter.accept_command(bad, tick=0, now=0.1)
+    assert not outcome.changed
+    assert outcome.refusal == f"command for tick 0: {CF2X.max_rpm + 2.0:.1f} rpm is above the motor limit 21702.6 rpm"
+    assert arbiter.slots[1].command_tick == -1 and isinstance(flight(arbiter, 0), HoverAt)
+
+
+def test_rpm_at_the_motor_limit_within_float_noise_are_flown():
+    arbiter = flown(1)
+    top = np.full(4, CF2X.max_rpm + 0.5)
+    outcome = arbiter.accept_command(command(1, 0, rpm=top, rpm_ahead=np.full((2, 4), CF2X.max_rpm)), tick=0, now=0.1)
+    assert outcome.changed and outcome.refusal == ""
+    fly = flight(arbiter, 0)
+    assert isinstance(fly, FlyRow) and fly.rpm.tolist() == top.tolist()
 
 
 def test_an_out_of_order_command_is_ignored():
