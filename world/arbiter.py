@@ -32,6 +32,13 @@ HANG_TIMEOUT_S = 0.4
 # ... but every agent gets at least this long to answer a tick, however old its last command (after a
 # tick that waited for a slow neighbour, the fast ones' last commands are old already)
 ANSWER_GRACE_S = 0.25
+# ... and only while at least this fraction of the flown drones' agents have answered the tick: an
+# agent behind the others is hung, agents late together are a slow machine (waited for to the deadline)
+SILENT_ANSWERED_FRACTION = 0.5
+# An agent's first answer after it (re)joins may take this long before it counts as silent: its first
+# solve on a machine busy starting many agents is slow, not hung (a SIGSTOP later is held as before)
+FIRST_ANSWER_TIMEOUT_S = 10.0
+WARM_UP_ANSWERS = 1
 # A gap in a drone's commands (late, lost) is bridged by the hover-hold controller following the
 # agent's own predicted trajectory, closed loop on the true state, for at most this many ticks past
 # the tick the trajectory was made at; after that it stops where the plan got to.
@@ -118,6 +125,7 @@ class Slot:
     in_time_ticks: np.ndarray = field(default_factory=lambda: np.full(LATE_WINDOW_TICKS, -1, dtype=np.int64))
     flown_since_tick: int = 0
     trajectory_tick: int = -1
+    answers: int = 0  # commands its agent has sent since it (re)joined
 
 
 @dataclass(frozen=True)
@@ -192,7 +200,8 @@ class Arbiter:
     """The slots of the world's drones and the rules they change by (not thread-safe: the caller locks)."""
 
     def __init__(self, contains: Callable[[tuple[float, ...]], bool], control_dt_s: float,
-                 hang_timeout_s: float = HANG_TIMEOUT_S, max_rpm: float = CF2X.max_rpm):
+                 hang_timeout_s: float = HANG_TIMEOUT_S, max_rpm: float = CF2X.max_rpm,
+                 warm_up_answers: int = WARM_UP_ANSWERS):
         self.contains = contains  # whether a start position lies inside the world's bounds
         self.control_dt_s = control_dt_s
         # how late (world ticks past the tick answered) a command may come and still be taken
@@ -200,6 +209,7 @@ class Arbiter:
         self.max_rpm = max_rpm  # the motor limit the world's physics flies (world.physics: CF2X)
         self.hang_timeout_s = hang_timeout_s
         self.hang_grace_s = min(ANSWER_GRACE_S, hang_timeout_s)
+        self.warm_up_answers = warm_up_answers  # answers an agent may give slowly after it joins
         self.slots: dict[int, Slot] = {}
         self.pending: list[Slot] = []  # joined, spawned at the next tick
         self.open_tick = 0  # the tick whose step has not taken its commands yet
@@ -229,6 +239,7 @@ class Arbiter:
         slot.rpm_plans.clear()
         slot.in_time_ticks.fill(-1)
         slot.command_lag_ticks = -1
+        slot.answers = 0
         return Outcome(True, [Report(EventKind.REJOIN, drone_id, f"agent pid {pid} on {host} took drone {drone_id} back")])
 
     def ready(self, drone_id: int) -> Outcome:
@@ -286,6 +297,7 @@ class Arbiter:
             slot.trajectory_m, slot.trajectory_tick = cmd.trajectory_m, cmd.tick
         slot.command_tick = cmd.tick
         slot.command_wall_s = now
+        slot.answers += 1
         # flown at all: in time for its tick, or the one after (a command covers that one too)
         if take_rpm and self.open_tick <= first_tick + 1 and slot.command_lag_ticks <= MAX_DELAY_TICKS:
             slot.in_time_ticks[first_tick % LATE_WINDOW_TICKS] = first_tick
@@ -367,7 +379,11 @@ class Arbiter:
 
     def silent_at(self, slot: Slot, asked_at: float) -> float:
         """Monotonic time at which a slot that has not answered the tick asked at asked_at is silent."""
-        return max(slot.command_wall_s + self.hang_timeout_s, asked_at + self.hang_grace_s)
+        return max(slot.command_wall_s + self._hang_timeout(slot), asked_at + self.hang_grace_s)
+
+    def _hang_timeout(self, slot: Slot) -> float:
+        warm = slot.answers >= self.warm_up_answers
+        return self.hang_timeout_s if warm else max(self.hang_timeout_s, FIRST_ANSWER_TIMEOUT_S)
 
     def _waiting_on(self, tick: int) -> list[Slot]:
         return [s for s in self.slots.values() if s.state is SlotState.FLOWN and s.agent_alive and s.command_tick < tick]
@@ -377,7 +393,14 @@ class Arbiter:
         drone whose agent has not answered and has gone silent; the others are still awaited."""
         out = Awaited()
         awaited = []
-        for slot in self._waiting_on(tick):
+        waiting = self._waiting_on(tick)
+        flown = sum(s.state is SlotState.FLOWN and s.agent_alive for s in self.slots.values())
+        if flown - len(waiting) < SILENT_ANSWERED_FRACTION * flown:
+            # most agents are late together: the machine is slow (start-up, overload), not they hung;
+            # they are awaited up to the command deadline
+            out.drone_ids = [s.drone_id for s in waiting]
+            return out
+        for slot in waiting:
             if now < self.silent_at(slot, asked_at):
                 awaited.append(slot)
                 continue
@@ -463,7 +486,7 @@ class Arbiter:
         for slot in late:
             self.counts.deadline_misses += 1
             slot.misses_in_row += 1
-            if now - slot.command_wall_s > self.hang_timeout_s and slot.state is SlotState.FLOWN:
+            if now - slot.command_wall_s > self._hang_timeout(slot) and slot.state is SlotState.FLOWN:
                 reports.append(self._hold(slot, HoldReason.AGENT_SILENT, state_of,
                                           f"no command from drone {slot.drone_id}'s agent for "
                                           f"{now - slot.command_wall_s:.2f} s"))

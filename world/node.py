@@ -272,7 +272,7 @@ class WorldNode:
                 remaining = deadline - now
                 if remaining <= 0:
                     break
-                first_silent_s = awaited.silent_at - now
+                first_silent_s = 0.05 if awaited.silent_at is None else awaited.silent_at - now
                 self.commands_changed.wait(timeout=max(0.001, min(remaining, first_silent_s, 0.05)))
             if not self.stop.is_set():  # a shutdown is no miss of anybody's
                 self._report(self.arbiter.miss_deadline(self.tick, time.monotonic(), self._state_of))

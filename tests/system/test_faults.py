@@ -362,8 +362,10 @@ def test_every_tick_gets_a_bounded_command_even_when_the_qp_fails(swarm_run, tmp
     assert s["reason"] in ("duration reached", "drone(s) 0, 1 did not reach their goal"), s["reason"]
     ticks = round(s["sim_time_s"] * 48)
     # every tick answered (lockstep: the world counts a miss for any tick it had to stop waiting on);
-    # plans reach the supervisor best-effort (never blocking an agent), so a few may drop under load
-    assert s["deadline_misses"] == 0 and s["plans"] >= 0.99 * 2 * ticks, (s["plans"], ticks)
+    # plans reach the supervisor best-effort, each with the figures of the ticks since the last one: a few
+    # may drop under load, and the last one (sent as an agent leaves) may not reach it
+    last_batch = wire.PLANES_EVERY_TICKS - 1
+    assert s["deadline_misses"] == 0 and s["plans"] >= 0.99 * 2 * (ticks - last_batch), (s["plans"], ticks)
     assert rpm_bounds[0] >= 0.0 and rpm_bounds[1] <= 21703.0, rpm_bounds
     if infeasible:
         assert s["qp_failures"] > 0.9 * s["plans"] and s["fallbacks"] == s["qp_failures"], s

@@ -14,10 +14,12 @@ from swarm.protocol import wire
 from world.arbiter import (
     ANSWER_GRACE_S,
     BRIDGE_TICKS,
+    FIRST_ANSWER_TIMEOUT_S,
     HANG_TIMEOUT_S,
     LATE_WINDOW_TICKS,
     LOSS_CONFIRM_S,
     MAX_ANSWER_AGE_S,
+    WARM_UP_ANSWERS,
     Arbiter,
     FlyRow,
     HoverAt,
@@ -37,9 +39,10 @@ def start(drone_id: int) -> np.ndarray:
     return np.array([float(drone_id), 0.0, 1.0])
 
 
-def flown(*drone_ids: int, now: float = 0.0, tick: int = 0) -> Arbiter:
-    """An arbiter whose drones joined, said ready and are flown from `tick` on."""
-    arbiter = Arbiter(inside, DT_S)
+def flown(*drone_ids: int, now: float = 0.0, tick: int = 0, warm_up_answers: int = 0) -> Arbiter:
+    """An arbiter whose drones joined, said ready and are flown from `tick` on (agents past their
+    warm-up unless warm_up_answers is given)."""
+    arbiter = Arbiter(inside, DT_S, warm_up_answers=warm_up_answers)
     for drone_id in drone_ids:
         assert arbiter.join(drone_id, start(drone_id), GOAL, pid=100 + drone_id, host="h", now=now).changed
         assert arbiter.ready(drone_id).changed
@@ -213,6 +216,36 @@ def test_an_unanswering_agent_is_held_silent_at_the_later_of_its_timeout_and_the
     assert arbiter.hold_silent(1, silent_s + 1.0, asked_s, state_of(arbiter)).drone_ids == []  # no longer waited for
     held = flight(arbiter, 1)
     assert isinstance(held, HoverAt) and held.yaw_rad == 0.7 and held.velocity_mps is None
+
+
+def test_agents_late_together_are_a_slow_machine_not_hung_ones():
+    arbiter = flown(1, 2, 3, 4, now=0.0)
+    for drone_id in (1, 2, 3, 4):
+        arbiter.accept_command(command(drone_id, 0), tick=0, now=0.0)
+    arbiter.decide(0, *physics(arbiter))
+    arbiter.accept_command(command(4, 1), tick=1, now=0.1)  # one of four answered tick 1 (asked at 0.05)
+    slow = arbiter.hold_silent(1, 1.0, 0.05, state_of(arbiter))  # the others are 1 s old: still awaited
+    assert slow.drone_ids == [1, 2, 3] and slow.silent_at is None and not slow.reports
+    assert all(arbiter.slots[i].state is SlotState.FLOWN for i in (1, 2, 3))
+    arbiter.accept_command(command(3, 1), tick=1, now=1.1)  # half have answered: the laggards are behind
+    behind = arbiter.hold_silent(1, 1.2, 0.05, state_of(arbiter))
+    assert behind.drone_ids == [] and [r.drone_id for r in behind.reports] == [1, 2]
+    assert {r.kind for r in behind.reports} == {EventKind.AGENT_SILENT}
+
+
+def test_an_agent_first_answers_may_be_slow_but_not_forever():
+    arbiter = flown(1, 2, now=0.0, warm_up_answers=WARM_UP_ANSWERS)  # flown from tick 0, not answered yet
+    arbiter.accept_command(command(2, 0), tick=0, now=0.1)
+    waiting = arbiter.hold_silent(0, 3.0, 0.0, state_of(arbiter))  # 3 s without a first answer: slow, awaited
+    assert waiting.drone_ids == [1] and not waiting.reports
+    assert arbiter.miss_deadline(0, 3.0, state_of(arbiter)) == [] and arbiter.slots[1].state is SlotState.FLOWN
+    late = arbiter.miss_deadline(0, FIRST_ANSWER_TIMEOUT_S + 0.1, state_of(arbiter))
+    assert [(r.kind, r.drone_id) for r in late] == [(EventKind.AGENT_SILENT, 1)]
+    slot = arbiter.slots[2]  # once warmed up, the usual hang timeout
+    slot.answers = WARM_UP_ANSWERS - 1
+    assert arbiter.silent_at(slot, 0.0) == pytest.approx(slot.command_wall_s + FIRST_ANSWER_TIMEOUT_S)
+    slot.answers = WARM_UP_ANSWERS
+    assert arbiter.silent_at(slot, 0.0) == pytest.approx(slot.command_wall_s + HANG_TIMEOUT_S)
 
 
 def test_the_deadline_counts_a_miss_of_each_awaited_agent_and_holds_the_silent_ones():
@@ -436,9 +469,11 @@ def test_a_drone_without_a_body_is_held_at_its_start():
 
 
 def test_a_silent_agent_that_answers_again_takes_its_drone_back():
-    arbiter = flown(1)
+    arbiter = flown(1, 2)
     arbiter.accept_command(command(1, 0), tick=0, now=0.0)
+    arbiter.accept_command(command(2, 0), tick=0, now=0.0)
     arbiter.decide(0, *physics(arbiter))
+    arbiter.accept_command(command(2, 1), tick=1, now=0.6)  # the other agent answers: drone 1's is behind
     arbiter.hold_silent(1, 1.0, 0.5, state_of(arbiter))
     assert arbiter.slots[1].state is SlotState.HELD
     outcome = arbiter.accept_command(command(1, 1), tick=1, now=1.1)
