@@ -70,7 +70,7 @@ def check_endpoints(grid: OccupancyGrid, start_m: Any, goal_m: Any):
     except OutOfBounds:
         return PathStatus.OUT_OF_BOUNDS, start, goal, None, None
     if grid.occupancy[s_idx]:
-        return "start_in_obstacle", start, goal, s_idx, g_idx
+        return START_IN_OBSTACLE, start, goal, s_idx, g_idx
     if grid.occupancy[g_idx]:
         return PathStatus.GOAL_IN_OBSTACLE, start, goal, s_idx, g_idx
     return None, start, goal, s_idx, g_idx

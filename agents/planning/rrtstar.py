@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.planning.astar import PlanResult, _elapsed_ms
+from agents.planning.astar import START_IN_OBSTACLE, PlanResult, _elapsed_ms
 from agents.planning.grid import OccupancyGrid
 from swarm.core.choices import PathStatus
 
@@ -175,7 +175,7 @@ class RRTStar:
         if not (inside(self.start_m) and inside(self.goal_m)):
             return PlanResult(PathStatus.OUT_OF_BOUNDS, planning_ms=_elapsed_ms(t0))
         if not self.checker.free_point(self.start_m):
-            return PlanResult("start_in_obstacle", planning_ms=_elapsed_ms(t0))
+            return PlanResult(START_IN_OBSTACLE, planning_ms=_elapsed_ms(t0))
         if not self.checker.free_point(self.goal_m):
             return PlanResult(PathStatus.GOAL_IN_OBSTACLE, planning_ms=_elapsed_ms(t0))
         seg_free = self.checker.segment_free

@@ -48,10 +48,6 @@ class Obstacle:
         """(3,) full extents of the axis-aligned bounding box."""
         return 2.0 * self.half_extents_m()
 
-    def signed_distance_m(self, points_m: np.ndarray) -> np.ndarray:
-        """(N,) signed distance from points (N, 3); < 0 inside."""
-        return obstacle_distance(points_m, self.kind, np.asarray(self.center, float), np.asarray(self.size, float))
-
 
 def check_size(kind: str, size: Sequence[float]) -> str | None:
     """None if `size` fits `kind` (right length, finite, positive), else what is wrong."""
@@ -110,15 +106,19 @@ def obstacle_distance(points_m: np.ndarray, kind: str, center_m: np.ndarray, siz
     raise ValueError(f"unknown obstacle kind {kind!r}, expected one of {', '.join(ObstacleKind)}")
 
 
+def pair_distances(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(distances, rows i, rows j) of every pair of points (N, 3), i < j, in `np.triu_indices` order."""
+    i, j = np.triu_indices(len(points_m), 1)
+    return np.linalg.norm(points_m[i] - points_m[j], axis=-1), i, j
+
+
 def closest_pair(points_m: np.ndarray) -> tuple[float, int, int] | None:
     """(distance, row i, row j) of the closest pair of points (N, 3), i < j; None for fewer than two."""
-    n = len(points_m)
-    if n < 2:
+    if len(points_m) < 2:
         return None
-    d = np.linalg.norm(points_m[:, None, :] - points_m[None, :, :], axis=-1)
-    iu = np.triu_indices(n, 1)
-    k = int(np.argmin(d[iu]))
-    return float(d[iu][k]), int(iu[0][k]), int(iu[1][k])
+    d, i, j = pair_distances(points_m)
+    k = int(np.argmin(d))
+    return float(d[k]), int(i[k]), int(j[k])
 
 
 def min_pairwise_distance(points_m: np.ndarray) -> float | None:

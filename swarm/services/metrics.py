@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from swarm.core.geometry import pair_distances
 from swarm.core.scenario import MpcConfig
 
 GOAL_TOLERANCE_M = 0.1
@@ -52,12 +53,6 @@ def percentiles_ms(samples: list[float]) -> dict:
     a = np.asarray(samples)
     return {"p50": round(float(np.percentile(a, 50)), 4), "p99": round(float(np.percentile(a, 99)), 4),
             "max": round(float(a.max()), 4)}
-
-
-def pair_distances(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(distances, rows i, rows j) of every pair of points (N, 3), i < j, in `np.triu_indices` order."""
-    i, j = np.triu_indices(len(points_m), 1)
-    return np.linalg.norm(points_m[i] - points_m[j], axis=-1), i, j
 
 
 @dataclass
