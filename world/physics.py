@@ -356,16 +356,19 @@ class PhysicsWorld:
         )
         return np.array(pos + vel + p.getEulerFromQuaternion(quat) + rates, dtype=float)
 
-    def reset_drone(self, drone_id: int, position, yaw_rad: float = 0.0, velocity=(0.0, 0.0, 0.0)) -> None:
-        """Teleport a drone (level, heading yaw_rad) with the given world velocity and no rotation."""
+    def reset_drone(self, drone_id: int, position, yaw_rad: float = 0.0, velocity=(0.0, 0.0, 0.0),
+                    roll_pitch_rad=(0.0, 0.0), angular_velocity_radps=(0.0, 0.0, 0.0)) -> None:
+        """Teleport a drone: Z-Y-X Euler attitude (roll, pitch, yaw_rad), world velocity and world
+        angular velocity (by default level, not rotating)."""
         body = self._body_of[int(drone_id)]
-        quat = p.getQuaternionFromEuler([0.0, 0.0, float(yaw_rad)])
+        roll, pitch = (float(a) for a in roll_pitch_rad)
+        quat = p.getQuaternionFromEuler([roll, pitch, float(yaw_rad)])
         p.resetBasePositionAndOrientation(
             body, [float(c) for c in np.asarray(position, float).reshape(3)], quat, physicsClientId=self._cid
         )
         p.resetBaseVelocity(
-            body, [float(v) for v in np.asarray(velocity, float).reshape(3)], [0.0, 0.0, 0.0],
-            physicsClientId=self._cid,
+            body, [float(v) for v in np.asarray(velocity, float).reshape(3)],
+            [float(w) for w in np.asarray(angular_velocity_radps, float).reshape(3)], physicsClientId=self._cid,
         )
 
     # ------------------------------------------------------------------ queries

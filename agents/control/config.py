@@ -3,6 +3,8 @@ MPC, plane and pilot settings."""
 
 from __future__ import annotations
 
+import math
+
 from agents.control.mpc import MpcSettings
 from agents.control.pilot import PilotConfig
 from agents.control.planes import PlaneSettings
@@ -17,7 +19,8 @@ def pilot_config(scenario: Scenario) -> PilotConfig:
     slots = min(m.max_neighbours, max(len(scenario.drones) - 1, 0) + 2)
     mpc = MpcSettings(horizon=m.horizon, constraints=m.constraints, max_neighbours=slots,
                       slack_weight=m.slack_weight, slack_linear_weight=0.1 * m.slack_weight,
-                      q_diag=q, r_diag=(m.r_input,) * 4)
+                      q_diag=q, r_diag=(m.r_input,) * 4,
+                      position_lower_m=(-math.inf, -math.inf, scenario.world.flight_floor_m))
     planes = PlaneSettings(safety_radius_m=m.safety_radius_m, vertical_scale=m.vertical_scale)
     return PilotConfig(dt_s=scenario.world.control_dt_s, mpc=mpc, planes=planes,
                        cruise_speed_mps=scenario.planner.max_speed_mps)

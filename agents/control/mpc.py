@@ -200,8 +200,10 @@ class Mpc:
         # state boxes on position, velocity, angles of stages 1..N, soft: for each bounded state of
         # stage i one row x + sigma_i >= lower and one x - sigma_i <= upper, then sigma_i >= 0
         start = row
-        has_box = s.position_lower_m is not None or s.position_upper_m is not None
-        bounded = np.arange(0 if has_box else 3, 9)
+        # position axes with a finite bound (a floor alone bounds z only), then velocity and angles
+        pos_lo = np.full(3, -np.inf) if s.position_lower_m is None else np.array(s.position_lower_m, float)
+        pos_hi = np.full(3, np.inf) if s.position_upper_m is None else np.array(s.position_upper_m, float)
+        bounded = np.r_[np.flatnonzero(np.isfinite(pos_lo) | np.isfinite(pos_hi)), np.arange(3, 9)]
         for i in range(1, n + 1):
             for sign in (1.0, -1.0):
                 for j in bounded:
@@ -261,8 +263,6 @@ class Mpc:
         lower = np.zeros(self.n_con)
         upper = np.zeros(self.n_con)
         big = np.inf
-        pos_lo = np.full(3, -big) if s.position_lower_m is None else np.array(s.position_lower_m)
-        pos_hi = np.full(3, big) if s.position_upper_m is None else np.array(s.position_upper_m)
         box_lo = np.concatenate([pos_lo, np.full(3, -s.max_speed_mps), np.full(3, -s.max_angle_rad)])
         box_hi = np.concatenate([pos_hi, np.full(3, s.max_speed_mps), np.full(3, s.max_angle_rad)])
         self._box_index, self._box_lo, self._box_hi = bounded, box_lo[bounded], box_hi[bounded]

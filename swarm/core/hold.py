@@ -76,5 +76,5 @@ class HoverHold:
 
     def rpm(self, state12: np.ndarray, hold_position, yaw_rad: float | None = None,
             velocity_mps: np.ndarray | None = None) -> np.ndarray:
-        """(4,) motor rpm, clipped to [0, max_rpm] by the mixer."""
-        return self.mixer.rpm(self.wrench(state12, hold_position, yaw_rad, velocity_mps))
+        """(4,) motor rpm in [0, max_rpm], saturated attitude first by the mixer."""
+        return self.mixer.attitude_first_rpm(self.wrench(state12, hold_position, yaw_rad, velocity_mps))

@@ -34,6 +34,9 @@ DEFAULT_BOUNDS: Bounds = ((-2.0, -2.0, 0.0), (2.0, 2.0, 2.5))
 MAX_DRONE_ID = 999
 MAX_FAULT_DELAY_MS = 10_000.0
 START_SPACING_FACTOR = 2.5  # circle_swap: neighbours start >= this many safety radii apart
+# Every predicted position of a drone's MPC stays this far above the floor of world.bounds (the ground):
+# a dive to dodge a neighbour, flown late on a loaded machine, otherwise ends on the ground.
+FLOOR_CLEARANCE_M = 0.25
 
 
 class ScenarioError(ValueError):
@@ -73,6 +76,11 @@ class WorldConfig:
     @property
     def physics_steps_per_control(self) -> int:
         return self.physics_hz // self.control_hz
+
+    @property
+    def flight_floor_m(self) -> float:
+        """The lowest height (m) a drone's MPC plans for: the bounds' floor plus FLOOR_CLEARANCE_M."""
+        return self.bounds[0][2] + FLOOR_CLEARANCE_M
 
     def contains(self, point_m: Vec3) -> bool:
         """True if the point lies inside the bounds (faces included)."""
@@ -482,12 +490,16 @@ def _parse_faults(value: Any, drones: tuple[DroneSpec, ...]) -> tuple[FaultSpec,
 
 
 def _check_placement(world: WorldConfig, drones: tuple[DroneSpec, ...]) -> None:
-    """Every start and goal lies inside the bounds and outside every obstacle."""
+    """Every start and goal lies inside the bounds and outside every obstacle; every goal at or above the
+    flight floor."""
     for i, spec in enumerate(drones):
         for key, point in (("start", spec.start), ("goal", spec.goal)):
             path = f"drones[{i}].{key}"
             if not world.contains(point):
                 raise _Invalid(path, f"{_show(point)} is outside world.bounds {_show(world.bounds)}")
+            if key == "goal" and point[2] < world.flight_floor_m:
+                raise _Invalid(path, f"{_show(point)} is below the lowest height drones fly to, "
+                                     f"{world.flight_floor_m:g} m ({FLOOR_CLEARANCE_M:g} m above the bounds' floor)")
             for j, obstacle in enumerate(world.obstacles):
                 if obstacle.contains(point):
                     raise _Invalid(path, f"{_show(point)} is inside world.obstacles[{j}] ({obstacle.kind})")
@@ -789,6 +801,7 @@ def with_overrides(scenario: Scenario, **changes: Any) -> Scenario:
 
 __all__ = [
     "DEFAULT_BOUNDS",
+    "FLOOR_CLEARANCE_M",
     "Bounds",
     "DroneSpec",
     "FaultSpec",

@@ -114,6 +114,33 @@ class Mixer:
         """Motor speeds (rpm) for a wrench, each clipped to [0, MAX_RPM]."""
         return np.sqrt(self.saturated_thrusts(wrench) / self.params.kf_n_per_rpm2)
 
+    def attitude_first_thrusts(self, wrench: np.ndarray) -> np.ndarray:
+        """(4,) per-motor thrusts (N) in [0, F_max] for one wrench, giving up what the motors cannot do
+        in the order flight firmware does: collective thrust first, then yaw torque, roll and pitch
+        torque last. Clipping each motor instead gives up roll and pitch with the rest, and a drone
+        asked for more than its motors have (a recovery from a fast, tilted, spinning state) flips."""
+        w = np.asarray(wrench, float)
+        f_max = self.params.max_motor_thrust_n
+        roll_pitch = self.wrench_to_thrust[:, 1:3] @ w[1:3]
+        spread = roll_pitch.max() - roll_pitch.min()
+        if spread > f_max:
+            roll_pitch *= f_max / spread
+        yaw = self.wrench_to_thrust[:, 3] * w[3]
+        # the largest share s of the yaw torque with spread(roll_pitch + s yaw) <= f_max: for each
+        # pair of motors whose difference grows with s, (f_max - (rp_i - rp_j)) / (yaw_i - yaw_j)
+        grows = yaw[:, None] - yaw[None, :]
+        room = f_max - (roll_pitch[:, None] - roll_pitch[None, :])
+        limits = room[grows > 1e-12] / grows[grows > 1e-12]
+        share = float(np.clip(limits.min(), 0.0, 1.0)) if limits.size else 1.0
+        torques = roll_pitch + share * yaw
+        # collective thrust: as asked where it fits beside the torques, else the nearest that does
+        each = float(np.clip(self.wrench_to_thrust[0, 0] * w[0], -torques.min(), f_max - torques.max()))
+        return np.clip(each + torques, 0.0, f_max)
+
+    def attitude_first_rpm(self, wrench: np.ndarray) -> np.ndarray:
+        """(4,) motor speeds (rpm) for one wrench, saturated attitude first (see attitude_first_thrusts)."""
+        return np.sqrt(self.attitude_first_thrusts(wrench) / self.params.kf_n_per_rpm2)
+
     def wrench_from_rpm(self, rpm: np.ndarray) -> np.ndarray:
         rpm = np.clip(rpm, 0.0, self.params.max_rpm)
         return self.wrench(self.params.kf_n_per_rpm2 * rpm**2)

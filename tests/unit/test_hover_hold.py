@@ -115,3 +115,32 @@ def test_following_a_moving_point_keeps_the_drone_moving_with_it():
     stopped[:3], stopped[3] = [0.0, 0.0, 1.0], 0.5
     braking = hold.wrench(stopped, stopped[:3])  # no velocity given: the point stands still
     assert braking[2] < 0  # pitch back (negative tau_y) to brake the +x motion
+
+
+# fast, tilted, spinning states (from a drone handed to the hold mid-manoeuvre on a loaded machine)
+# that flipped the drone onto the ground when each motor was clipped on its own
+HARD_RECOVERIES = [  # velocity m/s, roll and pitch rad, yaw rad, world angular velocity rad/s
+    ((-1.71, 2.26, -1.73), (0.01, -0.43), -1.34, (-2.93, -3.63, -2.6)),
+    ((-1.68, -2.38, -2.17), (0.56, 0.17), -0.9, (2.04, -3.48, -2.67)),
+]
+
+
+@pytest.mark.parametrize("velocity, roll_pitch, yaw_rad, spin", HARD_RECOVERIES)
+def test_a_fast_tilted_spinning_drone_is_caught_without_losing_height(velocity, roll_pitch, yaw_rad, spin):
+    dt_s = 5 / 240
+    hold = HoverHold(dt_s)
+    start = np.array([0.0, 0.0, 1.3])
+    lowest = np.inf
+    with PhysicsWorld(physics_hz=240) as world:
+        world.add_drone(0, start)
+        world.reset_drone(0, start, yaw_rad=yaw_rad, velocity=velocity, roll_pitch_rad=roll_pitch,
+                          angular_velocity_radps=spin)
+        for _ in range(int(4.0 / dt_s)):
+            x = world.state_vector(0)
+            lowest = min(lowest, x[2])
+            world.set_rpm(0, hold.rpm(x, start, yaw_rad=yaw_rad))
+            world.step(5)
+        final = world.state_vector(0)
+        assert not world.contacts()
+    assert lowest > 0.6, lowest
+    assert np.linalg.norm(final[:3] - start) < 0.05

@@ -99,3 +99,33 @@ def test_heavier_plant_sinks_at_nominal_hover():
 def test_bad_control_period_is_rejected():
     with pytest.raises(ValueError):
         LinearModel.hover(0.0)
+
+
+def test_attitude_first_mixing_is_plain_mixing_while_the_motors_can_do_it():
+    mixer = Mixer(CF2X)
+    wrench = CF2X.hover_input + np.array([0.05, 1e-4, -2e-4, 5e-5])
+    assert np.allclose(mixer.attitude_first_thrusts(wrench), mixer.motor_thrusts(wrench))
+    assert np.allclose(mixer.attitude_first_rpm(wrench), mixer.rpm(wrench))
+
+
+@pytest.mark.parametrize("wrench", [
+    [0.75, -0.0046, 0.0135, 0.0016],  # more thrust and torque than the motors have
+    [0.05, 0.004, -0.003, 0.003],  # torque asked near zero thrust
+    [0.6, 0.0, 0.0, 0.01],  # a yaw torque no motor split can give
+    [2.0, 0.02, 0.02, 0.02],
+])
+def test_attitude_first_mixing_gives_up_thrust_then_yaw_before_roll_and_pitch(wrench):
+    mixer = Mixer(CF2X)
+    f_max = CF2X.max_motor_thrust_n
+    wrench = np.array(wrench)
+    thrusts = mixer.attitude_first_thrusts(wrench)
+    assert np.all(thrusts >= 0.0) and np.all(thrusts <= f_max + 1e-12)
+    got = mixer.wrench(thrusts)
+    rp_spread = np.ptp(mixer.wrench_to_thrust[:, 1:3] @ wrench[1:3])
+    if rp_spread <= f_max:  # roll and pitch torque kept exactly whenever the motors can give them
+        assert np.allclose(got[1:3], wrench[1:3], atol=1e-9)
+    else:  # else scaled down together, their direction kept
+        assert np.allclose(got[1:3] / np.linalg.norm(got[1:3]), wrench[1:3] / np.linalg.norm(wrench[1:3]))
+    assert 0.0 <= got[3] / wrench[3] <= 1.0 + 1e-9  # yaw: the same sign, at most what was asked
+    clipped = mixer.wrench(mixer.saturated_thrusts(wrench))  # per-motor clipping loses roll/pitch here
+    assert np.linalg.norm(got[1:3] - wrench[1:3]) <= np.linalg.norm(clipped[1:3] - wrench[1:3]) + 1e-12

@@ -41,6 +41,18 @@ def test_regular_mpc_reaches_a_target_one_metre_away_in_every_axis_and_settles()
     assert np.max(np.abs(traj[:, 6:9])) <= 0.5 + 0.02
 
 
+def test_a_floor_keeps_every_predicted_and_flown_height_above_it():
+    floor = MpcSettings(max_neighbours=0, position_lower_m=(-np.inf, -np.inf, 0.6))
+    start, below = [0.0, 0.0, 1.0], [0.5, 0.0, 0.0]
+    traj, results, _ = fly_regular(start, below, 3.0, settings=floor)
+    assert all(r.ok for r in results)
+    assert traj[:, 2].min() > 0.6 - 0.02
+    assert min(r.states[:, 2].min() for r in results) > 0.6 - 0.01
+    assert abs(traj[-1, 2] - 0.6) < 0.02 and abs(traj[-1, 0] - 0.5) < 0.02  # x free, z at the floor
+    free, _, _ = fly_regular(start, below, 3.0)
+    assert free[:, 2].min() < 0.1  # without one it goes where it is sent
+
+
 def test_predicted_inputs_respect_every_motor_limit():
     _, results, ctl = fly_regular([0, 0, 1], [1.5, -1.5, 2.5], 1.0)
     mixer = ctl.mpc.model.mixer

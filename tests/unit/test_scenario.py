@@ -88,6 +88,8 @@ BAD_INPUTS = [
      ["drones[0].start:", "outside world.bounds"]),
     ("start-inside-obstacle", _edit("start = [-1.0, 0.0, 1.0]", "start = [0.1, 0.1, 1.0]"),
      ["drones[0].start:", "inside world.obstacles[0] (box)"]),
+    ("goal-below-flight-floor", _edit("goal = [1.0, 0.0, 1.0]", "goal = [1.0, 0.0, 0.1]"),
+     ["drones[0].goal:", "below the lowest height drones fly to, 0.25 m"]),
     ("goal-inside-obstacle", _edit("goal = [1.0, 0.0, 1.0]", "goal = [0.0, 0.0, 0.5]"), ["drones[0].goal:"]),
     ("mass-zero", _edit("id = 0", "id = 0\nmass_kg = 0"), ["drones[0].mass_kg:"]),
     ("duration-negative", _edit("control_hz = 48", "control_hz = 48\nduration_s = -1.0"), ["world.duration_s:"]),
