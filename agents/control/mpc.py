@@ -381,6 +381,8 @@ class Mpc:
             self._upper[N_STATES : self._rows_dyn.stop] = self._lower[N_STATES : self._rows_dyn.stop]
             self._affine = step_disturbance is not None
         refactored = self._set_planes(planes)
+        if self._last_states is None:  # the first solve: from the LQR's rollout, not from zero
+            self._cold_start(x0, x_ref, du_ref, step_disturbance)
         if self.terminal_set is not None:
             self._upper[self._rows_terminal] = self.terminal_set.b + self.terminal_set.h @ x_ref[n]
         # With soft planes only the state box can make the problem infeasible: when the drone is (or,
@@ -448,6 +450,24 @@ class Mpc:
             status = str(res.info.status)
             iterations += int(res.info.iter)
         return res, status, iterations
+
+    def _cold_start(self, x0: np.ndarray, x_ref: np.ndarray, du_ref: np.ndarray | None,
+                    step_disturbance: np.ndarray | None) -> None:
+        """Start the first solve from the LQR closed loop flown from x0 along the reference (duals zero):
+        from zero (every position at the origin) ADMM stops "solved" tens of percent of thrust off
+        the optimum, and where it stops shifts with every row added to the QP."""
+        n, a, b, k = self.n, self.model.a, self.model.b, self.lqr.k
+        w = np.zeros(N_STATES) if step_disturbance is None else np.asarray(step_disturbance, float)
+        states = np.empty((n + 1, N_STATES))
+        inputs = np.zeros((n, N_INPUTS)) if du_ref is None else np.array(du_ref, float)
+        states[0] = x0
+        for i in range(n):
+            inputs[i] -= k @ (states[i] - x_ref[i])
+            states[i + 1] = a @ states[i] + b @ inputs[i] + w
+        z = np.zeros(self.n_var)
+        z[: self.nx] = states.reshape(-1)
+        z[self.nx : self.nx + self.nu] = (inputs / self.input_scale).reshape(-1)
+        self.solver.warm_start(x=z, y=np.zeros(self.n_con))
 
     def _warm_start_from(self, result: MpcResult) -> None:
         """After a failed solve the solver's own iterate (e.g. an infeasibility certificate, or one cut

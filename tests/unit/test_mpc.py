@@ -41,6 +41,19 @@ def test_regular_mpc_reaches_a_target_one_metre_away_in_every_axis_and_settles()
     assert np.max(np.abs(traj[:, 6:9])) <= 0.5 + 0.02
 
 
+@pytest.mark.parametrize("floor_m", [None, -100.0, 0.25])
+def test_the_first_solve_at_an_equilibrium_is_the_equilibrium(floor_m):
+    """A cold start from zero stopped "solved" up to 28 % of the hover thrust off (and where, shifted
+    with every row added, e.g. a far floor); from the LQR rollout it is exact."""
+    bound = None if floor_m is None else (-np.inf, -np.inf, floor_m)
+    ctl = RegularMpc(LinearModel.hover(DT), np.array([0.3, -0.2, 1.0]),
+                     MpcSettings(max_neighbours=0, position_lower_m=bound))
+    result = ctl.step(hover_state([0.3, -0.2, 1.0]))
+    assert result.ok
+    assert np.allclose(result.wrench, CF2X.hover_input, atol=1e-4)
+    assert np.abs(result.states[:, POS] - [0.3, -0.2, 1.0]).max() < 1e-4
+
+
 def test_a_floor_keeps_every_predicted_and_flown_height_above_it():
     floor = MpcSettings(max_neighbours=0, position_lower_m=(-np.inf, -np.inf, 0.6))
     start, below = [0.0, 0.0, 1.0], [0.5, 0.0, 0.0]
