@@ -21,7 +21,7 @@ import numpy as np
 from agents.control.config import pilot_config
 from agents.control.delay import LatencyEstimator
 from agents.control.pilot import Pilot
-from agents.control.planes import NeighbourTrack
+from agents.control.planes import Neighbours
 from agents.flags import add_agent_arguments
 from agents.planning import spacetime_reference
 from agents.planning.reference import Reference
@@ -270,23 +270,20 @@ class AgentNode:
                 self._new_states.wait(timeout=min(remaining, 0.1))  # a signal only sets `stop`: look again soon
         return None
 
-    def _neighbours(self, states: wire.DroneStates) -> list[NeighbourTrack]:
-        """Tracks of the other drones, with the predictions the world relays (made at the previous tick)."""
+    def _neighbours(self, states: wire.DroneStates) -> Neighbours:
+        """The other drones as arrays, with the predictions the world relays (made at the previous tick)."""
         tick = states.tick
+        others = states.ids != self.drone_id
         relayed = len(states.trajectories_m) == len(states.ids)
-        flown = int(DroneMode.FLOWN)
-        tracks = []
-        for row, other in enumerate(states.ids):
-            other = int(other)
-            if other == self.drone_id:
-                continue
-            plan_tick = int(states.trajectory_tick[row]) if relayed else -1
-            cooperative = 0 <= plan_tick < tick and states.mode[row] == flown
-            tracks.append(NeighbourTrack(
-                drone_id=other, position_m=states.position_m[row], velocity_mps=states.velocity_mps[row],
-                state_tick=tick, plan_positions_m=states.trajectories_m[row] if cooperative else None,
-                plan_tick=plan_tick if cooperative else -1))
-        return tracks
+        plans, plan_ticks = None, None
+        if relayed:
+            plan_ticks = states.trajectory_tick[others].astype(np.int64)
+            cooperative = (plan_ticks >= 0) & (plan_ticks < tick) & (states.mode[others] == int(DroneMode.FLOWN))
+            plan_ticks[~cooperative] = -1
+            plans = states.trajectories_m[others]
+        ids = states.ids[others]
+        return Neighbours(ids=ids, positions_m=states.position_m[others], velocities_mps=states.velocity_mps[others],
+                          state_ticks=np.full(len(ids), tick, dtype=np.int64), plans_m=plans, plan_ticks=plan_ticks)
 
     def run(self) -> int:
         last_tick = -1

@@ -10,7 +10,7 @@ import numpy as np
 from agents.control.delay import MAX_DELAY_TICKS, InputSchedule, predict_ahead
 from agents.control.mpc import MpcResult, MpcSettings, OutputMpc
 from agents.control.observer import DisturbanceObserver
-from agents.control.planes import NeighbourTrack, PlaneBuilder, PlaneSet, PlaneSettings
+from agents.control.planes import Neighbours, NeighbourTrack, PlaneBuilder, PlaneSet, PlaneSettings
 from agents.planning.reference import Reference, ReferenceTracker, polyline_reference
 from swarm.core.vehicle import CF2X, N_STATES, POS, DroneParams, LinearModel
 
@@ -81,7 +81,7 @@ class Pilot:
         self.goal_m = reference.goal_m.copy()
         self.tracker = ReferenceTracker(reference, self.config.max_lag_m)
 
-    def step(self, tick: int, state: np.ndarray, neighbours: list[NeighbourTrack], delay_ticks: int = 0,
+    def step(self, tick: int, state: np.ndarray, neighbours: Neighbours | list[NeighbourTrack], delay_ticks: int = 0,
              flown_wrench: np.ndarray | None = None) -> PilotStep:
         """state: (12,) measured at `tick`; neighbours: what is known of the others at this tick;
         delay_ticks: how many ticks late the command will be flown (agents.control.delay). With a delay the

@@ -63,6 +63,51 @@ class NeighbourTrack:
         return False
 
 
+@dataclass
+class Neighbours:
+    """What the ego drone knows of its neighbours at one tick, a row per neighbour (the agent builds it
+    straight from a states message, without a Python object per drone).
+
+    state_ticks: (m,) the tick each position/velocity was measured at. plans_m: (m, H+1, 3) predicted
+    positions, stage 0 at plan_ticks (-1: no usable plan, that row is uncooperative), or None.
+    """
+
+    ids: np.ndarray
+    positions_m: np.ndarray
+    velocities_mps: np.ndarray
+    state_ticks: np.ndarray
+    plans_m: np.ndarray | None = None
+    plan_ticks: np.ndarray | None = None
+    plan_fresh_ticks: int = 6  # a plan older than this is not used (neighbour treated as uncooperative)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @classmethod
+    def from_tracks(cls, tracks: list[NeighbourTrack]) -> Neighbours:
+        m = len(tracks)
+        lengths = {len(t.plan_positions_m) for t in tracks if t.plan_positions_m is not None}
+        plans = None
+        plan_ticks = np.full(m, -1, dtype=np.int64)
+        if lengths:
+            plans = np.zeros((m, max(lengths), 3))
+            for row, t in enumerate(tracks):
+                if t.plan_positions_m is not None and t.plan_tick >= 0 and len(t.plan_positions_m) >= 2:
+                    plan = np.asarray(t.plan_positions_m, float)
+                    plans[row, : len(plan)] = plan
+                    extra = np.arange(1, plans.shape[1] - len(plan) + 1)[:, None]  # a shorter plan, continued
+                    plans[row, len(plan):] = plan[-1] + (plan[-1] - plan[-2]) * extra
+                    plan_ticks[row] = t.plan_tick
+        return cls(
+            ids=np.array([t.drone_id for t in tracks], dtype=np.int64),
+            positions_m=np.array([t.position_m for t in tracks], float).reshape(m, 3),
+            velocities_mps=np.array([t.velocity_mps for t in tracks], float).reshape(m, 3),
+            state_ticks=np.array([t.state_tick for t in tracks], dtype=np.int64),
+            plans_m=plans, plan_ticks=plan_ticks,
+            plan_fresh_ticks=min((t.plan_fresh_ticks for t in tracks), default=6),
+        )
+
+
 @dataclass(frozen=True)
 class PlaneSettings:
     safety_radius_m: float = _RUN_DEFAULTS.safety_radius_m
@@ -129,33 +174,51 @@ class PlaneBuilder:
         ego_id: int,
         ego_predicted_m: np.ndarray,
         tick_now: int,
-        neighbours: list[NeighbourTrack],
+        neighbours: Neighbours | list[NeighbourTrack],
         lead_ticks: int = 0,
     ) -> PlaneSet:
         """ego_predicted_m: (N+1, 3) the ego drone's own best guess of its positions at ticks tick_now..;
         lead_ticks: how far tick_now lies past the caller's present (planning ahead is no data age)."""
         st = self.settings
         planes = PlaneSet.empty(self.n_stages, self.n_slots, self.scale)
-        if not neighbours:
+        if not isinstance(neighbours, Neighbours):
+            neighbours = Neighbours.from_tracks(neighbours)
+        if len(neighbours) == 0 or self.n_slots == 0:
             return planes
         ego_now = ego_predicted_m[0]
-        now = np.array([nb.position_m for nb in neighbours])
+        now = neighbours.positions_m
         distances = np.linalg.norm(now - ego_now, axis=1)
-        order = [i for i in np.argsort(distances) if distances[i] <= st.interaction_range_m][: self.n_slots]
+        order = np.argsort(distances, kind="stable")
+        order = order[distances[order] <= st.interaction_range_m][: self.n_slots]
         k = len(order)
         if k == 0:
             return planes
-        # every neighbour's predicted path, then all planes at once: (N, k, 3)
-        paths = np.empty((self.n_stages + 1, k, 3))
-        cooperative = np.empty(k, bool)
-        age_ticks = np.empty(k)
-        sees_us = self._sees_us(ego_now, now, [int(i) for i in order])
-        for slot, idx in enumerate(order):
-            nb = neighbours[idx]
-            has_plan = nb.predicted_positions(tick_now, self.n_stages, self.dt_s, paths[:, slot], lead_ticks)
-            cooperative[slot] = has_plan and sees_us[slot]
-            age_ticks[slot] = tick_now - lead_ticks - (nb.plan_tick if cooperative[slot] else nb.state_tick)
-            planes.neighbour_ids[slot] = nb.drone_id
+        # every chosen neighbour's predicted path, then all planes at once: (N+1, k, 3)
+        stages = np.arange(self.n_stages + 1)
+        state_ticks = neighbours.state_ticks[order]
+        lead_s = ((tick_now - state_ticks)[None, :] + stages[:, None]) * self.dt_s
+        paths = now[order][None, :, :] + lead_s[:, :, None] * neighbours.velocities_mps[order][None, :, :]
+        has_plan = np.zeros(k, bool)
+        plan_ticks = np.full(k, -1, dtype=np.int64)
+        plans = neighbours.plans_m
+        if plans is not None and neighbours.plan_ticks is not None and plans.shape[1] >= 2:
+            plan_ticks = neighbours.plan_ticks[order]
+            age = tick_now - lead_ticks - plan_ticks
+            has_plan = (plan_ticks >= 0) & (age >= 0) & (age <= neighbours.plan_fresh_ticks)
+            if np.any(has_plan):
+                rows = order[has_plan]
+                last = plans.shape[1] - 1
+                idx = (age[has_plan] + lead_ticks)[None, :] + stages[:, None]  # (N+1, kp)
+                inside = np.minimum(idx, last)
+                planned = plans[rows[None, :], inside]
+                beyond = idx - inside
+                if beyond.any():  # past the plan's end: continue at its final velocity
+                    tail_velocity = plans[rows, last] - plans[rows, last - 1]
+                    planned += beyond[:, :, None] * tail_velocity[None, :, :]
+                paths[:, has_plan] = planned
+        cooperative = has_plan & self._sees_us(ego_now, now, order)
+        age_ticks = tick_now - lead_ticks - np.where(cooperative, plan_ticks, state_ticks)
+        planes.neighbour_ids[:k] = neighbours.ids[order]
         others = paths[1:] * self.scale
         ego = (ego_predicted_m[1:] * self.scale)[:, None, :]
         diff = ego - others
@@ -176,18 +239,16 @@ class PlaneBuilder:
         planes.active[:, :k] = True
         return planes
 
-    def _sees_us(self, ego_now: np.ndarray, others_now: np.ndarray, chosen: list[int]) -> np.ndarray:
-        """(k,) whether each chosen neighbour also has us among *its* nearest n_slots drones.
+    def _sees_us(self, ego_now: np.ndarray, others_now: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+        """(k,) whether each chosen neighbour (rows of others_now) also has us among *its* nearest
+        n_slots drones.
 
         Only then does it keep its half of the margin; otherwise we must keep all of it. Both sides
         decide from the same positions, so in a dense crowd the split stays consistent.
         """
         points = np.vstack([ego_now[None, :], others_now])
-        seen = np.empty(len(chosen), bool)
-        for slot, idx in enumerate(chosen):
-            d = np.linalg.norm(points - others_now[idx], axis=1)
-            d_us = d[0]
-            d[idx + 1] = np.inf  # itself
-            closer = np.count_nonzero(d < d_us)
-            seen[slot] = closer < self.n_slots and d_us <= self.settings.interaction_range_m
-        return seen
+        d = np.linalg.norm(points[None, :, :] - others_now[chosen][:, None, :], axis=2)  # (k, m+1)
+        d_us = d[:, 0].copy()
+        d[np.arange(len(chosen)), chosen + 1] = np.inf  # itself
+        closer = np.count_nonzero(d < d_us[:, None], axis=1)
+        return (closer < self.n_slots) & (d_us <= self.settings.interaction_range_m)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from agents.control.mpc import MpcSettings, OutputMpc
-from agents.control.planes import NeighbourTrack, PlaneBuilder, PlaneSettings
+from agents.control.planes import Neighbours, NeighbourTrack, PlaneBuilder, PlaneSettings
 from agents.planning.reference import ReferenceTracker, polyline_reference
 from swarm.core.vehicle import POS, LinearModel
 
@@ -109,6 +109,48 @@ def test_far_neighbours_are_ignored_and_the_nearest_fill_the_slots():
     nbs = [NeighbourTrack(i, np.array([d, 0, 1.0]), np.zeros(3), 0) for i, d in [(1, 1.5), (2, 0.5), (3, 5.0), (4, 1.0)]]
     planes = builder.build(0, ego, 0, nbs)
     assert list(planes.neighbour_ids) == [2, 4]
+
+
+def _crowd(seed: int, m: int, horizon: int):
+    rng = np.random.default_rng(seed)
+    positions = rng.uniform([-1.5, -1.5, 0.5], [1.5, 1.5, 1.5], (m, 3))
+    velocities = rng.uniform(-1, 1, (m, 3))
+    plans = positions[:, None, :] + np.arange(horizon + 1)[None, :, None] * DT * velocities[:, None, :]
+    plan_ticks = rng.choice([-1, 3, 6, 8, 9], m)  # none, too old, fresh
+    return positions, velocities, plans, plan_ticks
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_array_path_the_agent_uses_builds_the_planes_the_tracks_do(seed):
+    horizon, tick, lead = 8, 10, 1
+    m = 12
+    positions, velocities, plans, plan_ticks = _crowd(seed, m, horizon)
+    tracks = [NeighbourTrack(i + 1, positions[i], velocities[i], tick,
+                             plan_positions_m=plans[i] if plan_ticks[i] >= 0 else None, plan_tick=int(plan_ticks[i]))
+              for i in range(m)]
+    arrays = Neighbours(ids=np.arange(1, m + 1), positions_m=positions, velocities_mps=velocities,
+                        state_ticks=np.full(m, tick), plans_m=plans, plan_ticks=plan_ticks)
+    builder = PlaneBuilder(horizon, 5, DT)
+    ego = np.tile([0.0, 0.0, 1.0], (horizon + 1, 1))
+    a = builder.build(0, ego, tick + lead, tracks, lead_ticks=lead)
+    b = builder.build(0, ego, tick + lead, arrays, lead_ticks=lead)
+    for field in ("normals_scaled", "anchors_scaled", "margins_m", "active", "neighbour_ids"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+    # each chosen neighbour's path: its own plan (shifted) where fresh, constant velocity elsewhere
+    out = np.zeros((horizon + 1, 3))
+    for slot, drone_id in enumerate(b.neighbour_ids):
+        track = tracks[drone_id - 1]
+        cooperative_margin = np.isclose(b.margins_m[0, slot], 0.1)
+        from_plan = track.predicted_positions(tick + lead, horizon, DT, out, lead)
+        assert cooperative_margin <= from_plan  # only a neighbour with a fresh plan keeps half
+
+
+def test_a_neighbour_without_a_plan_is_never_cooperative_early_in_a_run():
+    """plan tick -1 means "none": at tick 3 it must not read as a plan 4 ticks old."""
+    arrays = Neighbours(ids=np.array([1]), positions_m=np.array([[0.5, 0.0, 1.0]]), velocities_mps=np.zeros((1, 3)),
+                        state_ticks=np.array([3]), plans_m=np.zeros((1, 5, 3)), plan_ticks=np.array([-1]))
+    planes = PlaneBuilder(4, 1, DT, PlaneSettings(traffic_angle_rad=0.0)).build(0, np.zeros((5, 3)) + [0, 0, 1], 3, arrays)
+    np.testing.assert_allclose(planes.margins_m, 0.2)  # the whole margin, from its measured position
 
 
 def test_reference_respects_speed_and_acceleration_and_ends_at_rest_on_the_goal():
