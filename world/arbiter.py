@@ -39,6 +39,12 @@ SILENT_ANSWERED_FRACTION = 0.5
 # solve on a machine busy starting many agents is slow, not hung (a SIGSTOP later is held as before)
 FIRST_ANSWER_TIMEOUT_S = 10.0
 WARM_UP_ANSWERS = 1
+# Lockstep: an agent is silent only once it has been quiet SLOW_ANSWER_FACTOR times longer than the
+# slowest answer the others gave over the last SLOW_ANSWER_WINDOW_TICKS ticks (and at least the hang
+# timeout): 32 agents on 2 cores answer the first ticks up to ~0.4 s late, all of them, and that is
+# a slow machine; a stopped agent in a swarm answering in milliseconds is still held after 0.4 s.
+SLOW_ANSWER_FACTOR = 4.0
+SLOW_ANSWER_WINDOW_TICKS = 48
 # A gap in a drone's commands (late, lost) is bridged by the hover-hold controller following the
 # agent's own predicted trajectory, closed loop on the true state, for at most this many ticks past
 # the tick the trajectory was made at; after that it stops where the plan got to.
@@ -214,6 +220,8 @@ class Arbiter:
         self.pending: list[Slot] = []  # joined, spawned at the next tick
         self.open_tick = 0  # the tick whose step has not taken its commands yet
         self.counts = Counts()
+        self._asked: tuple[int, float] = (-1, 0.0)  # lockstep: the tick awaited, and when it was asked
+        self._slowest_answer_s = np.zeros(SLOW_ANSWER_WINDOW_TICKS)  # per tick (ring): its slowest answer
 
     # ---- messages ---------------------------------------------------------------------------------
 
@@ -298,6 +306,9 @@ class Arbiter:
         slot.command_tick = cmd.tick
         slot.command_wall_s = now
         slot.answers += 1
+        if cmd.tick == self._asked[0]:
+            ring = cmd.tick % SLOW_ANSWER_WINDOW_TICKS
+            self._slowest_answer_s[ring] = max(self._slowest_answer_s[ring], now - self._asked[1])
         # flown at all: in time for its tick, or the one after (a command covers that one too)
         if take_rpm and self.open_tick <= first_tick + 1 and slot.command_lag_ticks <= MAX_DELAY_TICKS:
             slot.in_time_ticks[first_tick % LATE_WINDOW_TICKS] = first_tick
@@ -382,11 +393,17 @@ class Arbiter:
         return max(slot.command_wall_s + self._hang_timeout(slot), asked_at + self.hang_grace_s)
 
     def _hang_timeout(self, slot: Slot) -> float:
-        warm = slot.answers >= self.warm_up_answers
-        return self.hang_timeout_s if warm else max(self.hang_timeout_s, FIRST_ANSWER_TIMEOUT_S)
+        if slot.answers < self.warm_up_answers:
+            return max(self.hang_timeout_s, FIRST_ANSWER_TIMEOUT_S)
+        return max(self.hang_timeout_s, SLOW_ANSWER_FACTOR * float(self._slowest_answer_s.max()))
 
     def _waiting_on(self, tick: int) -> list[Slot]:
         return [s for s in self.slots.values() if s.state is SlotState.FLOWN and s.agent_alive and s.command_tick < tick]
+
+    def asked(self, tick: int, asked_at: float) -> None:
+        """Lockstep: the states of tick `tick` went out at asked_at; answers to it are timed from then."""
+        self._asked = (tick, asked_at)
+        self._slowest_answer_s[tick % SLOW_ANSWER_WINDOW_TICKS] = 0.0
 
     def hold_silent(self, tick: int, now: float, asked_at: float, state_of: StateOf) -> Awaited:
         """Lockstep, while waiting for tick `tick`'s commands (asked at asked_at): hold every flown

@@ -317,6 +317,9 @@ class WorldNode:
         while not self.stop.is_set():
             tick_wall = time.monotonic()
             self._admit_pending()
+            if self.clock == Clock.LOCKSTEP:
+                with self.lock:
+                    self.arbiter.asked(self.tick, tick_wall)
             state12 = self._publish_states()
             ids = np.array(self.physics.drone_ids, dtype=np.int64)
             if self.clock == Clock.LOCKSTEP:

@@ -97,7 +97,9 @@ class MpcConfig:
     safety_radius_m: float = 0.2
     vertical_scale: float = 1.0
     slack_weight: float = 5e4
-    max_neighbours: int = 16  # planes against up to this many nearest neighbours (slots cost solver time)
+    # planes against up to this many nearest neighbours (slots cost solver time). 16 was measured too
+    # few where 32 drones cross one point (down to 0.13 m in-process, every plane honoured); 31 kept 0.187 m
+    max_neighbours: int = 32
     q_position: float = PAPER_Q_POSITION
     q_other: float = PAPER_Q_OTHER
     r_input: float = PAPER_R_INPUT

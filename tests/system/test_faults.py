@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from swarm.core.scenario import DroneSpec
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig
 from swarm.recording.reader import read_component, verify
@@ -97,10 +98,18 @@ def after(rows: Table, t_s: float) -> Table:
     return rows.where(rows.column("sim_time_s") > t_s)
 
 
-def test_a_crashed_agent_is_held_at_once_and_a_new_agent_takes_the_drone_back(swarm_run, tmp_path):
+def _long_swap(scenario_variant, duration_s: float) -> Path:
+    """Four drones swapping across a 1.5 m circle (some 5 s of flight): a run quick enough to end
+    before a watcher has seen its first ticks cannot be faulted mid-flight."""
+    drones = [DroneSpec(i, (1.5 * c, 1.5 * s, 1.0), (-1.5 * c, -1.5 * s, 1.0))
+              for i, (c, s) in enumerate([(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)])]
+    return scenario_variant("swap4-faults", name="long-swap4", drones=drones, duration_s=duration_s)
+
+
+def test_a_crashed_agent_is_held_at_once_and_a_new_agent_takes_the_drone_back(swarm_run, scenario_variant, tmp_path):
     run_dir = tmp_path / "run"
     # until done: the run cannot end before the new agent has flown drone 1 to its goal
-    proc = swarm_run("--drones", "4", "--until-done", "--duration", "40", "--run-dir", str(run_dir))
+    proc = swarm_run("--scenario", str(_long_swap(scenario_variant, 40.0)), "--until-done", "--run-dir", str(run_dir))
     watch = RunWatch(run_dir)
     try:
         watch.wait_tick(30)  # ~0.6 s into the flight: drone 1 is on its way across
@@ -143,9 +152,10 @@ def _antipode(run_dir: Path, drone_id: int) -> str:
     return ",".join(f"{v:.6f}" for v in goal)
 
 
-def test_a_hung_agent_is_held_within_half_a_second_and_takes_its_drone_back_when_resumed(swarm_run, tmp_path):
+def test_a_hung_agent_is_held_within_half_a_second_and_takes_its_drone_back_when_resumed(swarm_run, scenario_variant,
+                                                                                         tmp_path):
     run_dir = tmp_path / "run"
-    proc = swarm_run("--drones", "4", "--until-done", "--duration", "20", "--run-dir", str(run_dir))
+    proc = swarm_run("--scenario", str(_long_swap(scenario_variant, 20.0)), "--until-done", "--run-dir", str(run_dir))
     watch = RunWatch(run_dir)
     try:
         watch.wait_tick(30)

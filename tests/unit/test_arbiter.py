@@ -19,6 +19,8 @@ from world.arbiter import (
     LATE_WINDOW_TICKS,
     LOSS_CONFIRM_S,
     MAX_ANSWER_AGE_S,
+    SLOW_ANSWER_FACTOR,
+    SLOW_ANSWER_WINDOW_TICKS,
     WARM_UP_ANSWERS,
     Arbiter,
     FlyRow,
@@ -231,6 +233,30 @@ def test_agents_late_together_are_a_slow_machine_not_hung_ones():
     behind = arbiter.hold_silent(1, 1.2, 0.05, state_of(arbiter))
     assert behind.drone_ids == [] and [r.drone_id for r in behind.reports] == [1, 2]
     assert {r.kind for r in behind.reports} == {EventKind.AGENT_SILENT}
+
+
+def test_on_a_machine_where_every_answer_is_slow_an_agent_is_silent_only_well_past_the_slowest():
+    """32 agents on 2 cores: the first ticks are answered up to ~0.4 s after they are asked, by all of
+    them. The hang timeout grows to SLOW_ANSWER_FACTOR times the slowest recent answer."""
+    arbiter = flown(1, 2, 3, now=0.0)
+    for drone_id in (1, 2, 3):
+        arbiter.accept_command(command(drone_id, 0), tick=0, now=0.9)
+    arbiter.decide(0, *physics(arbiter))
+    arbiter.asked(1, 1.0)
+    arbiter.accept_command(command(2, 1), tick=1, now=1.1)
+    arbiter.accept_command(command(3, 1), tick=1, now=1.3)  # 0.3 s after it was asked
+    slot = arbiter.slots[1]
+    assert arbiter.silent_at(slot, 1.0) == pytest.approx(slot.command_wall_s + SLOW_ANSWER_FACTOR * 0.3)
+    assert arbiter.hold_silent(1, 0.9 + HANG_TIMEOUT_S + 0.01, 1.0, state_of(arbiter)).drone_ids == [1]
+    held = arbiter.hold_silent(1, 0.9 + SLOW_ANSWER_FACTOR * 0.3 + 0.01, 1.0, state_of(arbiter))
+    assert [(r.kind, r.drone_id) for r in held.reports] == [(EventKind.AGENT_SILENT, 1)]
+    # the slow ticks pass out of the window: quick answers bring the hang timeout back down
+    for tick in range(2, 2 + SLOW_ANSWER_WINDOW_TICKS):
+        arbiter.decide(tick - 1, *physics(arbiter))
+        arbiter.asked(tick, 10.0 + tick)
+        for drone_id in (2, 3):
+            arbiter.accept_command(command(drone_id, tick), tick=tick, now=10.0 + tick + 0.005)
+    assert arbiter.silent_at(arbiter.slots[2], 0.0) == pytest.approx(arbiter.slots[2].command_wall_s + HANG_TIMEOUT_S)
 
 
 def test_an_agent_first_answers_may_be_slow_but_not_forever():
