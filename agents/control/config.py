@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from agents.control.mpc import MpcSettings
+from agents.control.mpc import SLACK_LINEAR_PER_QUADRATIC, MpcSettings
 from agents.control.pilot import PilotConfig
 from agents.control.planes import PlaneSettings
 from swarm.core.scenario import Scenario
@@ -18,7 +18,7 @@ def pilot_config(scenario: Scenario) -> PilotConfig:
     # join later, up to the scenario's cap (empty slots still cost solver time).
     slots = min(m.max_neighbours, max(len(scenario.drones) - 1, 0) + 2)
     mpc = MpcSettings(horizon=m.horizon, constraints=m.constraints, max_neighbours=slots,
-                      slack_weight=m.slack_weight, slack_linear_weight=0.1 * m.slack_weight,
+                      slack_weight=m.slack_weight, slack_linear_weight=SLACK_LINEAR_PER_QUADRATIC * m.slack_weight,
                       q_diag=q, r_diag=(m.r_input,) * 4,
                       position_lower_m=(-math.inf, -math.inf, scenario.world.flight_floor_m))
     planes = PlaneSettings(safety_radius_m=m.safety_radius_m, vertical_scale=m.vertical_scale)

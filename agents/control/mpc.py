@@ -38,6 +38,13 @@ _ACCEPTED = {"solved", "solved inaccurate", "budget reached"}
 _RUN_DEFAULTS = MpcConfig()  # a scenario's [mpc] defaults: the library's too
 
 
+# The linear slack weight, per unit of the quadratic one: an exact penalty (a plane is kept whenever the
+# QP can keep it) needs it above the planes' multipliers. At 0.1 a 32-drone swap leant 4-6 cm into its
+# planes (0.157 m apart); at 1.0 no more iterations than before. The quadratic weight stays: 10x it
+# doubled the iterations.
+SLACK_LINEAR_PER_QUADRATIC = 1.0
+
+
 @dataclass(frozen=True)
 class MpcSettings:
     horizon: int = _RUN_DEFAULTS.horizon
@@ -52,7 +59,7 @@ class MpcSettings:
     constraints: str = _RUN_DEFAULTS.constraints
     max_neighbours: int = _RUN_DEFAULTS.max_neighbours
     slack_weight: float = _RUN_DEFAULTS.slack_weight
-    slack_linear_weight: float = 0.1 * _RUN_DEFAULTS.slack_weight
+    slack_linear_weight: float = SLACK_LINEAR_PER_QUADRATIC * _RUN_DEFAULTS.slack_weight
     # With soft constraints a solve the state box (speed, angles, position) makes infeasible is
     # repeated with the box soft, one slack per stage: a drone knocked outside it (a late command, a
     # collision, a gust) gets a plan back into it instead of no plan. (Always soft, the box would
