@@ -85,3 +85,21 @@ def test_the_loop_goes_through_pybullet_physics_a_heavier_drone_sags_first(swarm
     assert 0.005 < sag_heavy < 0.06, sag_heavy  # the model does not know the mass: physics does
     assert abs(vz["heavy"][-48:]).max() < 0.01  # caught: it hovers again
     assert abs(z["heavy"][-1] - 1.0) < 0.3 * sag_heavy  # and, offset-free, back where it should be
+
+
+def test_thirty_two_drones_cross_one_point_apart_and_none_is_taken_for_hung(swarm_run, tmp_path):
+    """The dense case: 32 drones on a circle swap through its centre, 32 agents on this machine's cores.
+    Lockstep is deterministic, so the separation is the control's, not the machine's luck."""
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--drones", "32", "--until-done", "--quiet", "--run-dir", str(run_dir))
+    code = proc.wait(220)
+    assert code == 0, proc.output()[-3000:]
+    s = load_summary(run_dir)
+    assert s["success"] is True and s["collisions"] == 0 and all(s["reached_goal"].values()), s["reason"]
+    assert s["min_separation_m"] >= 0.18, s["separation_breaches"]  # 0.9 of the 0.2 m safety radius
+    breaches = s["separation_breaches"]
+    if breaches["pair_ticks"]:  # reported, worst pair and all
+        assert breaches["worst_m"] == s["min_separation_m"] and len(breaches["worst_pair"]) == 2
+    # a slow agent is not a hung one: nothing was faulted, so nothing may be held
+    assert not [f for f in s["faults"] if f["kind"] in ("agent_silent", "agent_late")], s["faults"]
+    assert s["deadline_misses"] == 0
