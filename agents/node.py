@@ -39,6 +39,7 @@ log = logging.getLogger("agent")
 # every multiple of PLANES_EVERY_TICKS for a while)
 MAX_UNPUBLISHED_TICKS = 2 * wire.PLANES_EVERY_TICKS - 1
 WORLD_SILENT_S = 3.0  # no states for this long (a hung world): stop commanding
+JOIN_QUERY_TIMEOUT_S = 3.0  # per attempt of the join query
 # a crashed world is noticed sooner, by its liveliness token (milliseconds after the process dies)
 
 
@@ -116,7 +117,10 @@ class AgentNode:
         deadline = time.monotonic() + timeout_s
         while not self.stop.is_set():
             try:
-                reply = wire.JoinReply.unpack(self.bus.query_one(keys.join(self.run_id), req.pack(), timeout_s=1.0))
+                # a world busy starting many agents may answer late: asking again is safe (the same
+                # agent gets its slot again), but each retry is more work for it
+                reply = wire.JoinReply.unpack(self.bus.query_one(keys.join(self.run_id), req.pack(),
+                                                                 timeout_s=JOIN_QUERY_TIMEOUT_S))
                 break
             except TimeoutError:
                 if time.monotonic() > deadline:

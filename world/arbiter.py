@@ -121,6 +121,7 @@ class Slot:
     hold_yaw_rad: float = 0.0
     joined_tick: int = 0
     pid: int = 0
+    host: str = ""
     misses_in_row: int = 0
     ready: bool = False
     trajectory_m: np.ndarray | None = None  # the agent's last predicted positions, relayed to all
@@ -230,15 +231,22 @@ class Arbiter:
         queued for it, or the start is out of bounds. A held drone (or one whose agent is gone) is
         taken back: nothing of the previous agent is flown or relayed for the new one."""
         slot = self.slots.get(drone_id)
-        queued = any(p.drone_id == drone_id for p in self.pending)
+        queued_slot = next((p for p in self.pending if p.drone_id == drone_id), None)
+        asked = queued_slot or slot
+        if asked is not None and asked.agent_alive and asked.state is SlotState.WAITING \
+                and (asked.pid, asked.host) == (pid, host):
+            # the same agent asking again: its first reply was lost (a busy world answered after the
+            # agent's query timed out). It has the slot: say so again.
+            return Outcome()
+        queued = queued_slot is not None
         if queued or (slot is not None and slot.agent_alive and slot.state in (SlotState.FLOWN, SlotState.WAITING)):
             return Outcome(refusal=f"drone id {drone_id} is already flown by a live agent")
         if not self.contains(tuple(start_m)):
             return Outcome(refusal=f"start {[round(float(v), 3) for v in start_m]} is outside the world bounds")
         if slot is None:
-            self.pending.append(Slot(drone_id, start_m.copy(), goal_m.copy(), pid=pid))
+            self.pending.append(Slot(drone_id, start_m.copy(), goal_m.copy(), pid=pid, host=host))
             return Outcome(changed=True)
-        slot.agent_alive, slot.pid, slot.ready = True, pid, False
+        slot.agent_alive, slot.pid, slot.host, slot.ready = True, pid, host, False
         slot.state = SlotState.WAITING
         slot.goal_m = goal_m.copy()
         slot.command_wall_s = now

@@ -204,16 +204,19 @@ class Mpc:
             put(row, x_of(i + 1), -eye)
             row += N_STATES
         self._rows_dyn = slice(0, row)
-        # state boxes on position, velocity, angles of stages 1..N, soft: for each bounded state of
-        # stage i one row x + sigma_i >= lower and one x - sigma_i <= upper, then sigma_i >= 0
+        # state boxes on position, velocity, roll and pitch of stages 1..N, soft: for each finite bound
+        # of stage i one row, x + sigma_i >= lower or x - sigma_i <= upper, then sigma_i >= 0. (Only
+        # the bounds given: a floor bounds z from below alone; yaw is not a tilt and is not boxed.)
         start = row
-        # position axes with a finite bound (a floor alone bounds z only), then velocity and angles
         pos_lo = np.full(3, -np.inf) if s.position_lower_m is None else np.array(s.position_lower_m, float)
         pos_hi = np.full(3, np.inf) if s.position_upper_m is None else np.array(s.position_upper_m, float)
-        bounded = np.r_[np.flatnonzero(np.isfinite(pos_lo) | np.isfinite(pos_hi)), np.arange(3, 9)]
+        v, a = s.max_speed_mps, s.max_angle_rad
+        box_lo = np.concatenate([pos_lo, [-v, -v, -v, -a, -a, -np.inf]])
+        box_hi = np.concatenate([pos_hi, [v, v, v, a, a, np.inf]])
+        lower_bounded, upper_bounded = np.flatnonzero(np.isfinite(box_lo)), np.flatnonzero(np.isfinite(box_hi))
         for i in range(1, n + 1):
-            for sign in (1.0, -1.0):
-                for j in bounded:
+            for sign, bounded_states in ((1.0, lower_bounded), (-1.0, upper_bounded)):
+                for j in bounded_states:
                     put(row, x_of(i) + j, np.ones((1, 1)))
                     put(row, box_of(i - 1), np.full((1, 1), sign))
                     row += 1
@@ -270,11 +273,10 @@ class Mpc:
         lower = np.zeros(self.n_con)
         upper = np.zeros(self.n_con)
         big = np.inf
-        box_lo = np.concatenate([pos_lo, np.full(3, -s.max_speed_mps), np.full(3, -s.max_angle_rad)])
-        box_hi = np.concatenate([pos_hi, np.full(3, s.max_speed_mps), np.full(3, s.max_angle_rad)])
+        bounded = np.union1d(lower_bounded, upper_bounded)
         self._box_index, self._box_lo, self._box_hi = bounded, box_lo[bounded], box_hi[bounded]
-        lower[self._rows_state] = np.tile(np.r_[box_lo[bounded], np.full(len(bounded), -big)], n)
-        upper[self._rows_state] = np.tile(np.r_[np.full(len(bounded), big), box_hi[bounded]], n)
+        lower[self._rows_state] = np.tile(np.r_[box_lo[lower_bounded], np.full(len(upper_bounded), -big)], n)
+        upper[self._rows_state] = np.tile(np.r_[np.full(len(lower_bounded), big), box_hi[upper_bounded]], n)
         lower[self._rows_box_slack] = 0.0
         upper[self._rows_box_slack] = 0.0  # the box is hard unless a solve cannot keep it (soft mode)
         hover_motor = p.weight_n / 4.0

@@ -94,6 +94,23 @@ def test_a_join_is_refused_while_a_live_agent_flies_the_drone_or_one_is_queued_f
     assert arbiter.join(2, start(2), GOAL, pid=9, host="h", now=1.0).refusal  # waiting for its ready: still its agent's
 
 
+def test_the_same_agent_asking_again_for_its_slot_gets_it_again():
+    """64 agents starting on 2 cores: the world answered a join after the agent's query had timed out,
+    and the retry was refused as "already flown": the agent exited and the run failed."""
+    arbiter = Arbiter(inside, DT_S)
+    assert arbiter.join(2, start(2), GOAL, pid=8, host="a", now=0.0).changed
+    again = arbiter.join(2, start(2), GOAL, pid=8, host="a", now=0.5)  # queued: the same agent
+    assert not again.refusal and not again.changed and not again.reports
+    assert len(arbiter.pending) == 1
+    arbiter.admit(1, 1.0)
+    assert not arbiter.join(2, start(2), GOAL, pid=8, host="a", now=1.5).refusal  # spawned, waiting: still its slot
+    assert arbiter.join(2, start(2), GOAL, pid=8, host="b", now=1.5).refusal  # the same pid on another host
+    assert arbiter.join(2, start(2), GOAL, pid=9, host="a", now=1.5).refusal  # another agent
+    arbiter.ready(2)
+    arbiter.admit(2, 2.0)
+    assert arbiter.join(2, start(2), GOAL, pid=8, host="a", now=2.5).refusal  # flown: no join can be a retry
+
+
 def test_a_join_whose_start_is_outside_the_bounds_is_refused():
     arbiter = Arbiter(inside, DT_S)
     refused = arbiter.join(3, np.array([0.0, 6.0, 1.0]), GOAL, pid=7, host="h", now=0.0)
