@@ -189,6 +189,11 @@ class BusConfig:
             ("scouting/multicast/enabled", False),
             ("scouting/gossip/enabled", self.effective_gossip()),
             ("scouting/gossip/multihop", False),
+            # zenoh 1.x puts every message of 3 KB or more into a 16 MB shared-memory pool of its
+            # sender, and every process that receives one maps that pool and keeps it mapped after
+            # the sender has gone: +17 MB RSS in the world, recorder and supervisor per agent that
+            # joined and left. Loopback TCP carries it all.
+            ("transport/shared_memory/enabled", False),
         ]
         if self.mode != "peer":
             # The scouting delay (0.5 s) is spent waiting for scouted peers at open;
