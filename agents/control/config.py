@@ -10,6 +10,11 @@ from agents.control.pilot import PilotConfig
 from agents.control.planes import PlaneSettings
 from swarm.core.scenario import Scenario
 
+# The planes keep the safety radius and a little more: between two stages a drone cuts the corner of its
+# predicted path, and it flies its plan only as well as it tracks it. At 1.0 a 32-drone swap came to
+# 0.179-0.182 m of the 0.2 m radius from run to run.
+PLANE_RADIUS_FACTOR = 1.05
+
 
 def pilot_config(scenario: Scenario) -> PilotConfig:
     m = scenario.mpc
@@ -21,7 +26,7 @@ def pilot_config(scenario: Scenario) -> PilotConfig:
                       slack_weight=m.slack_weight, slack_linear_weight=SLACK_LINEAR_PER_QUADRATIC * m.slack_weight,
                       q_diag=q, r_diag=(m.r_input,) * 4,
                       position_lower_m=(-math.inf, -math.inf, scenario.world.flight_floor_m))
-    planes = PlaneSettings(safety_radius_m=m.safety_radius_m, vertical_scale=m.vertical_scale)
+    planes = PlaneSettings(safety_radius_m=PLANE_RADIUS_FACTOR * m.safety_radius_m, vertical_scale=m.vertical_scale)
     return PilotConfig(dt_s=scenario.world.control_dt_s, mpc=mpc, planes=planes,
                        cruise_speed_mps=scenario.planner.max_speed_mps)
 

@@ -85,7 +85,24 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--json", action="store_true")
     sw.add_argument("--plot", default=None, metavar="FILE.png",
                     help="also write a PNG: real-time factor and CPU ms per tick per process vs drone count")
+    soak = bench_kinds.add_parser("soak", help="a long run with joins, leaves, crashes and rejoins: memory over time")
+    soak.add_argument("--drones", type=positive_int, default=4)
+    soak.add_argument("--duration", type=positive_float, default=600.0, help="seconds to run")
+    soak.add_argument("--join-every", type=positive_float, default=5.0, help="seconds between joins")
+    soak.add_argument("--clock", choices=[c.value for c in Clock], default="realtime")
+    soak.add_argument("--json", action="store_true")
+    soak.add_argument("--plot", default=None, metavar="FILE.png", help="also write a PNG: RSS over time per process")
     return parser
+
+
+def _png_path(command: str, value: str | None) -> Path | None:
+    """--plot FILE.png, checked before minutes of benchmark, not after."""
+    if value is None:
+        return None
+    plot = Path(value)
+    if plot.suffix.lower() != ".png" or not plot.parent.is_dir():
+        raise UsageError(f"swarm bench {command}: --plot: expected FILE.png in an existing directory, got {value!r}")
+    return plot
 
 
 def _bench_mpc(args) -> int:
@@ -114,11 +131,7 @@ def _bench_swarm(args) -> int:
         raise UsageError(f"swarm bench swarm: --drones: expected counts like 1,4,16, got {args.drones!r}") from None
     if not counts or min(counts) < 1 or max(counts) > MAX_BENCH_DRONES:
         raise UsageError(f"swarm bench swarm: --drones: counts must be 1..{MAX_BENCH_DRONES}, got {args.drones!r}")
-    plot = None
-    if args.plot is not None:  # checked before minutes of benchmark, not after
-        plot = Path(args.plot)
-        if plot.suffix.lower() != ".png" or not plot.parent.is_dir():
-            raise UsageError(f"swarm bench swarm: --plot: expected FILE.png in an existing directory, got {args.plot!r}")
+    plot = _png_path("swarm", args.plot)
     progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr))
     result = bench_swarm.run(counts, args.duration, args.clock, progress)
     if plot is not None:
@@ -127,12 +140,36 @@ def _bench_swarm(args) -> int:
     return 0
 
 
+MAX_SOAK_DRONES = 16
+
+
+def _bench_soak(args) -> int:
+    from swarm.analysis import bench_soak
+
+    if args.drones > MAX_SOAK_DRONES:
+        raise UsageError(f"swarm bench soak: --drones: at most {MAX_SOAK_DRONES}, got {args.drones}")
+    if args.join_every < 2.0:
+        raise UsageError(f"swarm bench soak: --join-every: at least 2 s (an agent needs time to join), got {args.join_every:g}")
+    plot = _png_path("soak", args.plot)
+    progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr))
+    result = bench_soak.run(args.drones, args.duration, args.join_every, args.clock, progress=progress)
+    if plot is not None:
+        bench_soak.plot(result, plot)
+    if not args.json:
+        result = {k: v for k, v in result.items() if k not in ("samples", "sample_columns")}
+    print(json.dumps(result, indent=None if args.json else 2))
+    return 0
+
+
+_BENCHES = {"mpc": _bench_mpc, "swarm": _bench_swarm, "soak": _bench_soak}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
         if args.command == "bench":
-            return _bench_mpc(args) if args.bench == "mpc" else _bench_swarm(args)
+            return _BENCHES[args.bench](args)
         from swarm.cli import commands
 
         return getattr(commands, args.command)(args)

@@ -19,6 +19,7 @@ import numpy as np
 
 from swarm.core.geometry import pair_distances
 from swarm.core.scenario import MpcConfig
+from swarm.services.spool import RowSpool
 
 GOAL_TOLERANCE_M = 0.1
 SPEED_TOLERANCE_MPS = 0.1
@@ -47,12 +48,17 @@ def _rounded(position_m: np.ndarray | None) -> list[float] | None:
     return None if position_m is None else [round(float(v), 4) for v in position_m]
 
 
-def percentiles_ms(samples: list[float]) -> dict:
-    if not samples:
+def percentiles_ms(samples) -> dict:
+    if len(samples) == 0:
         return {"p50": None, "p99": None, "max": None}
     a = np.asarray(samples)
     return {"p50": round(float(np.percentile(a, 50)), 4), "p99": round(float(np.percentile(a, 99)), 4),
             "max": round(float(a.max()), 4)}
+
+
+STATE_COLUMNS = ("tick", "sim_time_s", "id", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "mode")
+PLAN_COLUMNS = ("tick", "id", "solve_ms", "ok", "tracking_error_m")
+SEPARATION_COLUMNS = ("sim_time_s", "min_separation_m")
 
 
 @dataclass
@@ -67,13 +73,13 @@ class RunMetrics:
     breach_worst_m: float = float("inf")
     breach_worst_pair: tuple[int, int] | None = None
     breach_first_t_s: float | None = None
-    separation_series: list[tuple[float, float]] = field(default_factory=list)
-    solve_ms: list[float] = field(default_factory=list)
     last_tick: int = -1
     sim_time_s: float = 0.0
     keep_states: bool = True
-    _rows: list = field(default_factory=list)
-    _plan_rows: list = field(default_factory=list)
+    # what states.npz needs, in bounded memory (the supervisor gives them files in the run directory)
+    states: RowSpool = field(default_factory=lambda: RowSpool(len(STATE_COLUMNS)))
+    plans: RowSpool = field(default_factory=lambda: RowSpool(len(PLAN_COLUMNS)))
+    separation: RowSpool = field(default_factory=lambda: RowSpool(len(SEPARATION_COLUMNS)))
 
     def track(self, drone_id: int) -> DroneTrack:
         if drone_id not in self.drones:
@@ -92,11 +98,11 @@ class RunMetrics:
         self.sim_time_s = sim_time_s
         if self.keep_states:
             n = len(ids)
-            rows = np.empty((n, 10))
+            rows = np.empty((n, len(STATE_COLUMNS)))
             rows[:, 0], rows[:, 1], rows[:, 2] = tick, sim_time_s, ids
             rows[:, 3:6], rows[:, 6:9] = positions_m, velocities_mps
             rows[:, 9] = 0 if modes is None else modes
-            self._rows.append(rows)
+            self.states.append(rows)
         speeds = np.linalg.norm(velocities_mps, axis=1)
         for row, drone_id in enumerate(ids):
             tr = self.track(int(drone_id))
@@ -119,7 +125,7 @@ class RunMetrics:
         distances, rows_i, rows_j = pair_distances(positions_m)
         k = int(np.argmin(distances))
         closest, pair = float(distances[k]), (int(ids[rows_i[k]]), int(ids[rows_j[k]]))
-        self.separation_series.append((sim_time_s, closest))
+        self.separation.append(np.array([sim_time_s, closest]))
         if closest < self.min_separation_m:
             self.min_separation_m, self.min_separation_pair = closest, pair
         breaches = int(np.count_nonzero(distances < self.safety_radius_m))
@@ -136,7 +142,8 @@ class RunMetrics:
         tr = self.track(drone_id)
         tr.lead_max_ticks = max(tr.lead_max_ticks, lead_ticks)
         tr.lead_sum_ticks += lead_ticks
-        self._plan_rows.append((tick, drone_id, solve_ms, float(ok), np.nan if tracking_error_m is None else tracking_error_m))
+        self.plans.append(np.array([tick, drone_id, solve_ms, float(ok),
+                                    np.nan if tracking_error_m is None else tracking_error_m]))
         tr.plans += 1
         tr.failures += not ok
         tr.fallbacks += fallback
@@ -147,19 +154,21 @@ class RunMetrics:
             tr.tracking_sq_sum += tracking_error_m**2
             tr.tracking_max_m = max(tr.tracking_max_m, tracking_error_m)
             tr.tracking_samples += 1
-        self.solve_ms.append(solve_ms)
 
-    STATE_COLUMNS = ("tick", "sim_time_s", "id", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "mode")
+    STATE_COLUMNS = STATE_COLUMNS
+    PLAN_COLUMNS = PLAN_COLUMNS
 
     def state_table(self) -> np.ndarray:
         """(rows, 10) every drone at every tick seen, columns STATE_COLUMNS (world frame)."""
-        return np.vstack(self._rows) if self._rows else np.zeros((0, len(self.STATE_COLUMNS)))
-
-    PLAN_COLUMNS = ("tick", "id", "solve_ms", "ok", "tracking_error_m")
+        return self.states.table()
 
     def plan_table(self) -> np.ndarray:
-        """(plans, 5) one row per plan received, columns PLAN_COLUMNS."""
-        return np.array(self._plan_rows, dtype=float).reshape(-1, len(self.PLAN_COLUMNS))
+        """(plans, 5) one row per plan (and per tick between plans) received, columns PLAN_COLUMNS."""
+        return self.plans.table()
+
+    def separation_table(self) -> np.ndarray:
+        """(ticks, 2) [sim_time_s, closest pair distance m] of every tick with two drones or more."""
+        return self.separation.table()
 
     def all_at_goal(self, ids=None) -> bool:
         ids = self.drones.keys() if ids is None else ids
@@ -191,7 +200,7 @@ class RunMetrics:
             "planned_ahead_ticks": {key(i): {
                 "mean": round(tr[i].lead_sum_ticks / tr[i].plans, 3) if tr[i].plans else None,
                 "max": tr[i].lead_max_ticks} for i in ids},
-            "solve_ms": percentiles_ms(self.solve_ms),
+            "solve_ms": percentiles_ms(self.plans.column(PLAN_COLUMNS.index("solve_ms"))),
             "qp_failures": int(sum(t.failures for t in tr.values())),
             "fallbacks": int(sum(t.fallbacks for t in tr.values())),
             "plans": int(sum(t.plans for t in tr.values())),

@@ -23,6 +23,9 @@ from swarm.shell.process import ProcessShell, service_parser
 from swarm.shell.runtime import OncePerKind
 
 log = logging.getLogger("recorder")
+# messages waiting to be drawn: ~15 s of a 16-drone run (states, a plan in four); beyond that the
+# recorder drops and counts them rather than growing without bound behind a slow disk
+INBOX_MESSAGES = 4096
 
 _LEVELS = {EventKind.COLLISION: "ERROR", EventKind.AGENT_LOST: "WARN", EventKind.AGENT_SILENT: "WARN",
            EventKind.AGENT_LATE: "WARN"}
@@ -39,7 +42,7 @@ class RecorderNode:
     def __init__(self, recording: Recording, scenario: Scenario, plan_every: int = wire.PLANES_EVERY_TICKS):
         self.recording = recording
         self.plan_every = plan_every
-        self.inbox: queue.Queue = queue.Queue(maxsize=100_000)
+        self.inbox: queue.Queue = queue.Queue(maxsize=INBOX_MESSAGES)
         self.rejected = OncePerKind(log, "message")
         self.solve_ms: dict[int, float] = {}
         self.dropped = 0

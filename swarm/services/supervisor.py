@@ -26,9 +26,10 @@ from swarm.core.scenario import Scenario, to_toml
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig, BusError, free_tcp_endpoint
 from swarm.services.fault_injection import SignalInjector
-from swarm.services.metrics import RunMetrics
+from swarm.services.metrics import SEPARATION_COLUMNS, RunMetrics
 from swarm.services.processes import describe_exit, pid_alive, process_usage, signal_group, spawn  # spawn: `swarm add`
 from swarm.services.restarts import RESTARTABLE, Restart, Restarter
+from swarm.services.spool import RowSpool
 from swarm.services.verdict import GoalFigures, KillRecord, Observation, Verdict, WorldReport, judge
 from swarm.shell.runtime import RunDir, process_name, write_json_atomic
 
@@ -99,7 +100,11 @@ class Supervisor:
         self.viewer_url = viewer_url
         self.status_table = status_table
         self.children: list[Child] = []
-        self.metrics = RunMetrics(safety_radius_m=scenario.mpc.safety_radius_m)
+        spool = lambda name, columns: RowSpool(len(columns), run_dir.path / f".{name}.spool")  # noqa: E731
+        self.metrics = RunMetrics(safety_radius_m=scenario.mpc.safety_radius_m,
+                                  states=spool("states", RunMetrics.STATE_COLUMNS),
+                                  plans=spool("plans", RunMetrics.PLAN_COLUMNS),
+                                  separation=spool("separation", SEPARATION_COLUMNS))
         for d in scenario.drones:
             self.metrics.set_goal(d.id, d.goal)
         self.view = LiveView()
@@ -545,18 +550,18 @@ class Supervisor:
             "injected_faults": self.injector.sent,
             "recording": [str(p) for p in self.run_dir.recording_parts()] or [str(self.run_dir.recording)],
             "restarts": self.restarts,
-            "separation_series": None,
         }
 
     def write_summary(self) -> dict:
         summary = self.summary()
-        summary.pop("separation_series")
         write_json_atomic(self.run_dir.summary, summary)
         with self._metrics_lock:
             table = self.metrics.state_table()
             plans = self.metrics.plan_table()
-            separation = np.array(self.metrics.separation_series, dtype=float).reshape(-1, 2)
+            separation = self.metrics.separation_table()
         np.savez_compressed(self.run_dir.path / "states.npz", states=table, columns=np.array(RunMetrics.STATE_COLUMNS),
                             separation=separation, plans=plans, plan_columns=np.array(RunMetrics.PLAN_COLUMNS))
+        for spool in (self.metrics.states, self.metrics.plans, self.metrics.separation):
+            spool.discard_file()
         return summary
 

@@ -62,3 +62,27 @@ def _events_of_7(run_dir: Path, cycle: int) -> list[str]:
              if "event " in line and " drone 7:" in line and ("event join" in line or "event leave" in line
                                                               or "event rejoin" in line)]
     return kinds[2 * cycle:]
+
+
+def test_bench_soak_churns_a_run_and_reports_memory_per_process(tmp_path):
+    out = subprocess.run(swarm_cmd("bench", "soak", "--drones", "1", "--duration", "24", "--join-every", "4",
+                                   "--json", "--plot", str(tmp_path / "soak.png")),
+                         cwd=tmp_path, capture_output=True, text=True, timeout=180)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout)
+    churn = result["churn"]
+    assert churn["joins"] >= 4 and churn["leaves"] >= 2 and churn["kills"] >= 1 and churn["rejoins"] >= 1, churn
+    assert churn["failed_starts"] == 0, churn
+    for name in ("world", "recorder", "supervisor"):
+        rss = result["rss"][name]
+        assert 20 < rss["start_mb"] < 2000 and rss["mb_per_join"] is not None, (name, rss)
+    assert result["summary"]["collisions"] == 0 and result["recording_bytes"] > 0
+    assert len(result["samples"]) >= 15 and result["sample_columns"][0] == "t_s"
+    assert (tmp_path / "soak.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bench_soak_refuses_bad_flags_in_one_line(tmp_path):
+    for flags, words in ((["--join-every", "1"], "--join-every"), (["--drones", "99"], "--drones"),
+                         (["--plot", "x.txt"], "--plot")):
+        out = subprocess.run(swarm_cmd("bench", "soak", *flags), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2 and words in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
