@@ -32,7 +32,7 @@ from matplotlib.patches import Circle, Rectangle
 
 from swarm.core.scenario import Obstacle, Scenario, ScenarioError, load_scenario
 from swarm.services.metrics import GOAL_TOLERANCE_M
-from swarm.shell.runtime import UsageError
+from swarm.shell.runtime import RunDir, UsageError
 
 log = logging.getLogger(__name__)
 
@@ -150,9 +150,12 @@ def load_run(run_dir: Path) -> RunData:
     return RunData(run_dir, summary, scenario, tracks, separation)
 
 
-def read_solve_times(recording: Path, drone_ids: list[int]) -> dict[int, np.ndarray] | None:
-    """{drone id: (S, 2) rows [sim_time_s, solve_ms]} from the recording's plots/solve_ms/<id>;
-    None when the recording is missing or unreadable."""
+def read_solve_times(recording: Path | list[Path], drone_ids: list[int]) -> dict[int, np.ndarray] | None:
+    """{drone id: (S, 2) rows [sim_time_s, solve_ms]} from the recording's plots/solve_ms/<id>, over
+    all its parts when given a list; None when it is missing or unreadable."""
+    if isinstance(recording, list):
+        read = [r for r in (read_solve_times(part, drone_ids) for part in recording) if r is not None]
+        return {i: np.vstack([r[i] for r in read]) for i in drone_ids} if read else None
     if not recording.is_file():
         return None
     try:
@@ -541,7 +544,7 @@ def write_report(run_dir: Path, out_dir: Path) -> tuple[Path, dict[str, Path]]:
     }
     if len(run.separation) and len(run.tracks) >= 2:
         images["separation"] = plot_separation(run, out_dir / "separation.png")
-    samples = read_solve_times(run_dir / "recording.rrd", sorted(run.tracks))
+    samples = read_solve_times(RunDir(run_dir).recording_parts(), sorted(run.tracks))
     if samples is None:
         solve_note = "No readable recording.rrd: the figure shows the summary's p50/p99/max over all drones."
     else:

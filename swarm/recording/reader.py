@@ -202,3 +202,19 @@ def repair(path: Path | str, timeout_s: float = VERIFY_TIMEOUT_S) -> tuple[bool,
         return False, text
     os.replace(fixed, path)
     return True, f"{path} rewritten from its readable chunks"
+
+
+def repair_parts(part_path, first_part: int) -> list[tuple[Path, bool, str]]:
+    """Repair every part of a recording from `first_part` on that does not verify (a recorder that
+    died left its parts without a footer; it rolls over to a new part every few minutes, so there
+    may be several). part_path(n) gives part n's path; stops at the first part with no file. Call it
+    only while no recorder writes these parts. Returns (path, repaired, text) for each one repaired."""
+    done = []
+    part = first_part
+    while (path := Path(part_path(part))).exists():
+        part += 1
+        if verify(path)[0]:
+            continue
+        repaired, text = repair(path)
+        done.append((path, repaired, text))
+    return done

@@ -18,6 +18,7 @@ from swarm.core.choices import EventKind
 from swarm.core.geometry import min_pairwise_distance
 from swarm.core.scenario import Scenario, load_scenario
 from swarm.protocol import keys, wire
+from swarm.recording.reader import repair_parts
 from swarm.recording.writer import Recording
 from swarm.shell.process import ProcessShell, service_parser
 from swarm.shell.runtime import OncePerKind
@@ -26,6 +27,7 @@ log = logging.getLogger("recorder")
 # messages waiting to be drawn: ~15 s of a 16-drone run (states, a plan in four); beyond that the
 # recorder drops and counts them rather than growing without bound behind a slow disk
 INBOX_MESSAGES = 4096
+PART_TICKS = 48 * 60  # a new part of the recording every minute of a 48 Hz run
 
 _LEVELS = {EventKind.COLLISION: "ERROR", EventKind.AGENT_LOST: "WARN", EventKind.AGENT_SILENT: "WARN",
            EventKind.AGENT_LATE: "WARN"}
@@ -39,18 +41,49 @@ class PathToDraw(NamedTuple):
 
 
 class RecorderNode:
-    def __init__(self, recording: Recording, scenario: Scenario, plan_every: int = wire.PLANES_EVERY_TICKS):
+    """recording: the open part; next_part(): a new part to roll over to, every part_ticks world ticks
+    (rerun's stream holds on to memory in proportion to what it has written: a new stream, same
+    recording id, gives it back; the viewer merges the parts)."""
+
+    def __init__(self, recording: Recording, scenario: Scenario, plan_every: int = wire.PLANES_EVERY_TICKS,
+                 next_part=None, part_ticks: int = PART_TICKS):
         self.recording = recording
+        self.scenario = scenario
+        self.next_part = next_part
+        self.part_ticks = part_ticks
+        self._part_first_tick: int | None = None
+        self._paths: dict[int, np.ndarray] = {}  # each drone's latest path, drawn again in a new part
+        self.parts = 1
         self.plan_every = plan_every
         self.inbox: queue.Queue = queue.Queue(maxsize=INBOX_MESSAGES)
         self.rejected = OncePerKind(log, "message")
         self.solve_ms: dict[int, float] = {}
         self.dropped = 0
-        w = scenario.world
-        recording.log_static_world(np.array(w.bounds), w.obstacles)
-        goals = [(d.id, d.goal) for d in scenario.drones]
+        self._log_static()
+
+    def _log_static(self) -> None:
+        """What a part needs to be viewed on its own: the world, the goals, the paths being flown."""
+        w = self.scenario.world
+        self.recording.log_static_world(np.array(w.bounds), w.obstacles)
+        goals = [(d.id, d.goal) for d in self.scenario.drones]
         if goals:
-            recording.log_goals([g[0] for g in goals], np.array([g[1] for g in goals]))
+            self.recording.log_goals([g[0] for g in goals], np.array([g[1] for g in goals]))
+        for drone_id, waypoints in self._paths.items():
+            self.recording.log_path(drone_id, waypoints)
+
+    def _maybe_roll_over(self, tick: int) -> None:
+        if self.next_part is None:
+            return
+        if self._part_first_tick is None:
+            self._part_first_tick = tick
+        if tick - self._part_first_tick < self.part_ticks:
+            return
+        self.recording.close()
+        self.recording = self.next_part()
+        self.parts += 1
+        self._part_first_tick = tick
+        self._log_static()
+        log.info("recording rolled over to part %d at tick %d", self.parts, tick)
 
     def on_plan(self, key: str, payload: bytes) -> None:
         """Plans are drawn on every `plan_every`-th tick (those are the ones that carry planes)."""
@@ -92,6 +125,8 @@ class RecorderNode:
             self.handle(msg)
 
     def handle(self, msg) -> None:
+        if isinstance(msg, wire.DroneStates):
+            self._maybe_roll_over(int(msg.tick))
         rec = self.recording
         if isinstance(msg, wire.DroneStates):
             rec.log_states(msg.tick, msg.sim_time_s, msg.ids, msg.position_m, msg.quaternion_xyzw)
@@ -107,6 +142,7 @@ class RecorderNode:
             points = stages - dist[:, None] * msg.plane_normals
             rec.log_plan(msg.tick, msg.sim_time_s, msg.drone_id, msg.positions_m, points, msg.plane_normals)
         elif isinstance(msg, PathToDraw):
+            self._paths[msg.drone_id] = msg.waypoints_m
             rec.log_path(msg.drone_id, msg.waypoints_m)
         elif isinstance(msg, wire.Event):
             rec.log_event(msg.tick, msg.sim_time_s, msg.kind, msg.text, _LEVELS.get(msg.kind, "INFO"))
@@ -119,19 +155,29 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     shell = ProcessShell.from_args("recorder", args)
     scenario = load_scenario(str(shell.run_dir.scenario), allow_no_drones=True)
-    part = shell.run_dir.recording_part(args.part)
-    with shell.client_bus(args.connect) as bus, \
-            Recording(part, recording_id=args.run_id, viewer_url=args.viewer_url) as recording:
-        node = RecorderNode(recording, scenario)
+    run_dir = shell.run_dir
+    if args.part > 0:  # restarted: the dead recorder's parts lack their footer; none is written now
+        for path, repaired, text in repair_parts(run_dir.recording_part, args.part - 1):
+            (log.info if repaired else log.warning)("recording part %s: %s", path.name, text.strip()[-300:])
+
+    def open_part() -> Recording:
+        path = run_dir.recording_part(run_dir.next_recording_part(args.part))
+        return Recording(path, recording_id=args.run_id, viewer_url=args.viewer_url)
+
+    with shell.client_bus(args.connect) as bus:
+        node = RecorderNode(open_part(), scenario, next_part=open_part)
         bus.subscribe(keys.states(args.run_id), node.on_message)
         bus.subscribe(keys.events(args.run_id), node.on_message)
         bus.subscribe(keys.all_plans(args.run_id), node.on_plan)
         bus.subscribe(keys.all_paths(args.run_id), node.on_path)
         shell.stop_on_shutdown(bus, node.rejected)
         token = shell.alive_token(bus)
-        node.drain(shell.stop)
+        try:
+            node.drain(shell.stop)
+        finally:
+            node.recording.close()
         token.close()
-    log.info("recording closed: %s (dropped %d, rejected %d)", part, node.dropped, node.rejected.total)
+    log.info("recording closed: %d part(s) (dropped %d, rejected %d)", node.parts, node.dropped, node.rejected.total)
     return 0
 
 

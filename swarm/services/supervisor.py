@@ -156,8 +156,6 @@ class Supervisor:
             self.bus.put(keys.events(self.run_id), ev.pack())
         except BusError as err:
             log.warning("could not publish the restart event: %s", err)
-        if restart.process == "recorder":
-            self._repair_part(restart.count - 1)
 
     def _connect(self, timeout_s: float = 20.0) -> Bus:
         deadline = time.monotonic() + timeout_s
@@ -173,16 +171,14 @@ class Supervisor:
                 time.sleep(0.05)
         raise RuntimeError(f"could not connect to the world at {self.endpoint}: {last_error}")
 
-    def _repair_part(self, part: int) -> None:
-        """The part a dead recorder left lacks its footer: rewrite it so that it verifies (in the keeper's
-        thread; the new recorder writes the next part meanwhile)."""
-        from swarm.recording.reader import repair, verify  # rerun: only when needed
+    def _repair_parts(self, first_part: int) -> None:
+        """The parts the last recorder left without a footer (it was killed at the end): rewrite each
+        so that it verifies. (A restarted recorder repairs its predecessor's parts itself, before it
+        writes its own.)"""
+        from swarm.recording.reader import repair_parts  # rerun: only when needed
 
-        path = self.run_dir.recording_part(part)
-        if not path.exists() or verify(path)[0]:
-            return
-        repaired, text = repair(path)
-        (log.info if repaired else log.warning)("recording part %s: %s", path.name, text.strip()[-300:])
+        for path, repaired, text in repair_parts(self.run_dir.recording_part, first_part):
+            (log.info if repaired else log.warning)("recording part %s: %s", path.name, text.strip()[-300:])
 
     def _wait_alive(self, role: str, drone_id: int | None = None, timeout_s: float = 30.0) -> None:
         key = keys.alive(self.run_id, role, drone_id)
@@ -444,7 +440,7 @@ class Supervisor:
         self._reap(GRACE_S)
         recorder = next((c for c in self.children if c.name == "recorder"), None)
         if recorder is not None and recorder.popen.returncode not in (ExitCode.OK, None):  # it had to be killed
-            self._repair_part(self.restarter.counts.get("recorder", 0))
+            self._repair_parts(self.restarter.counts.get("recorder", 0))
         for proc in self._stray_processes():
             signal_group(proc, signal.SIGTERM)
         if self.bus is not None:

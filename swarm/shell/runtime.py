@@ -48,6 +48,14 @@ class RunDir:
         (same rerun recording id: open them together and rerun merges them)."""
         return self.recording if part == 0 else self.path / f"recording-{part}.rrd"
 
+    def next_recording_part(self, at_least: int = 0) -> int:
+        """The first part number >= at_least with no file yet (a recorder that rolls over, or one
+        restarted after it did, never overwrites a part)."""
+        part = at_least
+        while self.recording_part(part).exists():
+            part += 1
+        return part
+
     def recording_parts(self) -> list[Path]:
         """Every part of the run's recording on disk, in order."""
         parts = [p for p in self.path.glob("recording-*.rrd") if p.stem.split("-", 1)[1].isdigit()]
