@@ -59,6 +59,15 @@ LATE_WINDOW_TICKS = 48
 LATE_HOLD_FRACTION = 0.5
 LATE_RESUME_FRACTION = 0.8
 
+# The world's firmware keeps a flown drone off the ground, whoever commands it: one lower than
+# GUARD_HEIGHT_M above the floor of the bounds, or that would be at its present descent rate within
+# GUARD_LOOKAHEAD_S, is held (hover-hold, at least at the flight floor) until it has hovered there for
+# GUARD_HOLD_S. (Late motor commands on a loaded machine flew a drone down at 2.5 m/s into the ground.)
+GUARD_HEIGHT_M = 0.1
+GUARD_LOOKAHEAD_S = 0.3
+GUARD_HOLD_S = 0.5
+GUARD_SETTLED_MPS = 0.3
+
 # A command must answer a tick the world has published (one from the future would become the slot's
 # latest and make every real command look out of order: the drone frozen), and one no older than
 # this: as long as a scenario's link faults can hold an answer up (its states and its command each
@@ -133,6 +142,7 @@ class Slot:
     flown_since_tick: int = 0
     trajectory_tick: int = -1
     answers: int = 0  # commands its agent has sent since it (re)joined
+    guard_since_s: float = 0.0  # when the ground guard caught it
 
 
 @dataclass(frozen=True)
@@ -320,8 +330,9 @@ class Arbiter:
         # flown at all: in time for its tick, or the one after (a command covers that one too)
         if take_rpm and self.open_tick <= first_tick + 1 and slot.command_lag_ticks <= MAX_DELAY_TICKS:
             slot.in_time_ticks[first_tick % LATE_WINDOW_TICKS] = first_tick
-        # a hung agent that speaks again takes its drone back (a late one must be in time again)
-        if slot.state is SlotState.HELD and slot.hold_reason is not HoldReason.AGENT_LATE:
+        # a hung agent that speaks again takes its drone back (a late one must be in time again, one
+        # caught by the ground guard must have settled)
+        if slot.state is SlotState.HELD and slot.hold_reason not in (HoldReason.AGENT_LATE, HoldReason.GROUND_GUARD):
             return Outcome(True, [self._resume(slot, tick, f"agent of drone {slot.drone_id} answers again")])
         return Outcome(changed=True)
 
@@ -462,6 +473,31 @@ class Arbiter:
             elif slot.state is SlotState.HELD and slot.hold_reason is HoldReason.AGENT_LATE \
                     and fraction >= LATE_RESUME_FRACTION:
                 reports.append(self._resume(slot, tick, f"drone {slot.drone_id}'s agent is in time again"))
+        return reports
+
+    def guard_ground(self, tick: int, ids: np.ndarray, state12: np.ndarray, floor_m: float, flight_floor_m: float,
+                     now: float) -> list[Report]:
+        """Before `decide`: hold every flown drone heading into the ground (see GUARD_HEIGHT_M), and
+        give back each one held so that has hovered at or above the flight floor for GUARD_HOLD_S."""
+        reports = []
+        height = state12[:, 2] - floor_m
+        descent = np.minimum(state12[:, 5], 0.0)
+        falling = (height < GUARD_HEIGHT_M) | (height + descent * GUARD_LOOKAHEAD_S < GUARD_HEIGHT_M)
+        settled = (state12[:, 2] >= flight_floor_m - 0.05) & (np.abs(state12[:, 3:6]).max(axis=1) < GUARD_SETTLED_MPS)
+        for row, drone_id in enumerate(ids):
+            slot = self.slots[int(drone_id)]
+            if slot.state is SlotState.FLOWN and falling[row]:
+                position = state12[row, :3].copy()
+                position[2] = max(position[2], flight_floor_m)
+                slot.state, slot.hold_reason = SlotState.HELD, HoldReason.GROUND_GUARD
+                slot.hold_position_m, slot.hold_yaw_rad = position, float(state12[row, _YAW])
+                slot.guard_since_s = now
+                reports.append(Report(EventKind.GROUND_GUARD, slot.drone_id,
+                                      f"drone {slot.drone_id} at {height[row]:.2f} m, descending at "
+                                      f"{-descent[row]:.2f} m/s: held off the ground", fault=True))
+            elif slot.state is SlotState.HELD and slot.hold_reason is HoldReason.GROUND_GUARD and slot.agent_alive \
+                    and settled[row] and now - slot.guard_since_s >= GUARD_HOLD_S:
+                reports.append(self._resume(slot, tick, f"drone {slot.drone_id} is off the ground again"))
         return reports
 
     def decide(self, tick: int, ids: np.ndarray, state12: np.ndarray) -> list[Flight]:

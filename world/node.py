@@ -279,6 +279,9 @@ class WorldNode:
 
     def _apply_commands(self, state12: np.ndarray, ids: np.ndarray) -> None:
         with self.lock:
+            w = self.scenario.world
+            self._report(self.arbiter.guard_ground(self.tick, ids, state12, w.bounds[0][2], w.flight_floor_m,
+                                                   time.monotonic()))
             for row, flight in enumerate(self.arbiter.decide(self.tick, ids, state12)):
                 if isinstance(flight, FlyRow):
                     self.physics.set_rpm(flight.drone_id, flight.rpm)

@@ -60,6 +60,7 @@ class HoldReason(enum.StrEnum):
     AGENT_LOST = "agent_lost"  # its liveliness token vanished
     AGENT_SILENT = "agent_silent"  # no command for the hang timeout
     AGENT_LATE = "agent_late"  # realtime: too few commands in time to be flown
+    GROUND_GUARD = "ground_guard"  # flown towards the ground: the world's firmware caught it
 
 
 class EventKind(enum.StrEnum):
@@ -73,6 +74,7 @@ class EventKind(enum.StrEnum):
     AGENT_LOST = "agent_lost"
     AGENT_SILENT = "agent_silent"
     AGENT_LATE = "agent_late"
+    GROUND_GUARD = "ground_guard"
     RESUME = "resume"
     RESTART = "restart"
     FAULT_INJECTED = "fault_injected"

@@ -15,6 +15,7 @@ from world.arbiter import (
     ANSWER_GRACE_S,
     BRIDGE_TICKS,
     FIRST_ANSWER_TIMEOUT_S,
+    GUARD_HOLD_S,
     HANG_TIMEOUT_S,
     LATE_WINDOW_TICKS,
     LOSS_CONFIRM_S,
@@ -597,3 +598,42 @@ def test_realtime_the_late_hold_is_reported_with_the_fraction():
     late = [r for r in reports if r.kind == EventKind.AGENT_LATE]
     assert [(r.drone_id, r.fault, r.text) for r in late] == [
         (1, True, "drone 1's agent answered only 23 % of the last 48 ticks in time: held")]
+
+
+# ---- the ground guard -----------------------------------------------------------------------------
+
+
+def test_a_drone_flown_into_the_ground_is_caught_and_given_back_once_it_hovers_again():
+    """Late motor commands on a loaded machine flew a drone down at 2.5 m/s into the ground."""
+    arbiter = flown(1, 2)
+    ids, state12 = physics(arbiter)
+    state12[:, 2] = [0.6, 0.6]
+    state12[0, 5] = -1.7  # drone 1 would be at 0.09 m in 0.3 s; drone 2 hovers at 0.6 m
+    reports = arbiter.guard_ground(5, ids, state12, floor_m=0.0, flight_floor_m=0.25, now=10.0)
+    assert [(r.kind, r.drone_id, r.fault) for r in reports] == [(EventKind.GROUND_GUARD, 1, True)]
+    slot = arbiter.slots[1]
+    assert slot.state is SlotState.HELD and slot.hold_reason is HoldReason.GROUND_GUARD
+    assert arbiter.slots[2].state is SlotState.FLOWN
+    held = flight(arbiter, 5, 1)
+    assert isinstance(held, HoverAt) and held.position_m[2] == pytest.approx(0.6)
+    arbiter.accept_command(command(1, 5), tick=5, now=10.1)  # its agent answering does not take it back
+    assert slot.state is SlotState.HELD
+    state12[0, 5] = 0.0
+    assert arbiter.guard_ground(6, ids, state12, 0.0, 0.25, now=10.1) == []  # settled, but not for long enough
+    back = arbiter.guard_ground(7, ids, state12, 0.0, 0.25, now=10.0 + GUARD_HOLD_S)
+    assert [(r.kind, r.drone_id) for r in back] == [(EventKind.RESUME, 1)] and slot.state is SlotState.FLOWN
+
+
+def test_a_drone_below_the_guard_height_is_held_at_the_flight_floor():
+    arbiter = flown(1)
+    ids, state12 = physics(arbiter)
+    state12[0, 2] = 0.05 + 1.0  # 5 cm above a floor at z = 1
+    reports = arbiter.guard_ground(0, ids, state12, floor_m=1.0, flight_floor_m=1.25, now=0.0)
+    assert [r.kind for r in reports] == [EventKind.GROUND_GUARD]
+    assert arbiter.slots[1].hold_position_m[2] == pytest.approx(1.25)
+    # held for another reason, or waiting to take off: not the guard's to hold or give back
+    other = flown(2)
+    other.slots[2].state, other.slots[2].hold_reason = SlotState.HELD, HoldReason.AGENT_SILENT
+    ids2, s2 = physics(other)
+    s2[0, 2] = 0.5
+    assert other.guard_ground(0, ids2, s2, 0.0, 0.25, now=99.0) == [] and other.slots[2].state is SlotState.HELD
