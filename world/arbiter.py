@@ -484,8 +484,13 @@ class Arbiter:
         descent = np.minimum(state12[:, 5], 0.0)
         falling = (height < GUARD_HEIGHT_M) | (height + descent * GUARD_LOOKAHEAD_S < GUARD_HEIGHT_M)
         settled = (state12[:, 2] >= flight_floor_m - 0.05) & (np.abs(state12[:, 3:6]).max(axis=1) < GUARD_SETTLED_MPS)
-        for row, drone_id in enumerate(ids):
-            slot = self.slots[int(drone_id)]
+        # per tick and drone: only the rows falling, and those of drones the guard holds (rarely any)
+        guarded = [s.drone_id for s in self.slots.values() if s.hold_reason is HoldReason.GROUND_GUARD]
+        rows = set(np.flatnonzero(falling).tolist())
+        if guarded:
+            rows.update(np.flatnonzero(np.isin(ids, guarded)).tolist())
+        for row in sorted(rows):
+            slot = self.slots[int(ids[row])]
             if slot.state is SlotState.FLOWN and falling[row]:
                 position = state12[row, :3].copy()
                 position[2] = max(position[2], flight_floor_m)

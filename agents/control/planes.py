@@ -21,6 +21,7 @@ import numpy as np
 from swarm.core.scenario import MpcConfig
 
 _RUN_DEFAULTS = MpcConfig()  # a scenario's [mpc] defaults: the library's too
+PLAN_FRESH_TICKS = 6  # a neighbour's plan older than this is not used (it is treated as uncooperative)
 
 
 @dataclass
@@ -37,30 +38,7 @@ class NeighbourTrack:
     state_tick: int
     plan_positions_m: np.ndarray | None = None
     plan_tick: int = -1
-    plan_fresh_ticks: int = 6  # a plan older than this is not used (neighbour treated as uncooperative)
-
-    def predicted_positions(self, tick_now: int, n_stages: int, dt_s: float, out: np.ndarray,
-                            lead_ticks: int = 0) -> bool:
-        """Fill out (n_stages+1, 3) with positions at ticks tick_now..tick_now+n_stages; tick_now is
-        lead_ticks past the tick the caller stands at (it plans ahead, see agents.control.delay).
-
-        Returns True when they came from the neighbour's own fresh plan (it is cooperative).
-        """
-        plan = self.plan_positions_m
-        age_ticks = tick_now - lead_ticks - self.plan_tick
-        if plan is not None and 0 <= age_ticks <= self.plan_fresh_ticks and len(plan) >= 2:
-            last = len(plan) - 1
-            idx = age_ticks + lead_ticks + np.arange(n_stages + 1)
-            inside = np.minimum(idx, last)
-            out[:] = plan[inside]
-            beyond = idx - inside
-            if beyond[-1] > 0:  # past the plan's end: continue at its final velocity
-                tail_velocity = plan[last] - plan[last - 1]
-                out += beyond[:, None] * tail_velocity[None, :]
-            return True
-        lead_s = (tick_now - self.state_tick + np.arange(n_stages + 1)) * dt_s
-        out[:] = self.position_m[None, :] + lead_s[:, None] * self.velocity_mps[None, :]
-        return False
+    plan_fresh_ticks: int = PLAN_FRESH_TICKS
 
 
 @dataclass
@@ -78,10 +56,41 @@ class Neighbours:
     state_ticks: np.ndarray
     plans_m: np.ndarray | None = None
     plan_ticks: np.ndarray | None = None
-    plan_fresh_ticks: int = 6  # a plan older than this is not used (neighbour treated as uncooperative)
+    plan_fresh_ticks: int = PLAN_FRESH_TICKS
 
     def __len__(self) -> int:
         return len(self.ids)
+
+    def predicted_paths(self, rows: np.ndarray, tick_now: int, n_stages: int, dt_s: float,
+                        lead_ticks: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(paths (n_stages+1, k, 3), from_plan (k,), plan_ticks (k,)) of the neighbours in `rows`, at
+        ticks tick_now..tick_now+n_stages (tick_now lies lead_ticks past the caller's present: it plans
+        ahead, see agents.control.delay). A fresh plan is shifted to tick_now and continued past its
+        end at its final velocity; otherwise the measured state moves on at constant velocity."""
+        k = len(rows)
+        stages = np.arange(n_stages + 1)
+        lead_s = ((tick_now - self.state_ticks[rows])[None, :] + stages[:, None]) * dt_s
+        paths = self.positions_m[rows][None, :, :] + lead_s[:, :, None] * self.velocities_mps[rows][None, :, :]
+        from_plan = np.zeros(k, bool)
+        plan_ticks = np.full(k, -1, dtype=np.int64)
+        plans = self.plans_m
+        if plans is None or self.plan_ticks is None or plans.shape[1] < 2:
+            return paths, from_plan, plan_ticks
+        plan_ticks = self.plan_ticks[rows]
+        age = tick_now - lead_ticks - plan_ticks
+        from_plan = (plan_ticks >= 0) & (age >= 0) & (age <= self.plan_fresh_ticks)
+        if np.any(from_plan):
+            chosen = rows[from_plan]
+            last = plans.shape[1] - 1
+            idx = (age[from_plan] + lead_ticks)[None, :] + stages[:, None]  # (n_stages+1, kp)
+            inside = np.minimum(idx, last)
+            planned = plans[chosen[None, :], inside]
+            beyond = idx - inside
+            if beyond.any():
+                tail_velocity = plans[chosen, last] - plans[chosen, last - 1]
+                planned += beyond[:, :, None] * tail_velocity[None, :, :]
+            paths[:, from_plan] = planned
+        return paths, from_plan, plan_ticks
 
     @classmethod
     def from_tracks(cls, tracks: list[NeighbourTrack]) -> Neighbours:
@@ -104,7 +113,7 @@ class Neighbours:
             velocities_mps=np.array([t.velocity_mps for t in tracks], float).reshape(m, 3),
             state_ticks=np.array([t.state_tick for t in tracks], dtype=np.int64),
             plans_m=plans, plan_ticks=plan_ticks,
-            plan_fresh_ticks=min((t.plan_fresh_ticks for t in tracks), default=6),
+            plan_fresh_ticks=min((t.plan_fresh_ticks for t in tracks), default=PLAN_FRESH_TICKS),
         )
 
 
@@ -194,28 +203,8 @@ class PlaneBuilder:
         if k == 0:
             return planes
         # every chosen neighbour's predicted path, then all planes at once: (N+1, k, 3)
-        stages = np.arange(self.n_stages + 1)
+        paths, has_plan, plan_ticks = neighbours.predicted_paths(order, tick_now, self.n_stages, self.dt_s, lead_ticks)
         state_ticks = neighbours.state_ticks[order]
-        lead_s = ((tick_now - state_ticks)[None, :] + stages[:, None]) * self.dt_s
-        paths = now[order][None, :, :] + lead_s[:, :, None] * neighbours.velocities_mps[order][None, :, :]
-        has_plan = np.zeros(k, bool)
-        plan_ticks = np.full(k, -1, dtype=np.int64)
-        plans = neighbours.plans_m
-        if plans is not None and neighbours.plan_ticks is not None and plans.shape[1] >= 2:
-            plan_ticks = neighbours.plan_ticks[order]
-            age = tick_now - lead_ticks - plan_ticks
-            has_plan = (plan_ticks >= 0) & (age >= 0) & (age <= neighbours.plan_fresh_ticks)
-            if np.any(has_plan):
-                rows = order[has_plan]
-                last = plans.shape[1] - 1
-                idx = (age[has_plan] + lead_ticks)[None, :] + stages[:, None]  # (N+1, kp)
-                inside = np.minimum(idx, last)
-                planned = plans[rows[None, :], inside]
-                beyond = idx - inside
-                if beyond.any():  # past the plan's end: continue at its final velocity
-                    tail_velocity = plans[rows, last] - plans[rows, last - 1]
-                    planned += beyond[:, :, None] * tail_velocity[None, :, :]
-                paths[:, has_plan] = planned
         cooperative = has_plan & self._sees_us(ego_now, now, order)
         age_ticks = tick_now - lead_ticks - np.where(cooperative, plan_ticks, state_ticks)
         planes.neighbour_ids[:k] = neighbours.ids[order]

@@ -65,6 +65,7 @@ def _churn(sup: Supervisor, run_dir: RunDir, n_drones: int, every_s: float, stop
         churn.events.append((time.monotonic() - t0, "rejoin" if held else "join"))
         if stop.wait(every_s / 2.0):
             proc.terminate()
+            proc.wait(timeout=30)
             break
         if proc.poll() is not None:
             churn.failed_starts += 1
@@ -107,6 +108,7 @@ def run(n_drones: int, duration_s: float, join_every_s: float, clock: str = "rea
         stop = threading.Event()
         churn = Churn()
         samples: list[tuple[float, dict[str, float | None]]] = []
+        threads: list[threading.Thread] = []
         try:
             sup.start()
             t0 = time.monotonic()
@@ -114,12 +116,12 @@ def run(n_drones: int, duration_s: float, join_every_s: float, clock: str = "rea
 
             def sample() -> None:
                 while not stop.wait(SAMPLE_EVERY_S):
-                    pids.update({k: v for k, v in _pids(sup).items()})  # a restarted process is followed
+                    pids.update(_pids(sup))  # a restarted process is followed
                     samples.append((time.monotonic() - t0, {name: rss_mb(pid) for name, pid in pids.items()}))
 
-            threads = [threading.Thread(target=sample, name="soak-sample", daemon=True),
-                       threading.Thread(target=_churn, args=(sup, run_dir, n_drones, join_every_s, stop, t0, churn),
-                                        name="soak-churn", daemon=True)]
+            threads += [threading.Thread(target=sample, name="soak-sample", daemon=True),
+                        threading.Thread(target=_churn, args=(sup, run_dir, n_drones, join_every_s, stop, t0, churn),
+                                         name="soak-churn", daemon=True)]
             for t in threads:
                 t.start()
             if progress:
@@ -127,6 +129,8 @@ def run(n_drones: int, duration_s: float, join_every_s: float, clock: str = "rea
             sup.watch()
         finally:
             stop.set()
+            for t in threads:  # the churn's last agent is stopped before the run directory goes
+                t.join(timeout=35.0)
             sup.shutdown()
         summary = sup.write_summary()
         recording_bytes = sum(p.stat().st_size for p in run_dir.recording_parts() if p.exists())

@@ -105,6 +105,16 @@ def _png_path(command: str, value: str | None) -> Path | None:
     return plot
 
 
+def _progress(args):
+    """Progress lines on stderr for a bench (none with --json: stdout is the JSON object alone)."""
+    return None if args.json else (lambda text: print(f"... {text}", file=sys.stderr))
+
+
+def _print_json(result: dict, args) -> None:
+    """A bench's result on stdout: plain JSON, not the rich console (which would wrap and style it)."""
+    print(json.dumps(result, indent=None if args.json else 2))
+
+
 def _bench_mpc(args) -> int:
     from swarm.analysis import bench_mpc
 
@@ -113,9 +123,9 @@ def _bench_mpc(args) -> int:
             import cvxpy  # noqa: F401
         except ImportError:
             raise UsageError("swarm bench mpc: --baseline cvxpy needs cvxpy: pip install '.[bench]'") from None
-    progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr))
+    progress = _progress(args)
     result = bench_mpc.run(args.horizon, args.neighbours, args.steps, args.baseline, args.baseline_samples, progress)
-    print(json.dumps(result, indent=None if args.json else 2))
+    _print_json(result, args)
     return 0
 
 
@@ -132,11 +142,11 @@ def _bench_swarm(args) -> int:
     if not counts or min(counts) < 1 or max(counts) > MAX_BENCH_DRONES:
         raise UsageError(f"swarm bench swarm: --drones: counts must be 1..{MAX_BENCH_DRONES}, got {args.drones!r}")
     plot = _png_path("swarm", args.plot)
-    progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr))
+    progress = _progress(args)
     result = bench_swarm.run(counts, args.duration, args.clock, progress)
     if plot is not None:
         bench_swarm.plot(result["results"], plot)
-    print(json.dumps(result, indent=None if args.json else 2))
+    _print_json(result, args)
     return 0
 
 
@@ -151,13 +161,13 @@ def _bench_soak(args) -> int:
     if args.join_every < 2.0:
         raise UsageError(f"swarm bench soak: --join-every: at least 2 s (an agent needs time to join), got {args.join_every:g}")
     plot = _png_path("soak", args.plot)
-    progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr))
+    progress = _progress(args)
     result = bench_soak.run(args.drones, args.duration, args.join_every, args.clock, progress=progress)
     if plot is not None:
         bench_soak.plot(result, plot)
     if not args.json:
         result = {k: v for k, v in result.items() if k not in ("samples", "sample_columns")}
-    print(json.dumps(result, indent=None if args.json else 2))
+    _print_json(result, args)
     return 0
 
 

@@ -44,14 +44,17 @@ def test_ots_compensates_a_constant_disturbance(output_mpc):
 
 def test_neighbour_plan_is_shifted_to_the_current_tick_and_extended_at_its_final_velocity():
     plan = np.c_[np.arange(6) * 0.1, np.zeros(6), np.ones(6)]
-    nb = NeighbourTrack(1, plan[0], np.zeros(3), state_tick=10, plan_positions_m=plan, plan_tick=10)
-    out = np.zeros((6, 3))
-    assert nb.predicted_positions(12, 5, DT, out)
-    np.testing.assert_allclose(out[:, 0], [0.2, 0.3, 0.4, 0.5, 0.6, 0.7])
-    assert not nb.predicted_positions(20, 5, DT, out)  # too old: constant velocity from the state instead
-    nb.velocity_mps = np.array([0.0, 1.0, 0.0])
-    nb.predicted_positions(20, 5, DT, out)
-    np.testing.assert_allclose(out[0], plan[0] + [0, 10 * DT, 0])
+    nb = Neighbours.from_tracks([NeighbourTrack(1, plan[0], np.zeros(3), state_tick=10, plan_positions_m=plan,
+                                                plan_tick=10)])
+    rows = np.array([0])
+    paths, from_plan, _ = nb.predicted_paths(rows, 12, 5, DT)
+    assert from_plan[0]
+    np.testing.assert_allclose(paths[:, 0, 0], [0.2, 0.3, 0.4, 0.5, 0.6, 0.7])
+    paths, from_plan, _ = nb.predicted_paths(rows, 20, 5, DT)
+    assert not from_plan[0]  # too old: constant velocity from the state instead
+    nb.velocities_mps[:] = [0.0, 1.0, 0.0]
+    paths, _, _ = nb.predicted_paths(rows, 20, 5, DT)
+    np.testing.assert_allclose(paths[0, 0], plan[0] + [0, 10 * DT, 0])
 
 
 def test_cooperative_planes_split_the_margin_and_keep_the_pair_apart():
@@ -136,13 +139,9 @@ def test_the_array_path_the_agent_uses_builds_the_planes_the_tracks_do(seed):
     b = builder.build(0, ego, tick + lead, arrays, lead_ticks=lead)
     for field in ("normals_scaled", "anchors_scaled", "margins_m", "active", "neighbour_ids"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
-    # each chosen neighbour's path: its own plan (shifted) where fresh, constant velocity elsewhere
-    out = np.zeros((horizon + 1, 3))
-    for slot, drone_id in enumerate(b.neighbour_ids):
-        track = tracks[drone_id - 1]
-        cooperative_margin = np.isclose(b.margins_m[0, slot], 0.1)
-        from_plan = track.predicted_positions(tick + lead, horizon, DT, out, lead)
-        assert cooperative_margin <= from_plan  # only a neighbour with a fresh plan keeps half
+    # only a neighbour with a fresh plan (at most 6 ticks before tick 10: 6, 8 or 9) may keep half the margin
+    halves = [int(i) for slot, i in enumerate(b.neighbour_ids) if i >= 0 and np.isclose(b.margins_m[0, slot], 0.1)]
+    assert all(plan_ticks[i - 1] in (6, 8, 9) for i in halves)
 
 
 def test_a_neighbour_without_a_plan_is_never_cooperative_early_in_a_run():
