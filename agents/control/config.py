@@ -27,7 +27,8 @@ def pilot_config(scenario: Scenario) -> PilotConfig:
                       q_diag=q, r_diag=(m.r_input,) * 4,
                       position_lower_m=(-math.inf, -math.inf, scenario.world.flight_floor_m))
     planes = PlaneSettings(safety_radius_m=PLANE_RADIUS_FACTOR * m.safety_radius_m, vertical_scale=m.vertical_scale)
-    return PilotConfig(dt_s=scenario.world.control_dt_s, mpc=mpc, planes=planes,
+    return PilotConfig(dt_s=scenario.world.control_dt_s, interface=m.interface,
+                       physics_dt_s=scenario.world.physics_dt_s, mpc=mpc, planes=planes,
                        cruise_speed_mps=scenario.planner.max_speed_mps)
 
 

@@ -113,7 +113,7 @@ def fly(
             hover = pilots[0].model.params.hover_input
             for i, step in enumerate(outs):
                 if rng.random() >= link.loss:
-                    rows = np.vstack((step.result.wrench, hover[None, :] + step.result.inputs[1 : 1 + len(step.rpm_ahead)]))
+                    rows = np.vstack((step.result.wrench, hover[None, :] + step.result.inputs[1 : 1 + len(step.command_ahead)]))
                     in_flight.append((tick + link.delay_ticks, i, step.aim_tick, rows, step.trajectory_m.copy()))
             arrived = [m for m in in_flight if m[0] <= tick]
             in_flight = [m for m in in_flight if m[0] > tick]

@@ -98,7 +98,9 @@ class MpcSettings:
 
 @dataclass
 class MpcResult:
-    """One control step. wrench: (4,) absolute [T, tau_x, tau_y, tau_z] to apply now (always finite)."""
+    """One control step. wrench: (4,) the absolute input to apply now, always finite and realisable:
+    [T, tau_x, tau_y, tau_z] for the motor interface, [T, roll, pitch, yaw rate] setpoints for the
+    attitude one (swarm.core.vehicle)."""
 
     status: str
     ok: bool
@@ -132,7 +134,7 @@ class Mpc:
         self.n = settings.horizon
         self.k_slots = settings.max_neighbours
         self.lqr = Lqr.from_model(model, np.array(settings.q_diag), np.array(settings.r_diag))
-        self.hold = HoverHold(model.dt_s, model.params, gain=self.lqr.k)  # with the MPC's own LQR gain
+        self.hold = HoverHold(model, gain=self.lqr.k)  # with the MPC's own LQR gain
         self.terminal_set = terminal_set
         self.counters = MpcCounters()
         n, k = self.n, self.k_slots
@@ -171,8 +173,7 @@ class Mpc:
         q = np.array(s.q_diag)
         # The QP works in scaled inputs v = du / input_scale (each of order 1), which keeps OSQP well
         # conditioned: raw torques are ~1e-4 N m while B maps them through 1/I ~ 7e4.
-        max_torque = p.max_motor_thrust_n * p.arm_m / np.sqrt(2.0)
-        self.input_scale = np.array([p.weight_n, max_torque, max_torque, p.max_motor_thrust_n * p.yaw_per_thrust_m])
+        self.input_scale = model.input_scale
         r = np.array(s.r_diag) * self.input_scale**2
         # slack variables in units of slack_scale_m, for the same reason
         self.slack_scale_m = 1.0
@@ -226,12 +227,13 @@ class Mpc:
             put(row, box_of(i), np.ones((1, 1)))
             row += 1
         self._rows_box_slack = slice(start, row)
-        # inputs: per-motor thrust via the mixer, then total thrust
+        # inputs: what the drone can do (per-motor thrust via the mixer, or the setpoints' limits), then
+        # total thrust
         start = row
-        mix = model.mixer.wrench_to_thrust * self.input_scale
+        limited = model.input_matrix * self.input_scale
         for i in range(n):
-            put(row, u_of(i), mix)
-            row += 4
+            put(row, u_of(i), limited)
+            row += limited.shape[0]
             put(row, u_of(i), np.array([[self.input_scale[0], 0.0, 0.0, 0.0]]))
             row += 1
         self._rows_input = slice(start, row)
@@ -279,9 +281,8 @@ class Mpc:
         upper[self._rows_state] = np.tile(np.r_[np.full(len(lower_bounded), big), box_hi[upper_bounded]], n)
         lower[self._rows_box_slack] = 0.0
         upper[self._rows_box_slack] = 0.0  # the box is hard unless a solve cannot keep it (soft mode)
-        hover_motor = p.weight_n / 4.0
-        in_lo = np.r_[np.full(4, -hover_motor), (s.thrust_min_weights - 1.0) * p.weight_n]
-        in_hi = np.r_[np.full(4, p.max_motor_thrust_n - hover_motor), (s.thrust_max_weights - 1.0) * p.weight_n]
+        in_lo = np.r_[model.input_lower, (s.thrust_min_weights - 1.0) * p.weight_n]
+        in_hi = np.r_[model.input_upper, (s.thrust_max_weights - 1.0) * p.weight_n]
         lower[self._rows_input] = np.tile(in_lo, n)
         upper[self._rows_input] = np.tile(in_hi, n)
         lower[self._rows_plane] = -big
@@ -487,7 +488,7 @@ class Mpc:
         self.solver.warm_start(x=z, y=np.zeros(self.n_con))
 
     def _saturated_wrench(self, du: np.ndarray) -> np.ndarray:
-        return self.model.mixer.saturate(self.model.params.hover_input + du)
+        return self.model.realised(self.model.params.hover_input + du)
 
     def _fallback(self, x0: np.ndarray, status: str, t0: float, iterations: int, refactored: bool) -> MpcResult:
         """A safe command when the QP gave nothing usable: the previous plan shifted, else LQR hold."""
@@ -506,7 +507,7 @@ class Mpc:
         else:
             safe_x0 = np.where(np.isfinite(x0), x0, 0.0)
             hold_at = self._last_states[-1, POS] if self._last_states is not None else safe_x0[POS]
-            wrench = self.model.mixer.saturate(self.hold.wrench(safe_x0, hold_at, yaw_rad=0.0))
+            wrench = self.model.realised(self.hold.wrench(safe_x0, hold_at, yaw_rad=0.0))
             states = np.repeat(safe_x0[None, :], n + 1, axis=0)
             inputs = np.zeros((n, N_INPUTS))
             kind = "hold"
@@ -558,8 +559,6 @@ class OutputMpc:
 
     def __init__(self, model: LinearModel, settings: MpcSettings = MpcSettings()):
         self.mpc = Mpc(model, settings)
-        p = model.params
-        hover_motor = p.weight_n / 4.0
         x_lo = np.full(N_STATES, -np.inf)
         x_hi = np.full(N_STATES, np.inf)
         if settings.position_lower_m is not None:
@@ -570,9 +569,7 @@ class OutputMpc:
         x_lo[ANG], x_hi[ANG] = -settings.max_angle_rad, settings.max_angle_rad
         c = np.zeros((3, N_STATES))
         c[:, POS] = np.eye(3)
-        self.ots = TargetSelector(
-            model, c, x_lo, x_hi, np.full(4, -hover_motor), np.full(4, p.max_motor_thrust_n - hover_motor)
-        )
+        self.ots = TargetSelector(model, c, x_lo, x_hi, model.input_lower, model.input_upper)
         n = settings.horizon
         self._x_ref = np.zeros((n + 1, N_STATES))
         self._du_ref = np.zeros((n, N_INPUTS))

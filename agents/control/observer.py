@@ -11,15 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.core.vehicle import N_STATES, VEL, LinearModel, continuous_hover_model, zero_order_hold
+from swarm.core.vehicle import LinearModel
 
 
 def disturbance_input(model: LinearModel) -> np.ndarray:
-    """(12, 3) B_d: how a constant acceleration enters one discrete step."""
-    a_c, _ = continuous_hover_model(model.params)
-    bd_c = np.zeros((N_STATES, 3))
-    bd_c[VEL] = np.eye(3)
-    return zero_order_hold(a_c, bd_c, model.dt_s)[1]
+    """(12, 3) B_d: how a constant acceleration enters one discrete step (through the attitude loop
+    too, for the attitude interface's model)."""
+    return model.disturbance_b
 
 
 class DisturbanceObserver:

@@ -25,19 +25,20 @@ class TargetSelector:
         c: np.ndarray,
         x_lower: np.ndarray,
         x_upper: np.ndarray,
-        motor_lower_n: np.ndarray,
-        motor_upper_n: np.ndarray,
+        input_lower: np.ndarray,
+        input_upper: np.ndarray,
         output_weight: float = 1.0,
         regularisation: float = 1e-6,
     ):
-        """c: (p, 12) output matrix; x bounds (12,); motor bounds (4,) on the deviation thrust M du."""
+        """c: (p, 12) output matrix; x bounds (12,); input bounds (r,) on the model's limited inputs
+        G du (model.input_matrix: per-motor thrust deviations, or the attitude setpoints)."""
         self.c = np.asarray(c, float)
         p_out = self.c.shape[0]
         n, m = N_STATES, N_INPUTS
         self.x_lower, self.x_upper = np.asarray(x_lower, float), np.asarray(x_upper, float)
-        mix = model.mixer.wrench_to_thrust
+        mix = model.input_matrix
         self.mix = mix
-        self.motor_lower, self.motor_upper = np.asarray(motor_lower_n, float), np.asarray(motor_upper_n, float)
+        self.input_lower, self.input_upper = np.asarray(input_lower, float), np.asarray(input_upper, float)
 
         hess = np.zeros((n + m, n + m))
         hess[:n, :n] = output_weight * self.c.T @ self.c
@@ -63,8 +64,8 @@ class TargetSelector:
         )
         self._p_qp = sp.triu(sp.csc_matrix(hess), format="csc")
         self._w = output_weight
-        self._lower = np.concatenate([np.zeros(n), self.x_lower, self.motor_lower])
-        self._upper = np.concatenate([np.zeros(n), self.x_upper, self.motor_upper])
+        self._lower = np.concatenate([np.zeros(n), self.x_lower, self.input_lower])
+        self._upper = np.concatenate([np.zeros(n), self.x_upper, self.input_upper])
         self._qp = osqp.OSQP()
         self._qp.setup(self._p_qp, np.zeros(n + m), a_qp, self._lower, self._upper,
                        eps_abs=1e-6, eps_rel=1e-6, polishing=True, verbose=False, max_iter=4000)
@@ -74,13 +75,13 @@ class TargetSelector:
     def _feasible(self, z: np.ndarray) -> np.ndarray:
         """(M,) whether each row of z (M, 16) satisfies the bounds."""
         x, du = z[:, :N_STATES], z[:, N_STATES:]
-        motors = du @ self.mix.T
+        limited = du @ self.mix.T
         tol = 1e-9
         return (
             np.all(x >= self.x_lower - tol, axis=1)
             & np.all(x <= self.x_upper + tol, axis=1)
-            & np.all(motors >= self.motor_lower - tol, axis=1)
-            & np.all(motors <= self.motor_upper + tol, axis=1)
+            & np.all(limited >= self.input_lower - tol, axis=1)
+            & np.all(limited <= self.input_upper + tol, axis=1)
         )
 
     def select(self, y_ref: np.ndarray, disturbance: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -1,5 +1,6 @@
 """Everything one drone's agent computes per control tick, free of any transport: reference window,
-separating planes from what it knows of its neighbours, output MPC, motor speeds."""
+separating planes from what it knows of its neighbours, output MPC, and the command: motor speeds, or
+setpoints for the drone's attitude loop (the interface is the config's)."""
 
 from __future__ import annotations
 
@@ -12,33 +13,37 @@ from agents.control.mpc import MpcResult, MpcSettings, OutputMpc
 from agents.control.observer import DisturbanceObserver
 from agents.control.planes import Neighbours, NeighbourTrack, PlaneBuilder, PlaneSet, PlaneSettings
 from agents.planning.reference import Reference, ReferenceTracker, polyline_reference
+from swarm.core.attitude import attitude_model
+from swarm.core.choices import ControlInterface
 from swarm.core.vehicle import CF2X, N_STATES, POS, DroneParams, LinearModel
 
-_NO_RPM_AHEAD = np.zeros((0, 4))
+_NO_COMMAND_AHEAD = np.zeros((0, 4))
 _NO_TRAJECTORY = np.zeros((0, 3))
 
 
 @dataclass(frozen=True)
 class PilotConfig:
     dt_s: float = 1.0 / 48.0
+    interface: ControlInterface = ControlInterface.MOTORS
+    physics_dt_s: float = 1.0 / 240.0  # the attitude loop's period (attitude interface)
     mpc: MpcSettings = field(default_factory=MpcSettings)
     planes: PlaneSettings = field(default_factory=PlaneSettings)
     cruise_speed_mps: float = 0.8
     cruise_accel_mps2: float = 1.0
     max_lag_m: float = 0.3
     observer_gain: float | None = 0.2  # offset-free tracking of constant disturbances; None: off
-    rpm_ahead_ticks: int = 0  # planned rpm sent beyond the aimed tick, flown if a command is late
+    commands_ahead_ticks: int = 0  # planned commands sent beyond the aimed tick, flown if a command is late
 
 
 @dataclass
 class PilotStep:
     result: MpcResult
-    rpm: np.ndarray  # (4,)
+    command: np.ndarray  # (4,) motor rpm, or [thrust N, roll rad, pitch rad, yaw rate rad/s] setpoints
     planes: PlaneSet
     reference_m: np.ndarray  # (N+1, 3) the position reference window used (stage 0 = aim_tick)
-    aim_tick: int = 0  # the tick the plan starts at and rpm are for: the state's tick + the command delay
-    # (K, 4) the planned rpm for aim_tick + 1 .. aim_tick + K
-    rpm_ahead: np.ndarray = field(default_factory=lambda: _NO_RPM_AHEAD)
+    aim_tick: int = 0  # the tick the plan starts at and the command is for: the state's tick + the command delay
+    # (K, 4) the planned commands for aim_tick + 1 .. aim_tick + K
+    command_ahead: np.ndarray = field(default_factory=lambda: _NO_COMMAND_AHEAD)
     # (N+1, 3) predicted positions from the state's tick on
     trajectory_m: np.ndarray = field(default_factory=lambda: _NO_TRAJECTORY)
     tick: int = 0  # the state's tick
@@ -53,7 +58,8 @@ class Pilot:
     def __init__(self, drone_id: int, start_m, goal_m, config: PilotConfig = PilotConfig(), params: DroneParams = CF2X):
         self.drone_id = drone_id
         self.config = config
-        self.model = LinearModel.hover(config.dt_s, params)
+        self.model = (LinearModel.hover(config.dt_s, params) if config.interface is ControlInterface.MOTORS
+                      else attitude_model(config.dt_s, config.physics_dt_s, params))
         self.controller = OutputMpc(self.model, config.mpc)
         self.n = config.mpc.horizon
         self.planes = PlaneBuilder(self.n, config.mpc.max_neighbours, config.dt_s, config.planes)
@@ -118,13 +124,17 @@ class Pilot:
             self.observer.predict(state, self.schedule.at(tick))  # unless the plant says otherwise
             self._prev_state[:] = state
             self._prev_tick = tick
-        rpm = self.model.mixer.rpm(result.wrench)
         # a failed solve has no plan worth flying open loop: the world's own hold bridges its gaps
-        k = min(self.config.rpm_ahead_ticks, self.n - 1) if result.ok else 0
-        rpm_ahead = self.model.mixer.rpm((hover[None, :] + du_plan[1:k + 1]).T).T if k else _NO_RPM_AHEAD
+        k = min(self.config.commands_ahead_ticks, self.n - 1) if result.ok else 0
+        if self.model.interface is ControlInterface.MOTORS:
+            command = self.model.mixer.rpm(result.wrench)
+            command_ahead = self.model.mixer.rpm((hover[None, :] + du_plan[1:k + 1]).T).T if k else _NO_COMMAND_AHEAD
+        else:
+            command = result.wrench
+            command_ahead = hover[None, :] + np.clip(du_plan[1:k + 1], self.model.input_lower, self.model.input_upper)
         trajectory = self._trajectory
         if d:
             trajectory[:d] = ahead[:d, POS]
         trajectory[d:] = result.states[: self.n + 1 - d, POS]
-        return PilotStep(result=result, rpm=rpm, planes=planes, reference_m=y_all[d:], aim_tick=tick + d,
-                         rpm_ahead=rpm_ahead, trajectory_m=trajectory, tick=tick)
+        return PilotStep(result=result, command=command, planes=planes, reference_m=y_all[d:], aim_tick=tick + d,
+                         command_ahead=command_ahead, trajectory_m=trajectory, tick=tick)

@@ -58,7 +58,7 @@ class TerminalSet:
 
 def closed_loop_constraints(model: LinearModel, lqr: Lqr, max_speed_mps=2.0, max_angle_rad=0.5,
                             thrust_min_weights=0.5, thrust_max_weights=1.5) -> tuple[np.ndarray, np.ndarray]:
-    """G x <= g: state limits and, through u = -K x, every input limit (per-motor thrust and total thrust)."""
+    """G x <= g: state limits and, through u = -K x, every input limit (the model's own, e.g. per-motor thrust, and total thrust)."""
     p = model.params
     rows, rhs = [], []
     for sl, limit in ((VEL, max_speed_mps), (ANG, max_angle_rad)):
@@ -67,11 +67,10 @@ def closed_loop_constraints(model: LinearModel, lqr: Lqr, max_speed_mps=2.0, max
             e[i] = 1.0
             rows += [e, -e]
             rhs += [limit, limit]
-    motor = model.mixer.wrench_to_thrust @ (-lqr.k)  # (4, 12): deviation thrust of each motor
-    hover_motor = p.weight_n / 4.0
-    for i in range(4):
-        rows += [motor[i], -motor[i]]
-        rhs += [p.max_motor_thrust_n - hover_motor, hover_motor]
+    limited = model.input_matrix @ (-lqr.k)  # (r, 12): each limited input (e.g. a motor's thrust) of u = -K x
+    for row, lower, upper in zip(limited, model.input_lower, model.input_upper):
+        rows += [row, -row]
+        rhs += [upper, -lower]
     thrust = -lqr.k[0]
     rows += [thrust, -thrust]
     rhs += [(thrust_max_weights - 1.0) * p.weight_n, (1.0 - thrust_min_weights) * p.weight_n]

@@ -22,6 +22,13 @@ class ConstraintMode(enum.StrEnum):
     NONE = "none"
 
 
+class ControlInterface(enum.StrEnum):
+    """What an agent sends its drone each control tick."""
+
+    MOTORS = "motors"  # four motor speeds (the paper's MPC): the attitude is closed through the bus
+    ATTITUDE = "attitude"  # collective thrust, roll, pitch and yaw rate for the drone's own attitude loop
+
+
 class ObstacleKind(enum.StrEnum):
     BOX = "box"  # size: [x, y, z] full extents
     SPHERE = "sphere"  # size: [radius]

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarm.core.choices import ControlInterface
 from swarm.core.lqr import Lqr
 from swarm.core.vehicle import ANG, CF2X, N_STATES, POS, RATE, VEL, DroneParams, LinearModel, Mixer
 
 # Bryson-style weights: 1 / (acceptable deviation)^2.
 _Q_DIAG = 1.0 / np.array([0.2, 0.2, 0.2, 0.5, 0.5, 0.5, 0.2, 0.2, 0.5, 2.0, 2.0, 2.0]) ** 2
 _R_DIAG = 1.0 / np.array([0.1, 2e-3, 2e-3, 1e-3]) ** 2
+_R_DIAG_ATTITUDE = 1.0 / np.array([0.1, 0.2, 0.2, 1.0]) ** 2  # N, rad, rad, rad/s
 
 
 def wrap_angle(angle_rad):
@@ -21,24 +23,27 @@ def wrap_angle(angle_rad):
 
 
 class HoverHold:
-    """Hold a position (and optionally a heading) with rpm commands at a fixed control period dt_s.
+    """Hold a position (and optionally a heading) at a fixed control period: with motor commands on the
+    hover model, or with setpoints for the attitude loop on its model (swarm.core.attitude).
 
+    model: a LinearModel, or a control period dt_s (s) for the motor interface's.
     gain: the (4, 12) LQR gain K (du = -K dx); by default the firmware's, from Bryson weights.
     """
 
     def __init__(
         self,
-        dt_s: float,
+        model: LinearModel | float,
         params: DroneParams = CF2X,
         max_position_error_m: float = 0.5,
         max_tilt_rad: float = 0.5,
         gain: np.ndarray | None = None,
     ):
-        self.dt_s = float(dt_s)
-        self.params = params
-        self.model = LinearModel.hover(self.dt_s, params)
+        self.model = model if isinstance(model, LinearModel) else LinearModel.hover(float(model), params)
+        self.dt_s = self.model.dt_s
+        self.params = params = self.model.params
         self.mixer = Mixer(params)
-        self.k = Lqr.from_model(self.model, _Q_DIAG, _R_DIAG).k if gain is None else np.asarray(gain, float)
+        r_diag = _R_DIAG if self.model.interface is ControlInterface.MOTORS else _R_DIAG_ATTITUDE
+        self.k = Lqr.from_model(self.model, _Q_DIAG, r_diag).k if gain is None else np.asarray(gain, float)
         self.max_position_error_m = float(max_position_error_m)
         self.max_tilt_rad = float(max_tilt_rad)
 
@@ -63,7 +68,8 @@ class HoverHold:
 
     def wrench(self, state12: np.ndarray, hold_position, yaw_rad: float | None = None,
                velocity_mps: np.ndarray | None = None) -> np.ndarray:
-        """(4,) [T N, tau_x, tau_y, tau_z N m]: hover + LQR correction; yaw_rad None keeps the current heading."""
+        """(4,) the absolute input, hover + LQR correction: [T N, tau_x, tau_y, tau_z N m] (motors) or
+        [T N, roll, pitch rad, yaw rate rad/s] setpoints (attitude); yaw_rad None keeps the current heading."""
         x = np.asarray(state12, float)
         du = -self.k @ self.error(x, hold_position, yaw_rad, velocity_mps)
         u = self.params.hover_input + du
@@ -76,5 +82,5 @@ class HoverHold:
 
     def rpm(self, state12: np.ndarray, hold_position, yaw_rad: float | None = None,
             velocity_mps: np.ndarray | None = None) -> np.ndarray:
-        """(4,) motor rpm in [0, max_rpm], saturated attitude first by the mixer."""
+        """(4,) motor rpm in [0, max_rpm], saturated attitude first by the mixer (motor interface only)."""
         return self.mixer.attitude_first_rpm(self.wrench(state12, hold_position, yaw_rad, velocity_mps))

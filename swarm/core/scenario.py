@@ -24,7 +24,16 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from swarm.core.choices import SIGNAL_FAULTS, Clock, ConstraintMode, FaultKind, FaultLink, ObstacleKind, PlannerAlgorithm
+from swarm.core.choices import (
+    SIGNAL_FAULTS,
+    Clock,
+    ConstraintMode,
+    ControlInterface,
+    FaultKind,
+    FaultLink,
+    ObstacleKind,
+    PlannerAlgorithm,
+)
 from swarm.core.geometry import SIZE_LENGTHS, SIZE_MEANINGS, Obstacle, Vec3
 from swarm.core.lqr import PAPER_Q_OTHER, PAPER_Q_POSITION, PAPER_R_INPUT
 
@@ -103,6 +112,13 @@ class MpcConfig:
     q_position: float = PAPER_Q_POSITION
     q_other: float = PAPER_Q_OTHER
     r_input: float = PAPER_R_INPUT
+    # motor speeds (the paper's), or setpoints for the drone's own attitude loop (swarm.core.attitude)
+    interface: ControlInterface = ControlInterface.MOTORS
+
+
+# The slowest control rate each interface flies: motor commands close the attitude through the bus
+# (at 24 Hz the hover model's MPC cannot hold a Crazyflie level), setpoints only the position.
+MIN_CONTROL_HZ = {ControlInterface.MOTORS: 48, ControlInterface.ATTITUDE: 10}
 
 
 @dataclass(frozen=True)
@@ -411,6 +427,7 @@ def _parse_mpc(raw: Any) -> MpcConfig:
         q_position=t.num("q_position", _Range(0, 1e9)),
         q_other=t.num("q_other", _Range(0, 1e9)),
         r_input=t.num("r_input", _Range(0, 1e9, lo_open=True)),
+        interface=t.choice("interface", ControlInterface, "control interface"),
     )
 
 
@@ -518,13 +535,18 @@ def _parse_scenario(d: Any, source: str, allow_no_drones: bool) -> Scenario:
         return default if d.get(name) is None else d[name]
 
     world = _parse_world(section("world", {}))
+    mpc = _parse_mpc(section("mpc", {}))
+    slowest = MIN_CONTROL_HZ[mpc.interface]
+    if world.control_hz < slowest:
+        raise _Invalid("world.control_hz", f"the {mpc.interface} interface needs at least {slowest} Hz, got "
+                                           f"{world.control_hz}")
     drones = _parse_drones(section("drones", []), allow_no_drones)
     _check_placement(world, drones)
     return Scenario(
         name=_check_str(section("name", _default_name(source)), "name", single_line=True),
         description=_check_str(t.get("description"), "description"),
         world=world,
-        mpc=_parse_mpc(section("mpc", {})),
+        mpc=mpc,
         planner=_parse_planner(section("planner", {})),
         drones=drones,
         faults=_parse_faults(section("faults", []), drones),

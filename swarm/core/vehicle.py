@@ -2,8 +2,10 @@
 
 State layout (12): [x y z, vx vy vz, roll pitch yaw, p q r] — world-frame position (m) and velocity
 (m/s), Z-Y-X Euler angles (rad), body angular rates (rad/s).
-Input layout (4): [T, tau_x, tau_y, tau_z] — total thrust (N) and body torques (N m). The linear model
-works in deviation coordinates du = u - u_hover, u_hover = [m g, 0, 0, 0], so gravity drops out.
+Input layout (4) of the motor interface: [T, tau_x, tau_y, tau_z] — total thrust (N) and body torques
+(N m); of the attitude interface (swarm.core.attitude): [T, roll, pitch, yaw rate] setpoints (N, rad,
+rad/s) for the drone's own attitude loop. Linear models work in deviation coordinates
+du = u - u_hover, u_hover = [m g, 0, 0, 0] for both, so gravity drops out.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ from functools import cached_property
 
 import numpy as np
 from scipy.linalg import expm
+
+from swarm.core.choices import ControlInterface
 
 N_STATES = 12
 N_INPUTS = 4
@@ -115,30 +119,34 @@ class Mixer:
         return np.sqrt(self.saturated_thrusts(wrench) / self.params.kf_n_per_rpm2)
 
     def attitude_first_thrusts(self, wrench: np.ndarray) -> np.ndarray:
-        """(4,) per-motor thrusts (N) in [0, F_max] for one wrench, giving up what the motors cannot do
-        in the order flight firmware does: collective thrust first, then yaw torque, roll and pitch
-        torque last. Clipping each motor instead gives up roll and pitch with the rest, and a drone
-        asked for more than its motors have (a recovery from a fast, tilted, spinning state) flips."""
+        """Per-motor thrusts (N) in [0, F_max] for one wrench (4,) or many (n, 4), giving up what the
+        motors cannot do in the order flight firmware does: collective thrust first, then yaw torque,
+        roll and pitch torque last. Clipping each motor instead gives up roll and pitch with the rest,
+        and a drone asked for more than its motors have (a recovery from a fast, tilted, spinning
+        state) flips."""
         w = np.asarray(wrench, float)
+        many = np.atleast_2d(w)
         f_max = self.params.max_motor_thrust_n
-        roll_pitch = self.wrench_to_thrust[:, 1:3] @ w[1:3]
-        spread = roll_pitch.max() - roll_pitch.min()
-        if spread > f_max:
-            roll_pitch *= f_max / spread
-        yaw = self.wrench_to_thrust[:, 3] * w[3]
+        roll_pitch = many[:, 1:3] @ self.wrench_to_thrust[:, 1:3].T  # (n, 4)
+        spread = roll_pitch.max(axis=1) - roll_pitch.min(axis=1)
+        roll_pitch *= (f_max / np.maximum(spread, f_max))[:, None]
+        yaw = many[:, 3:4] * self.wrench_to_thrust[None, :, 3]
         # the largest share s of the yaw torque with spread(roll_pitch + s yaw) <= f_max: for each
         # pair of motors whose difference grows with s, (f_max - (rp_i - rp_j)) / (yaw_i - yaw_j)
-        grows = yaw[:, None] - yaw[None, :]
-        room = f_max - (roll_pitch[:, None] - roll_pitch[None, :])
-        limits = room[grows > 1e-12] / grows[grows > 1e-12]
-        share = float(np.clip(limits.min(), 0.0, 1.0)) if limits.size else 1.0
-        torques = roll_pitch + share * yaw
+        grows = yaw[:, :, None] - yaw[:, None, :]
+        room = f_max - (roll_pitch[:, :, None] - roll_pitch[:, None, :])
+        rising = grows > 1e-12
+        limits = np.where(rising, room / np.where(rising, grows, 1.0), np.inf)
+        share = np.clip(limits.min(axis=(1, 2)), 0.0, 1.0)
+        torques = roll_pitch + share[:, None] * yaw
         # collective thrust: as asked where it fits beside the torques, else the nearest that does
-        each = float(np.clip(self.wrench_to_thrust[0, 0] * w[0], -torques.min(), f_max - torques.max()))
-        return np.clip(each + torques, 0.0, f_max)
+        each = np.clip(self.wrench_to_thrust[0, 0] * many[:, 0], -torques.min(axis=1), f_max - torques.max(axis=1))
+        out = np.clip(each[:, None] + torques, 0.0, f_max)
+        return out if w.ndim == 2 else out[0]
 
     def attitude_first_rpm(self, wrench: np.ndarray) -> np.ndarray:
-        """(4,) motor speeds (rpm) for one wrench, saturated attitude first (see attitude_first_thrusts)."""
+        """Motor speeds (rpm) for one wrench (4,) or many (n, 4), saturated attitude first (see
+        attitude_first_thrusts)."""
         return np.sqrt(self.attitude_first_thrusts(wrench) / self.params.kf_n_per_rpm2)
 
     def wrench_from_rpm(self, rpm: np.ndarray) -> np.ndarray:
@@ -172,26 +180,60 @@ def zero_order_hold(a: np.ndarray, b: np.ndarray, dt_s: float) -> tuple[np.ndarr
     return phi[:n, :n], phi[:n, n:]
 
 
+def disturbance_zoh(a_c: np.ndarray, dt_s: float) -> np.ndarray:
+    """(12, 3) how a constant world-frame acceleration (m/s²) on the velocity states enters one step of
+    x' = A_c x held over dt_s."""
+    e = np.zeros((N_STATES, 3))
+    e[VEL] = np.eye(3)
+    return zero_order_hold(a_c, e, dt_s)[1]
+
+
 @dataclass(frozen=True)
 class LinearModel:
-    """Discrete hover model x+ = A x + B du at a fixed control period."""
+    """Discrete model x+ = A x + B du (+ B_d d, a constant acceleration d) at a fixed control period.
+
+    interface: what du is (see the module docstring). input_matrix, input_lower, input_upper: what
+    the drone can do, as G du in [lower, upper] (motors: each motor's thrust deviation; attitude: the
+    setpoints' own limits). input_scale: the size of each input, to keep a QP well conditioned.
+    """
 
     a: np.ndarray
     b: np.ndarray
     dt_s: float
     params: DroneParams
+    interface: ControlInterface
+    disturbance_b: np.ndarray  # (12, 3) B_d
+    input_matrix: np.ndarray  # (r, 4) G
+    input_lower: np.ndarray  # (r,)
+    input_upper: np.ndarray  # (r,)
+    input_scale: np.ndarray  # (4,)
 
     @classmethod
     def hover(cls, dt_s: float, params: DroneParams = CF2X) -> LinearModel:
+        """The motor interface: the rigid body at hover, inputs thrust and torques held over dt_s."""
         if not dt_s > 0:
             raise ValueError(f"dt_s must be positive, got {dt_s}")
         a_c, b_c = continuous_hover_model(params)
         a_d, b_d = zero_order_hold(a_c, b_c, dt_s)
-        return cls(a=a_d, b=b_d, dt_s=dt_s, params=params)
+        hover_motor = params.weight_n / 4.0
+        max_torque = params.max_motor_thrust_n * params.arm_m / np.sqrt(2.0)
+        return cls(a=a_d, b=b_d, dt_s=dt_s, params=params, interface=ControlInterface.MOTORS,
+                   disturbance_b=disturbance_zoh(a_c, dt_s), input_matrix=Mixer(params).wrench_to_thrust,
+                   input_lower=np.full(4, -hover_motor), input_upper=np.full(4, params.max_motor_thrust_n - hover_motor),
+                   input_scale=np.array([params.weight_n, max_torque, max_torque,
+                                         params.max_motor_thrust_n * params.yaw_per_thrust_m]))
 
     @cached_property
     def mixer(self) -> Mixer:
         return Mixer(self.params)
+
+    def realised(self, u: np.ndarray) -> np.ndarray:
+        """(4,) the absolute input the drone really takes when asked for u: the motors' saturation, or
+        the setpoint clipped to the attitude loop's limits."""
+        if self.interface is ControlInterface.MOTORS:
+            return self.mixer.saturate(u)
+        hover = self.params.hover_input
+        return hover + np.clip(np.asarray(u, float) - hover, self.input_lower, self.input_upper)
 
 
 def rotation_matrix(euler_rad: np.ndarray) -> np.ndarray:

@@ -95,7 +95,7 @@ def test_the_actuator_flies_the_newest_command_covering_a_tick_at_the_row_planne
 
 
 def test_a_delayed_pilot_plans_from_the_predicted_state_and_reports_from_the_measured_one():
-    pilot = Pilot(0, [0.0, 0.0, 1.0], [1.0, 0.0, 1.0], PilotConfig(rpm_ahead_ticks=4))
+    pilot = Pilot(0, [0.0, 0.0, 1.0], [1.0, 0.0, 1.0], PilotConfig(commands_ahead_ticks=4))
     state = np.zeros(12)
     state[POS] = [0.0, 0.0, 1.0]
     first = pilot.step(0, state, [], delay_ticks=0)
@@ -107,10 +107,10 @@ def test_a_delayed_pilot_plans_from_the_predicted_state_and_reports_from_the_mea
     np.testing.assert_array_equal(step.trajectory_m[0], state[POS])  # stage 0 = the state's tick
     assert 0.015 < step.result.states[0, 0] - state[0] < 0.03
     np.testing.assert_allclose(step.trajectory_m[2:], step.result.states[:-2, POS])
-    assert step.rpm_ahead.shape == (4, 4) and np.all(step.rpm_ahead >= 0)
+    assert step.command_ahead.shape == (4, 4) and np.all(step.command_ahead >= 0)
     # what it expects to be flown at its own aim tick is what it sends as rpm
     np.testing.assert_allclose(pilot.model.mixer.rpm(pilot.model.params.hover_input + pilot.schedule.at(3)),
-                               step.rpm, rtol=1e-9)
+                               step.command, rtol=1e-9)
 
 
 def test_a_one_tick_command_delay_rocks_an_uncompensated_swap_and_not_a_compensated_one():
