@@ -58,7 +58,8 @@ class TerminalSet:
 
 def closed_loop_constraints(model: LinearModel, lqr: Lqr, max_speed_mps=2.0, max_angle_rad=0.5,
                             thrust_min_weights=0.5, thrust_max_weights=1.5) -> tuple[np.ndarray, np.ndarray]:
-    """G x <= g: state limits and, through u = -K x, every input limit (the model's own, e.g. per-motor thrust, and total thrust)."""
+    """G x <= g: state limits and, through u = -K x, every input limit (the model's own, e.g. per-motor
+    thrust, and total thrust)."""
     p = model.params
     rows, rhs = [], []
     for sl, limit in ((VEL, max_speed_mps), (ANG, max_angle_rad)):
