@@ -1,8 +1,9 @@
-"""The agent process of one drone: states in, output MPC, motor commands and plan out.
+"""The agent process of one drone: states in, output MPC, commands (motor speeds or attitude setpoints,
+the scenario's [mpc] interface) and plan out.
 
 `python -m agents --connect ENDPOINT --run RUN --id ID --start X,Y,Z --goal X,Y,Z`. It joins through
 the world's join queryable (which also hands it the run's scenario), asks the planner for a path,
-then answers every state tick with a motor command for that tick and its plan.
+then answers every state tick with a command for that tick and its plan.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from agents.control.planes import Neighbours
 from agents.flags import add_agent_arguments
 from agents.planning import spacetime_reference
 from agents.planning.reference import Reference
-from swarm.core.choices import Clock, ControlCommand, DroneMode, EventKind, ExitCode
+from swarm.core.choices import Clock, ControlCommand, ControlInterface, DroneMode, EventKind, ExitCode
 from swarm.core.scenario import Scenario, scenario_from_toml_text
 from swarm.core.vehicle import POS
 from swarm.protocol import keys, wire
@@ -133,6 +134,7 @@ class AgentNode:
         self.clock = reply.clock
         self.pilot = Pilot(self.drone_id, self.start_m, self.goal_m, pilot_config(self.scenario))
         self.mixer = self.pilot.model.mixer
+        self.flies_attitude = self.pilot.model.interface is ControlInterface.ATTITUDE
         self.request_path()
         # only now can it answer every tick: the world holds the drone and does not wait for it until then
         self._events_pub.put(wire.Event(sim_time_s=0.0, tick=reply.tick, kind=EventKind.READY, drone_id=self.drone_id,
@@ -321,7 +323,7 @@ class AgentNode:
             if self.clock == Clock.REALTIME and len(states.command_lag_ticks):
                 self.latency.observe(int(states.command_lag_ticks[rows[0]]), skipped_ticks=skipped_ticks)
                 delay_ticks = self.latency.ticks
-            flown_wrench = self.mixer.wrench_from_rpm(states.rpm_flown[rows[0]]) if len(states.rpm_flown) else None
+            flown_wrench = self._flown(states, rows[0])
             t1 = time.perf_counter()
             step = self.pilot.step(states.tick, x0, neighbours, delay_ticks, flown_wrench)
             self.maybe_replan(x0)
@@ -334,15 +336,29 @@ class AgentNode:
             self.timing_s[3] += 1
         return ExitCode.OK
 
+    def _flown(self, states: wire.DroneStates, row: int) -> np.ndarray | None:
+        """What the world flew in the step before these states, as this agent's model input (None
+        when the world does not say)."""
+        if self.flies_attitude:
+            return states.setpoints_flown[row] if len(states.setpoints_flown) else None
+        return self.mixer.wrench_from_rpm(states.rpm_flown[row]) if len(states.rpm_flown) else None
+
     def _publish(self, states: wire.DroneStates, step) -> None:
         """The command (with the predicted trajectory the world relays to the neighbours) every tick:
         the world waits for it. The full plan for the recorder and the supervisor only every
         PLANES_EVERY_TICKS ticks, carrying the solver figures of the ticks in between."""
         tick = int(states.tick)
         self._seq += 1
-        self._cmd_pub.put(wire.MotorCommand.pack_fields(
-            drone_id=self.drone_id, tick=tick, rpm=step.rpm, seq=self._seq, trajectory_m=step.trajectory_m,
-            aim_tick=step.aim_tick, rpm_ahead=step.rpm_ahead))
+        if self.flies_attitude:
+            thrust, roll, pitch, yaw_rate = (float(v) for v in step.command)
+            self._cmd_pub.put(wire.AttitudeCommand.pack_fields(
+                drone_id=self.drone_id, tick=tick, thrust_n=thrust, roll_rad=roll, pitch_rad=pitch,
+                yaw_rate_radps=yaw_rate, seq=self._seq, trajectory_m=step.trajectory_m, aim_tick=step.aim_tick,
+                setpoints_ahead=step.command_ahead))
+        else:
+            self._cmd_pub.put(wire.MotorCommand.pack_fields(
+                drone_id=self.drone_id, tick=tick, rpm=step.command, seq=self._seq, trajectory_m=step.trajectory_m,
+                aim_tick=step.aim_tick, rpm_ahead=step.command_ahead))
         if tick % wire.PLANES_EVERY_TICKS and len(self._earlier_ticks) < MAX_UNPUBLISHED_TICKS:
             self._remember(tick, step)
             self._unpublished = (states, step)

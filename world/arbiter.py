@@ -3,7 +3,8 @@
 Pure: no bus, no physics engine, no threads, no clock of its own. The world node calls it with its
 lock held, passes in the times (monotonic seconds), the tick and the drones' physics states, and acts
 on what it returns: `Report`s to publish (events, and faults for the statistics), and per drone per
-tick a `FlyRow` (the agent's motor speeds) or a `HoverAt` (the hover-hold controller's target).
+tick a `FlyRow` (the agent's motor speeds, or its setpoints for the attitude loop) or a `HoverAt` (the
+hover-hold controller's target).
 
 A drone's slot goes WAITING (spawned, until its agent says "ready") -> FLOWN -> HELD (agent lost,
 silent or late; a silent one that answers again, or a late one in time again, is FLOWN again), and
@@ -21,7 +22,8 @@ from typing import Protocol
 
 import numpy as np
 
-from swarm.core.choices import DroneMode, EventKind, HoldReason
+from swarm.core.attitude import setpoint_limits
+from swarm.core.choices import ControlInterface, DroneMode, EventKind, HoldReason
 from swarm.core.command_buffer import MAX_DELAY_TICKS, CommandBuffer
 from swarm.core.scenario import MAX_FAULT_DELAY_MS
 from swarm.core.vehicle import CF2X
@@ -75,8 +77,14 @@ GUARD_SETTLED_MPS = 0.3
 # MAX_DELAY_TICKS and this late is taken as today: not flown, counted too late.
 MAX_ANSWER_AGE_S = 2 * MAX_FAULT_DELAY_MS / 1000.0 + 10.0
 # A command's rpm above the motor limit (what the world flies, and what an agent's mixer clips to)
-# are refused; this much above it is float noise.
+# are refused; this much above it is float noise. So are setpoints beyond the attitude loop's limits.
 RPM_TOLERANCE = 1.0
+SETPOINT_TOLERANCE = 1e-6
+SETPOINT_NAMES = ("thrust_n", "roll_rad", "pitch_rad", "yaw_rate_radps")
+# The attitude loop's watchdog: with no new setpoint it keeps flying the last one this long (s), then
+# levels and holds position (the bridging hover-hold), reported as a fault (the Crazyflie levels
+# after 0.5 s; a swarm's neighbours are closer than that)
+WATCHDOG_S = 0.1
 
 _YAW = 8  # index of the yaw in a (12,) state [pos 3, vel 3, roll pitch yaw, body rates 3]
 
@@ -100,16 +108,17 @@ class SlotState(enum.Enum):
 
 
 class Command(Protocol):
-    """What the arbiter reads of a motor command (`swarm.protocol.wire.MotorCommand` is one)."""
+    """What the arbiter reads of a command (`swarm.protocol.wire.MotorCommand` and `AttitudeCommand`)."""
 
+    INTERFACE: ControlInterface  # what its rows are: motor rpm, or attitude setpoints
     drone_id: int
     tick: int  # the state tick it answers
-    rpm: np.ndarray  # (4,) for its first tick
-    rpm_ahead: np.ndarray  # (K, 4) for the K ticks after
     trajectory_m: np.ndarray  # (T, 3) the agent's predicted positions, stage 0 = tick; may be empty
 
     @property
-    def first_tick(self) -> int: ...  # the tick at whose step rpm are flown
+    def first_tick(self) -> int: ...  # the tick at whose step its first row is flown
+
+    def rows(self) -> np.ndarray: ...  # (1 + K, 4) for its first tick and the K after
 
 
 @dataclass
@@ -120,8 +129,9 @@ class Slot:
     start_m: np.ndarray
     goal_m: np.ndarray
     state: SlotState = SlotState.WAITING
-    # the motor speeds of the last few commands: rpm for their first tick and the planned ones after
-    rpm_plans: CommandBuffer = field(default_factory=CommandBuffer)
+    # the last few commands' rows (rpm or setpoints) for their first tick and the planned ones after
+    plans: CommandBuffer = field(default_factory=CommandBuffer)
+    interface: ControlInterface = ControlInterface.MOTORS  # of its latest command
     command_tick: int = -1  # the state tick the latest command answers
     command_lag_ticks: int = -1  # how late it came (world tick it arrived for - command_tick)
     command_wall_s: float = 0.0
@@ -186,20 +196,23 @@ class Awaited:
 
 @dataclass(frozen=True)
 class FlyRow:
-    """Fly these motor speeds (the agent's command) for the tick."""
+    """Fly the agent's command for the tick: (4,) motor rpm, or setpoints for the attitude loop."""
 
     drone_id: int
-    rpm: np.ndarray
+    interface: ControlInterface
+    values: np.ndarray
 
 
 @dataclass(frozen=True)
 class HoverAt:
-    """Fly the hover-hold controller to this position and heading (moving at velocity, if given)."""
+    """Fly the hover-hold controller to this position and heading (moving at velocity, if given): by
+    motor speeds, or through the drone's attitude loop (`interface`, the one its agent flies by)."""
 
     drone_id: int
     position_m: np.ndarray
     yaw_rad: float
     velocity_mps: np.ndarray | None = None
+    interface: ControlInterface = ControlInterface.MOTORS
 
 
 Flight = FlyRow | HoverAt
@@ -209,6 +222,7 @@ Flight = FlyRow | HoverAt
 class Counts:
     deadline_misses: int = 0
     too_late: int = 0  # commands not flown: more than MAX_DELAY_TICKS late
+    watchdog: int = 0  # attitude loops that ran out of setpoints
     joins: int = 0
     leaves: int = 0
 
@@ -218,12 +232,15 @@ class Arbiter:
 
     def __init__(self, contains: Callable[[tuple[float, ...]], bool], control_dt_s: float,
                  hang_timeout_s: float = HANG_TIMEOUT_S, max_rpm: float = CF2X.max_rpm,
-                 warm_up_answers: int = WARM_UP_ANSWERS):
+                 warm_up_answers: int = WARM_UP_ANSWERS, interface: ControlInterface = ControlInterface.MOTORS):
         self.contains = contains  # whether a start position lies inside the world's bounds
         self.control_dt_s = control_dt_s
         # how late (world ticks past the tick answered) a command may come and still be taken
         self.max_answer_age_ticks = max(math.ceil(MAX_ANSWER_AGE_S / control_dt_s - 1e-9), MAX_DELAY_TICKS + 1)
         self.max_rpm = max_rpm  # the motor limit the world's physics flies (world.physics: CF2X)
+        self.setpoint_lower, self.setpoint_upper = setpoint_limits(CF2X)
+        self.watchdog_ticks = max(1, round(WATCHDOG_S / control_dt_s))
+        self.interface = interface  # the run's: how a drone is held before its agent has said otherwise
         self.hang_timeout_s = hang_timeout_s
         self.hang_grace_s = min(ANSWER_GRACE_S, hang_timeout_s)
         self.warm_up_answers = warm_up_answers  # answers an agent may give slowly after it joins
@@ -254,7 +271,7 @@ class Arbiter:
         if not self.contains(tuple(start_m)):
             return Outcome(refusal=f"start {[round(float(v), 3) for v in start_m]} is outside the world bounds")
         if slot is None:
-            self.pending.append(Slot(drone_id, start_m.copy(), goal_m.copy(), pid=pid, host=host))
+            self.pending.append(self._slot(drone_id, start_m, goal_m, pid, host))
             return Outcome(changed=True)
         slot.agent_alive, slot.pid, slot.host, slot.ready = True, pid, host, False
         slot.state = SlotState.WAITING
@@ -262,11 +279,22 @@ class Arbiter:
         slot.command_wall_s = now
         slot.misses_in_row = 0
         slot.trajectory_m, slot.trajectory_tick = None, -1
-        slot.rpm_plans.clear()
+        slot.plans.clear()
         slot.in_time_ticks.fill(-1)
         slot.command_lag_ticks = -1
         slot.answers = 0
         return Outcome(True, [Report(EventKind.REJOIN, drone_id, f"agent pid {pid} on {host} took drone {drone_id} back")])
+
+    def _slot(self, drone_id: int, start_m: np.ndarray, goal_m: np.ndarray, pid: int, host: str) -> Slot:
+        slot = Slot(drone_id, start_m.copy(), goal_m.copy(), pid=pid, host=host)
+        self._fly_by(slot, self.interface)
+        return slot
+
+    def _fly_by(self, slot: Slot, interface: ControlInterface) -> None:
+        """From now on the slot's commands (and its holds) are of this interface."""
+        slot.interface = interface
+        slot.plans.clear()
+        slot.plans.last_row_ticks = 1 if interface is ControlInterface.MOTORS else self.watchdog_ticks
 
     def ready(self, drone_id: int) -> Outcome:
         """Its agent is ready: a waiting drone is flown from the next tick on."""
@@ -295,11 +323,11 @@ class Arbiter:
         return Outcome(True, [Report(EventKind.AGENT_LOST, drone_id, f"agent of drone {drone_id} is gone (liveliness lost)",
                                      fault=True, after_s=LOSS_CONFIRM_S)])
 
-    def accept_command(self, cmd: Command, tick: int, now: float, take_rpm: bool = True,
+    def accept_command(self, cmd: Command, tick: int, now: float, take_values: bool = True,
                        take_trajectory: bool = True) -> Outcome:
         """The agent answered tick cmd.tick (at `now`, while the world is at `tick`, the newest tick
         whose states it has published); its rpm and trajectory take effect unless they were lost
-        (take_rpm, take_trajectory False). One out of range (see `out_of_range`) is refused
+        (take_values, take_trajectory False). One out of range (see `out_of_range`) is refused
         (Outcome.refusal): the caller counts it as a rejected message."""
         slot = self.slots.get(cmd.drone_id)
         if slot is None or not slot.agent_alive:
@@ -310,13 +338,14 @@ class Arbiter:
         if cmd.tick < slot.command_tick:
             return Outcome()  # older than what we have: out of order
         first_tick = cmd.first_tick
-        if take_rpm:
+        if take_values:
             slot.command_lag_ticks = max(self.open_tick - cmd.tick, 0)
             # one that came later than an agent can plan ahead for is not flown: an overloaded
             # machine or a slow link is better served by the hover-hold than by stale plans
             if slot.command_lag_ticks <= MAX_DELAY_TICKS:
-                rows = np.vstack((cmd.rpm, cmd.rpm_ahead)) if len(cmd.rpm_ahead) else cmd.rpm[None, :]
-                slot.rpm_plans.add(first_tick, rows)
+                if cmd.INTERFACE is not slot.interface:  # an agent that changes what it sends
+                    self._fly_by(slot, cmd.INTERFACE)
+                slot.plans.add(first_tick, cmd.rows())
             else:
                 self.counts.too_late += 1
         if take_trajectory and len(cmd.trajectory_m):
@@ -328,7 +357,7 @@ class Arbiter:
             ring = cmd.tick % SLOW_ANSWER_WINDOW_TICKS
             self._slowest_answer_s[ring] = max(self._slowest_answer_s[ring], now - self._asked[1])
         # flown at all: in time for its tick, or the one after (a command covers that one too)
-        if take_rpm and self.open_tick <= first_tick + 1 and slot.command_lag_ticks <= MAX_DELAY_TICKS:
+        if take_values and self.open_tick <= first_tick + 1 and slot.command_lag_ticks <= MAX_DELAY_TICKS:
             slot.in_time_ticks[first_tick % LATE_WINDOW_TICKS] = first_tick
         # a hung agent that speaks again takes its drone back (a late one must be in time again, one
         # caught by the ground guard must have settled)
@@ -340,7 +369,8 @@ class Arbiter:
         """Why a well-formed command cannot be an agent's answer ("" if it can): it answers a tick the
         world (at `tick`) has not published, or one more than max_answer_age_ticks before the tick
         it is taken at; it aims more than MAX_DELAY_TICKS past its tick (no agent plans further
-        ahead); or it asks a motor for more than the motor limit (an agent's mixer clips to it)."""
+        ahead); or it asks a motor for more than the motor limit (an agent's mixer clips to it), or the
+        attitude loop for a setpoint beyond its limits."""
         if cmd.tick > tick:
             return f"command for tick {cmd.tick}: the world is at tick {tick}"
         if self.open_tick - cmd.tick > self.max_answer_age_ticks:
@@ -349,9 +379,17 @@ class Arbiter:
         lead = cmd.first_tick - cmd.tick
         if not 0 <= lead <= MAX_DELAY_TICKS:
             return f"command for tick {cmd.tick} aims at tick {cmd.first_tick}: more than {MAX_DELAY_TICKS} ticks ahead"
-        fastest = max(float(np.max(cmd.rpm)), float(np.max(cmd.rpm_ahead)) if len(cmd.rpm_ahead) else 0.0)
-        if not fastest <= self.max_rpm + RPM_TOLERANCE:
-            return f"command for tick {cmd.tick}: {fastest:.1f} rpm is above the motor limit {self.max_rpm:.1f} rpm"
+        rows = cmd.rows()
+        if cmd.INTERFACE is ControlInterface.MOTORS:
+            fastest = float(np.max(rows))
+            if not fastest <= self.max_rpm + RPM_TOLERANCE:
+                return f"command for tick {cmd.tick}: {fastest:.1f} rpm is above the motor limit {self.max_rpm:.1f} rpm"
+            return ""
+        outside = (rows < self.setpoint_lower - SETPOINT_TOLERANCE) | (rows > self.setpoint_upper + SETPOINT_TOLERANCE)
+        if np.any(outside):
+            row, col = (int(i[0]) for i in np.nonzero(outside))
+            return (f"command for tick {cmd.tick}: {SETPOINT_NAMES[col]} {rows[row, col]:.3g} is outside the attitude "
+                    f"loop's [{self.setpoint_lower[col]:.3g}, {self.setpoint_upper[col]:.3g}]")
         return ""
 
     def accept_trajectory(self, drone_id: int, tick: int, trajectory_m: np.ndarray) -> None:
@@ -457,7 +495,7 @@ class Arbiter:
         """Realtime, once a tick at its deadline: count the flown drones no command aims at (late, lost
         or not sent); hold the drones whose agents cannot keep up, give them back once they do again."""
         late = [s for s in self.slots.values()
-                if s.state is SlotState.FLOWN and s.agent_alive and not s.rpm_plans.row_for(tick)[1]]
+                if s.state is SlotState.FLOWN and s.agent_alive and not s.plans.row_for(tick)[1]]
         reports = self._count_misses(late, now, state_of)
         window_start = tick - LATE_WINDOW_TICKS
         for slot in self.slots.values():
@@ -513,15 +551,17 @@ class Arbiter:
         for row, drone_id in enumerate(ids):
             slot = self.slots[int(drone_id)]
             flown = slot.state is SlotState.FLOWN
-            rpm, fresh = slot.rpm_plans.row_for(tick) if flown else (None, False)
-            if rpm is not None:
+            values, fresh = slot.plans.row_for(tick) if flown else (None, False)
+            if values is not None:
                 slot.misses_in_row = 0 if fresh else slot.misses_in_row
                 slot.gap_hold_m = None
-                flights.append(FlyRow(slot.drone_id, rpm))
+                flights.append(FlyRow(slot.drone_id, slot.interface, values))
                 continue
             velocity = None
             if flown:  # a gap in its commands: follow its plan closed loop, else stop
                 if slot.gap_hold_m is None:
+                    if slot.interface is ControlInterface.ATTITUDE and slot.command_tick >= 0:
+                        self.counts.watchdog += 1
                     slot.gap_hold_m, slot.gap_yaw_rad = state12[row, :3].copy(), float(state12[row, _YAW])
                 hold, yaw = slot.gap_hold_m, slot.gap_yaw_rad
                 planned = self._planned_point(slot, tick)
@@ -531,7 +571,7 @@ class Arbiter:
             else:
                 hold = slot.hold_position_m if slot.hold_position_m is not None else slot.start_m
                 yaw = slot.hold_yaw_rad
-            flights.append(HoverAt(slot.drone_id, hold, yaw, velocity))
+            flights.append(HoverAt(slot.drone_id, hold, yaw, velocity, slot.interface))
         return flights
 
     # ---- helpers ----------------------------------------------------------------------------------

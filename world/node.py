@@ -1,8 +1,10 @@
-"""The world process: steps PyBullet, publishes drone states every control tick, applies motor commands.
+"""The world process: steps PyBullet, publishes drone states every control tick, applies the agents'
+commands (motor speeds, or setpoints for each drone's own attitude loop).
 
 Run as `python -m world --run-dir DIR --run-id RUN --listen ENDPOINT`. It hosts the run's Zenoh
 router (every other process connects to its endpoint), answers join requests, watches the agents'
-liveliness, and holds any drone whose agent died or went silent with an on-board hover-hold.
+liveliness, and holds any drone whose agent died or went silent with an on-board hover-hold (through
+the drone's attitude loop, as its firmware would).
 
 This is the shell: the bus callbacks, the tick loop, the physics and the publishing. Who flies each
 drone, and what it flies each tick, is world.arbiter's to decide.
@@ -18,14 +20,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm.core.choices import Clock, ControlCommand, EventKind, ExitCode, StopReason
+from swarm.core.attitude import attitude_model
+from swarm.core.choices import Clock, ControlCommand, ControlInterface, EventKind, ExitCode, StopReason
 from swarm.core.hold import HoverHold
-from swarm.core.scenario import Scenario, load_scenario, to_toml
+from swarm.core.scenario import MIN_CONTROL_HZ, Scenario, load_scenario, to_toml
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig
 from swarm.shell.process import ProcessShell, run_profiled, service_parser
 from swarm.shell.runtime import OncePerKind, write_json_atomic
-from world.arbiter import HANG_TIMEOUT_S, Arbiter, FlyRow, Report
+from world.arbiter import HANG_TIMEOUT_S, Arbiter, HoverAt, Report
 from world.link_faults import DelayLine, LinkFaults
 from world.physics import PhysicsWorld
 
@@ -54,12 +57,17 @@ class WorldNode:
         self.duration_s = w.duration_s
         self.wait_for = wait_for
         self.command_deadline_s = command_deadline_s
-        self.arbiter = Arbiter(w.contains, self.control_dt_s, hang_timeout_s)
+        self.arbiter = Arbiter(w.contains, self.control_dt_s, hang_timeout_s, interface=scenario.mpc.interface)
         self.physics = PhysicsWorld(physics_hz=w.physics_hz, bounds=w.bounds, aero=w.aero)
         self.obstacle_bodies = {}
         for ob in w.obstacles:
             self.obstacle_bodies[self.physics.add_obstacle(ob.kind, ob.center, ob.size)] = ob
-        self.hover_hold = HoverHold(self.control_dt_s)
+        # the firmware's fallback: position hold at the control rate, by motor speeds for a drone flown by
+        # them (48 Hz and more), else on top of its attitude loop
+        attitude_hold = HoverHold(attitude_model(self.control_dt_s, w.physics_dt_s))
+        motor_rate = w.control_hz >= MIN_CONTROL_HZ[ControlInterface.MOTORS]
+        self.hover_holds = {ControlInterface.MOTORS: HoverHold(self.control_dt_s) if motor_rate else attitude_hold,
+                            ControlInterface.ATTITUDE: attitude_hold}
         self.masses = {d.id: d.mass_kg for d in scenario.drones}
         self.lock = threading.Lock()
         self.commands_changed = threading.Condition(self.lock)
@@ -111,7 +119,9 @@ class WorldNode:
 
     def _on_command(self, key: str, payload: bytes) -> None:
         try:
-            cmd = wire.MotorCommand.unpack(payload)
+            cmd = wire.decode(payload)
+            if not isinstance(cmd, wire.COMMAND_TYPES):
+                raise wire.WireError("type", f"{cmd.TYPE} is not a command")
             if keys.parse_agent_key(key) != cmd.drone_id:
                 raise wire.WireError("forged", f"command for drone {cmd.drone_id} on the key of another drone")
         except wire.WireError as err:
@@ -121,7 +131,7 @@ class WorldNode:
             self.rejected("key", str(err))
             return
         if self._delay_line is None or not self.link_faults.any_for(cmd.drone_id):
-            self._accept_command(cmd, take_rpm=True, take_trajectory=True)
+            self._accept_command(cmd, take_values=True, take_trajectory=True)
             return
         with self.lock:  # the counts are the world's
             rpm_ms, trajectory_ms = self.link_faults.answer_delays_ms(cmd.drone_id, cmd.tick)
@@ -135,15 +145,16 @@ class WorldNode:
         else:
             callback(*args)
 
-    def _accept_trajectory(self, cmd: wire.MotorCommand) -> None:
+    def _accept_trajectory(self, cmd: wire.MotorCommand | wire.AttitudeCommand) -> None:
         """A trajectory that came late over a lossy link (its command went ahead)."""
         with self.lock:
             self.arbiter.accept_trajectory(cmd.drone_id, cmd.tick, cmd.trajectory_m)
 
-    def _accept_command(self, cmd: wire.MotorCommand, take_rpm: bool, take_trajectory: bool) -> None:
+    def _accept_command(self, cmd: wire.MotorCommand | wire.AttitudeCommand, take_values: bool,
+                        take_trajectory: bool) -> None:
         """The agent answered tick cmd.tick; its rpm and trajectory take effect unless they were lost."""
         with self.lock:
-            outcome = self.arbiter.accept_command(cmd, self.tick, time.monotonic(), take_rpm, take_trajectory)
+            outcome = self.arbiter.accept_command(cmd, self.tick, time.monotonic(), take_values, take_trajectory)
             if outcome.refusal:  # a tick not published or too old, aimed too far ahead, rpm over the limit
                 self.rejected("range", outcome.refusal)
             elif outcome.changed:
@@ -252,7 +263,7 @@ class WorldNode:
             tick=self.tick, sim_time_s=self.tick * self.control_dt_s, ids=st.ids, position_m=st.position,
             quaternion_xyzw=st.quaternion, euler_rad=st.euler, velocity_mps=st.velocity,
             body_rates_radps=st.body_rates, mode=modes, trajectories_m=trajectories, trajectory_tick=ticks,
-            command_lag_ticks=lags, rpm_flown=self.physics.all_rpm()))
+            command_lag_ticks=lags, rpm_flown=self.physics.all_rpm(), setpoints_flown=self.physics.all_setpoints()))
         return st.state12
 
     def _collect_commands(self, tick_start_wall: float) -> None:
@@ -283,11 +294,18 @@ class WorldNode:
             self._report(self.arbiter.guard_ground(self.tick, ids, state12, w.bounds[0][2], w.flight_floor_m,
                                                    time.monotonic()))
             for row, flight in enumerate(self.arbiter.decide(self.tick, ids, state12)):
-                if isinstance(flight, FlyRow):
-                    self.physics.set_rpm(flight.drone_id, flight.rpm)
+                if isinstance(flight, HoverAt):
+                    hold = self.hover_holds[flight.interface]
+                    if hold.model.interface is ControlInterface.MOTORS:
+                        self.physics.set_rpm(flight.drone_id, hold.rpm(state12[row], flight.position_m, flight.yaw_rad,
+                                                                       flight.velocity_mps))
+                    else:
+                        self.physics.set_setpoint(flight.drone_id, hold.wrench(state12[row], flight.position_m,
+                                                                               flight.yaw_rad, flight.velocity_mps))
+                elif flight.interface is ControlInterface.MOTORS:
+                    self.physics.set_rpm(flight.drone_id, flight.values)
                 else:
-                    self.physics.set_rpm(flight.drone_id, self.hover_hold.rpm(state12[row], flight.position_m,
-                                                                              flight.yaw_rad, flight.velocity_mps))
+                    self.physics.set_setpoint(flight.drone_id, flight.values)
 
     def _check_contacts(self) -> None:
         touching = set()
@@ -373,6 +391,7 @@ class WorldNode:
         counts = self.arbiter.counts
         return {"ticks": self.tick, "sim_time_s": self.tick * self.control_dt_s,
                 "deadline_misses": counts.deadline_misses, "too_late_commands": counts.too_late,
+                "watchdog_trips": counts.watchdog,
                 "collisions": self.stats.collisions,
                 "contacts": self.stats.contacts, "faults": self.stats.faults, "joins": counts.joins,
                 "leaves": counts.leaves, "rejected_messages": dict(self.rejected.counts),

@@ -4,6 +4,8 @@ Frames: world is z-up, gravity -z. Each drone is a single rigid base link whose 
 of swarm.core.vehicle (x forward, y left, z up, origin at the centre of mass). Motors are driven by rpm; each
 substep applies per-motor thrust KF rpm^2 along body z at the motor position and the rotor drag
 torque KM sum(sign_i rpm_i^2) about body z, i.e. exactly the wrench swarm.core.vehicle.Mixer predicts.
+A drone given setpoints instead of rpm is flown by its own attitude loop (swarm.core.attitude), which
+sets its rpm from its attitude before every substep, as the drone's board would.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
+from swarm.core.attitude import AttitudeLoop
 from swarm.core.choices import ObstacleKind
 from swarm.core.vehicle import CF2X, DroneParams
 from world import aero as aero_model
@@ -117,10 +120,14 @@ class PhysicsWorld:
         self._body_of: dict[int, int] = {}  # drone id -> pybullet body
         self._drone_of: dict[int, int] = {}  # pybullet body -> drone id
         self._rpm_of: dict[int, np.ndarray] = {}
+        self._setpoint_of: dict[int, np.ndarray | None] = {}  # None: flown by rpm
         # Sorted views, rebuilt on add/remove.
         self._ids = np.zeros(0, dtype=int)
         self._bodies: list[int] = []
         self._rpm = np.zeros((0, 4))
+        self._setpoints = np.zeros((0, 4))
+        self._on_loop = np.zeros(0, dtype=bool)
+        self.attitude_loop = AttitudeLoop(params)
 
         xy = params.motor_positions_m
         self._motor_pos = [[float(x), float(y), 0.0] for x, y in xy]
@@ -209,6 +216,7 @@ class PhysicsWorld:
         self._body_of[drone_id] = body
         self._drone_of[body] = drone_id
         self._rpm_of[drone_id] = np.zeros(4)
+        self._setpoint_of[drone_id] = None
         self._rebuild()
 
     def remove_drone(self, drone_id: int) -> None:
@@ -216,6 +224,7 @@ class PhysicsWorld:
         body = self._body_of.pop(int(drone_id))
         del self._drone_of[body]
         del self._rpm_of[int(drone_id)]
+        del self._setpoint_of[int(drone_id)]
         p.removeBody(body, physicsClientId=self._cid)
         self._rebuild()
 
@@ -226,6 +235,12 @@ class PhysicsWorld:
         # Keep per-drone rpm rows as views into the sorted array so set_rpm writes one place.
         for row, i in enumerate(self._ids):
             self._rpm_of[int(i)] = self._rpm[row]
+        setpoints = [self._setpoint_of[int(i)] for i in self._ids]
+        self._on_loop = np.array([sp is not None for sp in setpoints], dtype=bool)
+        self._setpoints = np.array([np.zeros(4) if sp is None else sp for sp in setpoints]).reshape(-1, 4)
+        for row, i in enumerate(self._ids):
+            if self._on_loop[row]:
+                self._setpoint_of[int(i)] = self._setpoints[row]
 
     @property
     def drone_ids(self) -> list[int]:
@@ -254,6 +269,29 @@ class PhysicsWorld:
             log.warning("drone %s: non-finite rpm %s, motors set to 0", drone_id, rpm)
             rpm = np.nan_to_num(rpm, nan=0.0, posinf=self.params.max_rpm, neginf=0.0)
         np.clip(rpm, 0.0, self.params.max_rpm, out=self._rpm_of[int(drone_id)])
+        if self._setpoint_of[int(drone_id)] is not None:
+            self._setpoint_of[int(drone_id)] = None
+            self._rebuild()
+
+    def set_setpoint(self, drone_id: int, setpoint) -> None:
+        """Fly a drone by its attitude loop from now on: (4,) [thrust N, roll rad, pitch rad, yaw rate
+        rad/s], clipped to the loop's limits; held until changed. Non-finite: level, hover thrust."""
+        drone_id = int(drone_id)
+        sp = np.asarray(setpoint, float).reshape(4)
+        if not np.all(np.isfinite(sp)):
+            log.warning("drone %s: non-finite setpoint %s, levelled at hover thrust", drone_id, sp)
+            sp = self.params.hover_input.copy()
+        sp = np.clip(sp, self.attitude_loop.lower, self.attitude_loop.upper)
+        row = self._setpoint_of[drone_id]
+        if row is None:
+            self._setpoint_of[drone_id] = sp
+            self._rebuild()
+        else:
+            row[:] = sp
+
+    def all_setpoints(self) -> np.ndarray:
+        """(n, 4) copy of each drone's attitude-loop setpoint (zeros for a drone flown by rpm)."""
+        return np.where(self._on_loop[:, None], self._setpoints, 0.0)
 
     def rpm(self, drone_id: int) -> np.ndarray:
         """Copy of the commanded (clipped) rpm (4,)."""
@@ -264,17 +302,22 @@ class PhysicsWorld:
         return self._rpm.copy()
 
     def step(self, n_substeps: int = 1) -> None:
-        """Advance n_substeps physics steps, applying motor (and aero) forces before each one."""
+        """Advance n_substeps physics steps, applying motor (and aero) forces before each one (the
+        attitude loops set their drones' rpm first)."""
         cid = self._cid
         kf = self.params.kf_n_per_rpm2
-        rpm2 = self._rpm**2
-        thrust = kf * rpm2  # (n, 4) N
-        yaw_torque = (self.params.km_nm_per_rpm2 * (rpm2 @ self._yaw_signs)).tolist()
-        thrust_lists = thrust.tolist()
         apply_force = p.applyExternalForce
         apply_torque = p.applyExternalTorque
         link_frame = p.LINK_FRAME
-        for _ in range(int(n_substeps)):
+        looped = bool(self._on_loop.any())
+        for substep in range(int(n_substeps)):
+            if looped:
+                self._run_attitude_loops()
+            if looped or substep == 0:
+                rpm2 = self._rpm**2
+                thrust = kf * rpm2  # (n, 4) N
+                yaw_torque = (self.params.km_nm_per_rpm2 * (rpm2 @ self._yaw_signs)).tolist()
+                thrust_lists = thrust.tolist()
             # PyBullet clears external forces after every stepSimulation, so re-apply each substep.
             if self.aero and self._bodies:
                 motor_thrust, extra_force, positions = self._aero_terms(thrust)
@@ -289,6 +332,22 @@ class PhysicsWorld:
             self.physics_step += 1
         # Recomputed from the count so a long run does not accumulate float error.
         self.t_s = self.physics_step * self.dt_s
+
+    def _run_attitude_loops(self) -> None:
+        """Set the rpm of every drone on its attitude loop from its attitude now."""
+        cid = self._cid
+        rows = np.flatnonzero(self._on_loop)
+        get_pose, get_vel = p.getBasePositionAndOrientation, p.getBaseVelocity
+        to_euler, to_matrix = p.getEulerFromQuaternion, p.getMatrixFromQuaternion
+        raw = []
+        for row in rows:
+            body = self._bodies[row]
+            quat = get_pose(body, physicsClientId=cid)[1]
+            raw.append(to_euler(quat) + get_vel(body, physicsClientId=cid)[1] + to_matrix(quat))
+        att = np.array(raw, dtype=float)
+        rot = att[:, 6:15].reshape(-1, 3, 3)
+        body_rates = np.matmul(att[:, None, 3:6], rot)[:, 0, :]  # R^T w
+        self._rpm[rows] = self.attitude_loop.rpm(att[:, 0:3], body_rates, self._setpoints[rows])
 
     def _aero_terms(self, thrust: np.ndarray):
         """Per-motor thrust incl. ground effect (n, 4), extra world force (n, 3) as lists, positions."""

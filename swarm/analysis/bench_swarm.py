@@ -1,4 +1,6 @@
-"""`swarm bench swarm`: headless swarms of several sizes; real-time factor, solve times, CPU and memory.
+"""`swarm bench swarm`: headless swarms of several sizes; real-time factor, solve times, CPU and memory,
+for each interface and control rate asked for (motor commands at 48 Hz and attitude setpoints at 24 Hz
+by default).
 
 `cpu_s` and `rss_mb` are each process's totals (start-up included) from /proc/<pid>/stat and status.
 `cpu_ms_per_tick` is the CPU time (user + system, all threads) each process spent while the world
@@ -17,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.core.choices import ControlInterface
 from swarm.core.scenario import circle_swap, with_overrides
 from swarm.services.supervisor import Supervisor, new_run_id
 from swarm.shell.runtime import RunDir
@@ -98,8 +101,38 @@ def cpu_ms_per_tick(start: CpuSample | None, end: CpuSample) -> tuple[dict, int]
     return {k: None if v is None else round(v, 4) for k, v in values.items()}, ticks
 
 
-def run_one(n_drones: int, duration_s: float, clock: str, root: Path) -> dict:
-    scenario = with_overrides(circle_swap(n_drones), clock=clock, duration_s=duration_s)
+@dataclass(frozen=True)
+class Flight:
+    """What the agents send (`[mpc] interface`) and how often (`[world] control_hz`)."""
+
+    interface: ControlInterface
+    control_hz: int
+
+    @property
+    def label(self) -> str:
+        return f"{self.interface}@{self.control_hz}"
+
+
+DEFAULT_FLIGHTS = (Flight(ControlInterface.MOTORS, 48), Flight(ControlInterface.ATTITUDE, 24))
+
+
+def parse_flights(text: str) -> list[Flight]:
+    """"motors@48,attitude@24" -> Flights (ValueError naming the bad item; each rate is checked
+    against its interface by the scenario when it is built)."""
+    flights = []
+    for item in (part.strip() for part in text.split(",")):
+        name, _, hz = item.partition("@")
+        if name not in set(ControlInterface) or not hz.isdigit() or int(hz) < 1:
+            raise ValueError(f"expected INTERFACE@HZ with INTERFACE one of {', '.join(ControlInterface)}, got {item!r}")
+        flights.append(Flight(ControlInterface(name), int(hz)))
+    if not flights:
+        raise ValueError("no interface given")
+    return flights
+
+
+def run_one(n_drones: int, duration_s: float, clock: str, root: Path, flight: Flight = DEFAULT_FLIGHTS[0]) -> dict:
+    scenario = with_overrides(circle_swap(n_drones), clock=clock, duration_s=duration_s,
+                              interface=flight.interface, control_hz=flight.control_hz)
     run_id = new_run_id()
     probe: TickingProbe | None = None
 
@@ -122,6 +155,8 @@ def run_one(n_drones: int, duration_s: float, clock: str, root: Path) -> dict:
     ticks = max(1, round(s["sim_time_s"] * scenario.world.control_hz))
     return {
         "drones": n_drones,
+        "interface": str(flight.interface),
+        "control_hz": flight.control_hz,
         "clock": clock,
         "sim_time_s": s["sim_time_s"],
         "wall_time_s": s["wall_time_s"],
@@ -145,13 +180,15 @@ def run_one(n_drones: int, duration_s: float, clock: str, root: Path) -> dict:
     }
 
 
-def run(counts: list[int], duration_s: float, clock: str = "lockstep", progress=None) -> dict:
+def run(counts: list[int], duration_s: float, clock: str = "lockstep", progress=None,
+        flights: tuple[Flight, ...] | list[Flight] = DEFAULT_FLIGHTS) -> dict:
     results = []
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as tmp:
-        for n in counts:
-            if progress:
-                progress(f"{n} drones, {duration_s:g} s simulated, {clock}")
-            results.append(run_one(n, duration_s, clock, Path(tmp)))
+        for flight in flights:
+            for n in counts:
+                if progress:
+                    progress(f"{n} drones, {flight.label}, {duration_s:g} s simulated, {clock}")
+                results.append(run_one(n, duration_s, clock, Path(tmp), flight))
     return {"results": results}
 
 
@@ -160,19 +197,28 @@ def plot(results: list[dict], path: Path) -> Path:
     from matplotlib.figure import Figure  # the object API: Agg canvas, no pyplot, no display
     from matplotlib.ticker import FuncFormatter
 
-    drones = np.array([r["drones"] for r in results], float)
+    drones = np.array(sorted({r["drones"] for r in results}), float)
     fig = Figure(figsize=(11.0, 4.5), dpi=110, layout="constrained")
     rtf_ax, cpu_ax = fig.subplots(1, 2)
-    rtf = np.array([np.nan if r["real_time_factor"] is None else r["real_time_factor"] for r in results], float)
-    rtf_ax.plot(drones, rtf, "o-", color="black")
+    labels = list(dict.fromkeys(f"{r.get('interface', 'motors')}@{r.get('control_hz', 48)}" for r in results))
+    styles = ("-", "--", ":", "-.")
+    for label, style in zip(labels, styles * len(labels)):
+        rows = [r for r in results if f"{r.get('interface', 'motors')}@{r.get('control_hz', 48)}" == label]
+        x = np.array([r["drones"] for r in rows], float)
+        rtf = np.array([np.nan if r["real_time_factor"] is None else r["real_time_factor"] for r in rows], float)
+        rtf_ax.plot(x, rtf, "o" + style, color="black", label=label)
+        cpu_ax.set_prop_cycle(None)
+        for name in CPU_PROCESSES:
+            values = np.array([np.nan if (v := r["cpu_ms_per_tick"].get(name)) is None or v <= 0 else v for r in rows],
+                              float)
+            if np.isfinite(values).any():
+                cpu_ax.plot(x, values, "o" + style, label=f"{name.replace('_', ' ')} ({label})")
     rtf_ax.axhline(1.0, color="grey", lw=0.8, ls="--")
     rtf_ax.set(xscale="log", yscale="log", xlabel="drones", ylabel="real-time factor (sim s / wall s)",
                title=f"real-time factor ({results[0]['clock'] if results else ''})")
-    for name in CPU_PROCESSES:
-        values = np.array([np.nan if (v := r["cpu_ms_per_tick"].get(name)) is None or v <= 0 else v for r in results], float)
-        if np.isfinite(values).any():
-            cpu_ax.plot(drones, values, "o-", label=name.replace("_", " "))
-    cpu_ax.set(xscale="log", yscale="log", xlabel="drones", ylabel="CPU per tick [ms]", title="CPU per tick per process")
+    rtf_ax.legend(fontsize=8)
+    cpu_ax.set(xscale="log", yscale="log", xlabel="drones", ylabel="CPU per tick [ms]",
+               title="CPU per control tick per process")
     cpu_ax.legend(fontsize=8)
     plain = FuncFormatter(lambda v, _pos: f"{v:g}")
     two_five = FuncFormatter(lambda v, _pos: f"{v:g}" if v > 0 and round(v / 10 ** np.floor(np.log10(v))) in (2, 5) else "")

@@ -1,6 +1,6 @@
-"""`swarm study {horizon,weights,penalty,constraints}`: the paper's parameter sweeps (section V),
-each setting flown headless in lockstep through the real system (world, planner, recorder and one
-agent process per drone, started by `swarm.services.supervisor.Supervisor` as `swarm up` does).
+"""`swarm study {horizon,weights,penalty,constraints,interface}`: the paper's parameter sweeps (section V)
+and the comparison of the two control interfaces, each setting flown headless through the real system
+(world, planner, recorder and one agent process per drone, started by `swarm.services.supervisor.Supervisor` as `swarm up` does).
 
 Every study writes into `--out` (default `studies/<kind>-<time>`): `<kind>.csv` (comment lines
 starting with `#` say what was run and define every derived column), PNG figures, `study.md` (the
@@ -13,7 +13,10 @@ times — the horizon study, which measures them, is best run with `--jobs 1`.
 - weights (Figs. 6-7): q_position = 15, 50, 150, 500 at r_input = 10, and r_input = 1, 10, 100, 1000 at
   q_position = 150, on `hover`;
 - penalty (Fig. 11): slack_weight = 1e1 … 1e6 on `crossing-soft`;
-- constraints (Fig. 10): hard, soft and none on the head-on crossing.
+- constraints (Fig. 10): hard, soft and none on the head-on crossing;
+- interface: motor commands at 48 Hz against attitude setpoints at 48, 24 and 12 Hz, each on `swap4`
+  in realtime with 0, 20 and 50 ms of delay on the states and plans every agent hears (and the
+  quick version 0 and 50 ms); CPU per tick is measured as `swarm bench swarm` does.
 
 Derived metrics (per run; several drones: mean over drones unless said otherwise):
 - state_error_m_s: Σ_k |p_k − p_goal| Δt_k over every world tick of the run (Δt = 1/control_hz),
@@ -41,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.analysis import report
-from swarm.core.choices import ConstraintMode
+from swarm.core.choices import Clock, ConstraintMode, ControlInterface, FaultKind, FaultLink
 from swarm.services.metrics import GOAL_TOLERANCE_M
 from swarm.shell.runtime import RunDir, UsageError
 
@@ -60,6 +63,10 @@ Q_FIXED, R_FIXED = 150.0, 10.0
 SLACK_WEIGHTS = (1e1, 1e2, 1e3, 1e4, 1e5, 1e6)
 SLACK_WEIGHTS_QUICK = (1e1, 1e5)
 CONSTRAINT_MODES = (ConstraintMode.HARD, ConstraintMode.SOFT, ConstraintMode.NONE)  # the sweep's order
+INTERFACES = ((ControlInterface.MOTORS, 48), (ControlInterface.ATTITUDE, 48), (ControlInterface.ATTITUDE, 24),
+              (ControlInterface.ATTITUDE, 12))
+LINK_DELAYS_MS = (0.0, 20.0, 50.0)
+LINK_DELAYS_MS_QUICK = (0.0, 50.0)
 HOVER_QUICK_DURATION_S = 3.0
 CROSSING_QUICK_DURATION_S = 6.0
 
@@ -76,13 +83,16 @@ DEFINITIONS = {
     "solve_p50_ms": "summary.json: median MPC solve time over every plan of every drone (p99, max alike)",
     "wall_time_s": "summary.json: wall time from the agents' start to the summary (start-up, ticking, shutdown)",
     "ticking_wall_s": "sim_time_s / real_time_factor: wall time of the ticking alone",
+    "cpu_agent_ms_per_s": "CPU time (all threads) of the median agent per simulated second while the world ticked "
+                          "(ms CPU / s simulated): per tick times the control rate, so rates compare",
+    "cpu_world_ms_per_s": "the same for the world process",
 }
 
 METRIC_COLUMNS = (
     "success", "reason", "collisions", "min_separation_m", "time_to_goal_s", "state_error_m_s", "position_rms_m",
     "overshoot_m", "final_error_m", "tracking_rms_m", "slack_max_m", "solve_p50_ms", "solve_p99_ms", "solve_max_ms",
     "plans", "qp_failures", "fallbacks", "deadline_misses", "sim_time_s", "wall_time_s", "ticking_wall_s",
-    "real_time_factor", "run_dir",
+    "real_time_factor", "cpu_agent_ms_per_s", "cpu_world_ms_per_s", "run_dir",
 )
 
 
@@ -106,6 +116,7 @@ class Study:
     duration_s: float | None
     param_columns: tuple[str, ...]
     cases: list[Case] = field(default_factory=list)
+    clock: Clock = Clock.LOCKSTEP
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -158,8 +169,21 @@ def constraints_study(out_dir: Path, quick: bool) -> Study:
     return study
 
 
+def interface_study(out_dir: Path, quick: bool) -> Study:
+    """Motor commands vs attitude setpoints at several rates, realtime, under link delay."""
+    study = Study("interface", "swap4", None, ("interface", "control_hz", "delay_ms"), clock=Clock.REALTIME)
+    for interface, control_hz in INTERFACES:
+        for delay_ms in LINK_DELAYS_MS_QUICK if quick else LINK_DELAYS_MS:
+            faults = [{"at_s": 0.0, "kind": FaultKind.DELAY, "key": link, "delay_ms": delay_ms}
+                      for link in (FaultLink.STATES, FaultLink.PLANS)] if delay_ms else []
+            _case(study, out_dir, f"{interface}@{control_hz},{delay_ms:g}ms",
+                  {"interface": str(interface), "control_hz": control_hz, "delay_ms": delay_ms},
+                  interface=interface, control_hz=control_hz, clock=Clock.REALTIME, faults=faults)
+    return study
+
+
 BUILDERS = {"horizon": horizon_study, "weights": weights_study, "penalty": penalty_study,
-            "constraints": constraints_study}
+            "constraints": constraints_study, "interface": interface_study}
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -169,16 +193,25 @@ BUILDERS = {"horizon": horizon_study, "weights": weights_study, "penalty": penal
 
 def run_case(case: Case) -> dict:
     """Fly one setting through the real system; returns its CSV row (params + metrics)."""
+    from swarm.analysis.bench_swarm import TickingProbe, cpu_ms_per_tick, sample
     from swarm.core.scenario import load_scenario, with_overrides
     from swarm.services.supervisor import Supervisor, new_run_id
 
     scenario = with_overrides(load_scenario(case.scenario), **case.overrides)
     run_dir = RunDir(Path(case.run_dir))
-    sup = Supervisor(scenario, run_dir, new_run_id(), duration_s=scenario.world.duration_s)
+    probes: list[TickingProbe] = []
+
+    def make_probe(sup: Supervisor) -> TickingProbe:
+        probes.append(TickingProbe(sup))
+        return probes[-1]
+
+    sup = Supervisor(scenario, run_dir, new_run_id(), duration_s=scenario.world.duration_s, status_table=make_probe)
     started_s = time.monotonic()
+    per_tick: dict = {}
     try:
         sup.start()
         sup.watch()
+        per_tick, _ticks = cpu_ms_per_tick(probes[0].start if probes else None, sample(sup, children_first=False))
     except RuntimeError as err:  # start-up failed: the summary still says why
         sup.failure_reason = str(err)
         sup.finish("start-up failed")
@@ -186,6 +219,9 @@ def run_case(case: Case) -> dict:
         sup.shutdown()
     sup.write_summary()
     row = {**case.params, **run_metrics(report.load_run(run_dir.path))}
+    hz = scenario.world.control_hz
+    for name, key in (("agent_p50", "cpu_agent_ms_per_s"), ("world", "cpu_world_ms_per_s")):
+        row[key] = None if per_tick.get(name) is None else round(per_tick[name] * hz, 2)
     row["case_wall_s"] = round(time.monotonic() - started_s, 2)
     return row
 
@@ -323,7 +359,7 @@ def source_version() -> str:
 
 def write_csv(study: Study, rows: list[dict], path: Path, jobs: int) -> Path:
     """One row per setting; `#` comment lines say what ran and define every derived column."""
-    header = [f"# swarm study {study.kind}: scenario {study.scenario}, lockstep, "
+    header = [f"# swarm study {study.kind}: scenario {study.scenario}, {study.clock}, "
               f"duration {'scenario default' if study.duration_s is None else f'{study.duration_s:g} s'}, "
               f"{jobs} run(s) in parallel on {os.cpu_count()} cores, source {source_version()}"]
     header += [f"# {name}: {text}" for name, text in DEFINITIONS.items()]
@@ -363,8 +399,14 @@ CONSTRAINTS_COLUMNS = [("constraints", "constraints", 0), ("success", "success",
                        ("fallbacks", "fallbacks", 0), ("slack_max_m", "max slack [m]", 3),
                        ("time_to_goal_s", "time to goal [s]", 2), ("solve_p50_ms", "solve p50 [ms]", 2),
                        ("solve_p99_ms", "solve p99 [ms]", 2)]
+INTERFACE_COLUMNS = [("interface", "interface", 0), ("control_hz", "rate [Hz]", 0), ("delay_ms", "link delay [ms]", 0),
+                     ("success", "success", 0), ("collisions", "collisions", 0),
+                     ("min_separation_m", "min separation [m]", 3), ("tracking_rms_m", "tracking RMS [m]", 4),
+                     ("time_to_goal_s", "time to goal [s]", 2), ("solve_p50_ms", "solve p50 [ms]", 2),
+                     ("solve_p99_ms", "solve p99 [ms]", 2), ("cpu_agent_ms_per_s", "agent CPU [ms/s]", 0),
+                     ("cpu_world_ms_per_s", "world CPU [ms/s]", 0), ("deadline_misses", "deadline misses", 0)]
 TABLE_COLUMNS = {"horizon": HORIZON_COLUMNS, "weights": WEIGHTS_COLUMNS, "penalty": PENALTY_COLUMNS,
-                 "constraints": CONSTRAINTS_COLUMNS}
+                 "constraints": CONSTRAINTS_COLUMNS, "interface": INTERFACE_COLUMNS}
 
 
 def table_rows(kind: str, rows: list[dict]) -> list[dict]:
@@ -394,13 +436,18 @@ NOTES = {
                 "constraint was traded for tracking."],
     "constraints": ["hard: plane constraints without slack (infeasible QPs fall back to the shifted previous "
                     "plan or an LQR hold); soft: with slack; none: no neighbour constraints at all."],
+    "interface": ["motors: the paper's MPC commands motor speeds, so the attitude is closed through the bus; "
+                  "attitude: the MPC sends thrust, roll, pitch and yaw-rate setpoints to each drone's own attitude "
+                  "loop (240 Hz, in the world) and plans on the model of the drone with that loop. The delay is "
+                  "added to the states and plans every agent hears (realtime clock: it is flown late by as much). "
+                  "CPU is per simulated second, so a slower rate's saving shows."],
 }
 
 
 def write_markdown(study: Study, rows: list[dict], images: list[Path], out_dir: Path, errors: dict) -> str:
     """study.md: what ran, the table, the definitions, the figures; returns the table text."""
     table = "\n".join(markdown_table(TABLE_COLUMNS[study.kind], table_rows(study.kind, rows)))
-    lines = [f"# swarm study {study.kind}", "", f"Scenario `{study.scenario}`, lockstep clock; one run per setting "
+    lines = [f"# swarm study {study.kind}", "", f"Scenario `{study.scenario}`, {study.clock} clock; one run per setting "
              f"(run directories under `runs/`).", "", table, "", *NOTES[study.kind], "", "## Definitions", ""]
     lines += [f"- `{name}`: {text}" for name, text in DEFINITIONS.items()]
     if errors:
@@ -607,8 +654,37 @@ def plot_constraints(rows: list[dict], out_dir: Path) -> list[Path]:
             plot_separations(runs, labels, out_dir / "constraints_separation.png", "closest pair per constraint mode")]
 
 
+def plot_interface(rows: list[dict], out_dir: Path) -> list[Path]:
+    """Min separation, tracking error and agent CPU per setting, one group per delay."""
+    labels = list(dict.fromkeys(f"{r['interface']}@{r['control_hz']}" for r in rows))
+    delays = sorted({r["delay_ms"] for r in rows})
+    fig = report.new_figure(13.0, 4.0)
+    axes = fig.subplots(1, 3)
+    panels = (("min_separation_m", "min separation [m]"), ("tracking_rms_m", "tracking RMS [m]"),
+              ("cpu_agent_ms_per_s", "agent CPU [ms per simulated s]"))
+    width = 0.8 / max(len(delays), 1)
+    x = np.arange(len(labels))
+    for ax, (key, heading) in zip(axes, panels):
+        for k, delay in enumerate(delays):
+            by_label = {f"{r['interface']}@{r['control_hz']}": r for r in rows if r["delay_ms"] == delay}
+            values = [np.nan if (v := by_label.get(label, {}).get(key)) is None else v for label in labels]
+            failed = [not by_label.get(label, {}).get("success", False) for label in labels]
+            bars = ax.bar(x + (k - (len(delays) - 1) / 2) * width, values, width, label=f"{delay:g} ms", color=f"C{k}")
+            for bar, bad in zip(bars, failed):
+                if bad:
+                    bar.set_hatch("//")
+        ax.set_xticks(x, labels, fontsize=8)
+        ax.set_title(heading)
+        ax.grid(True, axis="y", alpha=0.3)
+    runs = _runs(rows[:1])
+    if runs:
+        axes[0].axhline(runs[0].scenario.mpc.safety_radius_m, color="k", linestyle="--", linewidth=0.8)
+    axes[0].legend(fontsize="small", title="link delay (hatched: failed)")
+    return [report.save_figure(fig, out_dir / "interface.png")]
+
+
 PLOTTERS = {"horizon": plot_horizon, "weights": plot_weights, "penalty": plot_penalty,
-            "constraints": plot_constraints}
+            "constraints": plot_constraints, "interface": plot_interface}
 
 
 # ---------------------------------------------------------------------------------------------------

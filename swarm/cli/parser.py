@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--out", default=None, help="where to write (default: RUN_DIR/report)")
 
     study = commands.add_parser("study", help="parameter sweeps of the paper's experiments (CSV + PNG)")
-    study.add_argument("kind", choices=["horizon", "weights", "penalty", "constraints"])
+    study.add_argument("kind", choices=["horizon", "weights", "penalty", "constraints", "interface"])
     study.add_argument("--out", default=None, help="output directory (default: studies/<kind>-<time>)")
     study.add_argument("--jobs", type=positive_int, default=None, help="runs in parallel (default: cores / 2)")
     study.add_argument("--quick", action="store_true", help="fewer, shorter runs (for tests and a first look)")
@@ -82,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--drones", default="1,4,16", help="comma-separated drone counts")
     sw.add_argument("--duration", type=positive_float, default=10.0)
     sw.add_argument("--clock", choices=[c.value for c in Clock], default="lockstep")
+    sw.add_argument("--interface", default="motors@48,attitude@24", metavar="INTERFACE@HZ,...",
+                    help="what the agents send and how often, each flown at every drone count "
+                         "(default motors@48,attitude@24)")
     sw.add_argument("--json", action="store_true")
     sw.add_argument("--plot", default=None, metavar="FILE.png",
                     help="also write a PNG: real-time factor and CPU ms per tick per process vs drone count")
@@ -134,6 +137,7 @@ MAX_BENCH_DRONES = 64  # largest count `swarm bench swarm --drones` takes (inclu
 
 def _bench_swarm(args) -> int:
     from swarm.analysis import bench_swarm
+    from swarm.core.scenario import ScenarioError, circle_swap, with_overrides
 
     try:
         counts = [int(x) for x in args.drones.split(",") if x.strip()]
@@ -141,9 +145,15 @@ def _bench_swarm(args) -> int:
         raise UsageError(f"swarm bench swarm: --drones: expected counts like 1,4,16, got {args.drones!r}") from None
     if not counts or min(counts) < 1 or max(counts) > MAX_BENCH_DRONES:
         raise UsageError(f"swarm bench swarm: --drones: counts must be 1..{MAX_BENCH_DRONES}, got {args.drones!r}")
+    try:
+        flights = bench_swarm.parse_flights(args.interface)
+        for flight in flights:  # the scenario's own rule for each interface's rate, before any run
+            with_overrides(circle_swap(1), interface=flight.interface, control_hz=flight.control_hz)
+    except (ValueError, ScenarioError) as err:
+        raise UsageError(f"swarm bench swarm: --interface: {err}") from None
     plot = _png_path("swarm", args.plot)
     progress = _progress(args)
-    result = bench_swarm.run(counts, args.duration, args.clock, progress)
+    result = bench_swarm.run(counts, args.duration, args.clock, progress, flights)
     if plot is not None:
         bench_swarm.plot(result["results"], plot)
     _print_json(result, args)

@@ -16,12 +16,14 @@ class CommandBuffer:
 
     A command is (first tick, rows): rows[0] for its first tick, rows[k] for the k-th tick after. At a
     tick the newest command that starts at or before it is flown, at the row planned for that tick;
-    its last row is held one tick longer (a plain one-row command covers its tick and the next, so a
-    command one tick late is still flown). Past that nothing covers the tick: the caller holds.
+    its last row is held `last_row_ticks` ticks longer (by default one: a plain one-row command covers
+    its tick and the next, so a command one tick late is still flown; an attitude loop's watchdog
+    may keep a setpoint longer). Past that nothing covers the tick: the caller holds.
     """
 
-    def __init__(self, kept: int = 3):
+    def __init__(self, kept: int = 3, last_row_ticks: int = 1):
         self.kept = kept
+        self.last_row_ticks = last_row_ticks
         self._commands: list[tuple[int, np.ndarray]] = []
 
     def add(self, first_tick: int, rows: np.ndarray) -> None:
@@ -37,7 +39,7 @@ class CommandBuffer:
         for first_tick, rows in reversed(self._commands):
             if first_tick <= tick:
                 k = tick - first_tick
-                if k > len(rows):
+                if k > len(rows) - 1 + self.last_row_ticks:
                     return None, False
                 return rows[min(k, len(rows) - 1)], k == 0
         return None, False

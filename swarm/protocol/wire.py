@@ -39,7 +39,7 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
-from swarm.core.choices import Clock, ControlCommand, DroneMode, EventKind, PathStatus
+from swarm.core.choices import Clock, ControlCommand, ControlInterface, DroneMode, EventKind, PathStatus
 
 __all__ = [
     "ERROR_KINDS",
@@ -141,6 +141,7 @@ _N_TRAJECTORY = _Dim("n_trajectory", 0, MAX_HORIZON + 1)
 _N_RELAYED = _Dim("n_relayed", 0, MAX_DRONES)
 _N_LAGGED = _Dim("n_lagged", 0, MAX_DRONES)
 _N_FLOWN = _Dim("n_flown", 0, MAX_DRONES)
+_N_SETPOINTS_FLOWN = _Dim("n_setpoints_flown", 0, MAX_DRONES)
 _N_AHEAD = _Dim("n_ahead", 0, MAX_LEAD_TICKS)
 _N_EARLIER = _Dim("n_earlier", 0, MAX_EARLIER_TICKS)
 
@@ -522,6 +523,10 @@ class DroneStates(Message):
     # (n, 4) or none: the motor speeds the world flew in the step that led to these states, rev/min
     # (the command's, a planned row, or the hover-hold's): what an agent's estimator should assume
     rpm_flown: np.ndarray = _wire(_Array(_F64, (_N_FLOWN, 4), lo=0.0), default_factory=_empty(0, 4))
+    # (n, 4) or none: the setpoints [thrust_n, roll_rad, pitch_rad, yaw_rate_radps] each drone's
+    # attitude loop flew in that step (an attitude_command's, or the hover-hold's); zeros for a drone
+    # flown by motor_command
+    setpoints_flown: np.ndarray = _wire(_Array(_F64, (_N_SETPOINTS_FLOWN, 4)), default_factory=_empty(0, 4))
 
     def _check(self) -> None:
         if self.trajectories_m.shape[0] not in (0, self.ids.shape[0]):
@@ -530,6 +535,8 @@ class DroneStates(Message):
             raise WireError("shape", "command_lag_ticks: needs one entry per drone, or none")
         if self.rpm_flown.shape[0] not in (0, self.ids.shape[0]):
             raise WireError("shape", "rpm_flown: needs one row per drone, or none")
+        if self.setpoints_flown.shape[0] not in (0, self.ids.shape[0]):
+            raise WireError("shape", "setpoints_flown: needs one row per drone, or none")
         if len(np.unique(self.ids)) != len(self.ids):
             raise WireError("range", "ids: duplicate drone ids")
 
@@ -564,6 +571,7 @@ class MotorCommand(Message):
     """Motor speeds from one agent (``keys.command``), answering state tick ``tick``."""
 
     TYPE: ClassVar[str] = "motor_command"
+    INTERFACE: ClassVar[ControlInterface] = ControlInterface.MOTORS
 
     drone_id: int = _wire(_DRONE_ID)
     tick: int = _wire(_TICK)  # the DroneStates.tick this command answers
@@ -587,6 +595,57 @@ class MotorCommand(Message):
     def first_tick(self) -> int:
         """The tick at whose step rpm are flown."""
         return self.tick if self.aim_tick < 0 else self.aim_tick
+
+    def rows(self) -> np.ndarray:
+        """(1 + K, 4) rpm for the first tick and the K after it."""
+        return np.vstack((self.rpm, self.rpm_ahead)) if len(self.rpm_ahead) else self.rpm[None, :]
+
+
+@dataclass(frozen=True, eq=False)
+class AttitudeCommand(Message):
+    """Setpoints for the drone's own attitude loop from one agent (``keys.command``), answering state
+    tick ``tick``: collective thrust along body z, Z-Y-X roll and pitch, body yaw rate."""
+
+    TYPE: ClassVar[str] = "attitude_command"
+    INTERFACE: ClassVar[ControlInterface] = ControlInterface.ATTITUDE
+
+    drone_id: int = _wire(_DRONE_ID)
+    tick: int = _wire(_TICK)  # the DroneStates.tick this command answers
+    thrust_n: float = _wire(_Float(nonneg=True))  # N
+    roll_rad: float = _wire(_Float())
+    pitch_rad: float = _wire(_Float())
+    yaw_rate_radps: float = _wire(_Float())
+    seq: int = _wire(_Int(0))  # per-agent sequence number
+    # (T, 3) the agent's predicted positions, stage 0 = tick; the world relays them to every agent
+    trajectory_m: np.ndarray = _wire(_Array(_F64, (_N_TRAJECTORY, 3)), default_factory=_empty(0, 3))
+    # the tick whose step the setpoint is for (-1: tick itself), as in motor_command
+    aim_tick: int = _wire(_Int(-1, _MAX_INT64), default=-1)
+    # (K, 4) planned setpoints [thrust_n, roll_rad, pitch_rad, yaw_rate_radps] for the K ticks after
+    # the aimed one: the world flies them while the next command is late or lost
+    setpoints_ahead: np.ndarray = _wire(_Array(_F64, (_N_AHEAD, 4)), default_factory=_empty(0, 4))
+
+    def _check(self) -> None:
+        if self.aim_tick != -1 and not self.tick <= self.aim_tick <= self.tick + MAX_LEAD_TICKS:
+            raise WireError("range", f"aim_tick={self.aim_tick} must be -1 or within {MAX_LEAD_TICKS} ticks "
+                                     f"from tick={self.tick} on")
+
+    @property
+    def first_tick(self) -> int:
+        """The tick at whose step the setpoint is flown."""
+        return self.tick if self.aim_tick < 0 else self.aim_tick
+
+    @property
+    def setpoint(self) -> np.ndarray:
+        """(4,) [thrust_n, roll_rad, pitch_rad, yaw_rate_radps]."""
+        return np.array([self.thrust_n, self.roll_rad, self.pitch_rad, self.yaw_rate_radps])
+
+    def rows(self) -> np.ndarray:
+        """(1 + K, 4) setpoints for the first tick and the K after it."""
+        return np.vstack((self.setpoint, self.setpoints_ahead)) if len(self.setpoints_ahead) else self.setpoint[None, :]
+
+
+COMMAND_TYPES: tuple[type[MotorCommand] | type[AttitudeCommand], ...] = (MotorCommand, AttitudeCommand)
+"""What an agent may send on ``keys.command``."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -540,6 +540,7 @@ class Supervisor:
                                  "fallbacks", "plans")},
             "deadline_misses": world.get("deadline_misses"),
             "too_late_commands": world.get("too_late_commands"),
+            "watchdog_trips": world.get("watchdog_trips", 0),
             "faults": verdict.faults,
             "rejected_messages": world.get("rejected_messages", {}),
             "losses": world.get("losses", {}),

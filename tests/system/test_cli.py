@@ -58,11 +58,12 @@ def test_bench_mpc_prints_one_json_object_with_the_agreed_fields(tmp_path):
 
 
 @pytest.mark.slow
-def test_bench_swarm_prints_one_row_per_drone_count(tmp_path):
+def test_bench_swarm_prints_one_row_per_drone_count_and_interface(tmp_path):
     result = run(tmp_path, "bench", "swarm", "--drones", "1,2", "--duration", "2", "--json")
     assert result.returncode == 0, result.stderr
     rows = json.loads(result.stdout)["results"]
-    assert [r["drones"] for r in rows] == [1, 2]
+    assert [(r["drones"], r["interface"], r["control_hz"]) for r in rows] == [
+        (1, "motors", 48), (2, "motors", 48), (1, "attitude", 24), (2, "attitude", 24)]
     for r in rows:
         assert r["real_time_factor"] > 0 and r["collisions"] == 0
         assert {"world", "agents_mean"} <= r["cpu_s"].keys() and {"world", "agents_max"} <= r["rss_mb"].keys()
@@ -72,7 +73,8 @@ def test_bench_swarm_prints_one_row_per_drone_count(tmp_path):
 @pytest.mark.slow
 def test_bench_swarm_reports_cpu_per_tick_per_process_and_writes_the_plot(tmp_path):
     png = tmp_path / "b.png"
-    result = run(tmp_path, "bench", "swarm", "--drones", "1", "--duration", "1", "--json", "--plot", str(png))
+    result = run(tmp_path, "bench", "swarm", "--drones", "1", "--duration", "1", "--interface", "motors@48", "--json",
+                 "--plot", str(png))
     assert result.returncode == 0, result.stderr
     (row,) = json.loads(result.stdout)["results"]
     cpu = row["cpu_ms_per_tick"]
@@ -95,7 +97,8 @@ def test_bench_swarm_takes_up_to_64_drones_and_checks_the_plot_path_before_runni
     assert parser.main(["bench", "swarm", "--drones", "1,64", "--json", "--plot", str(tmp_path / "p.png")]) == 0
     assert asked == [[1, 64], tmp_path / "p.png"]
     for bad in (["--drones", "65"], ["--drones", "0"], ["--plot", str(tmp_path / "p.svg")],
-                ["--plot", str(tmp_path / "missing" / "p.png")]):
+                ["--plot", str(tmp_path / "missing" / "p.png")], ["--interface", "motors@24"],
+                ["--interface", "attitude@7"], ["--interface", "rotors@48"]):
         assert parser.main(["bench", "swarm", *bad]) == 2, bad
         assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert asked == [[1, 64], tmp_path / "p.png"]  # nothing ran for a bad flag

@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarm.core.choices import DroneMode, EventKind, HoldReason
+from swarm.core.attitude import MAX_TILT_SETPOINT_RAD
+from swarm.core.choices import ControlInterface, DroneMode, EventKind, HoldReason
 from swarm.core.command_buffer import MAX_DELAY_TICKS
 from swarm.core.vehicle import CF2X
 from swarm.protocol import wire
@@ -23,6 +24,7 @@ from world.arbiter import (
     SLOW_ANSWER_FACTOR,
     SLOW_ANSWER_WINDOW_TICKS,
     WARM_UP_ANSWERS,
+    WATCHDOG_S,
     Arbiter,
     FlyRow,
     HoverAt,
@@ -79,6 +81,17 @@ def command(drone_id: int, tick: int, rpm=RPM, aim_tick: int = -1, trajectory_m=
     return wire.MotorCommand(drone_id=drone_id, tick=tick, rpm=np.asarray(rpm, float), seq=tick, aim_tick=aim_tick,
                              trajectory_m=np.zeros((0, 3)) if trajectory_m is None else trajectory_m,
                              rpm_ahead=np.zeros((0, 4)) if rpm_ahead is None else rpm_ahead)
+
+
+SETPOINT = np.array([CF2X.weight_n, 0.1, -0.05, 0.2])
+
+
+def attitude_command(drone_id: int, tick: int, setpoint=SETPOINT, aim_tick: int = -1,
+                     setpoints_ahead=None) -> wire.AttitudeCommand:
+    thrust, roll, pitch, yaw_rate = (float(v) for v in setpoint)
+    return wire.AttitudeCommand(drone_id=drone_id, tick=tick, thrust_n=thrust, roll_rad=roll, pitch_rad=pitch,
+                                yaw_rate_radps=yaw_rate, seq=tick, aim_tick=aim_tick,
+                                setpoints_ahead=np.zeros((0, 4)) if setpoints_ahead is None else setpoints_ahead)
 
 
 # ---- joins ----------------------------------------------------------------------------------------
@@ -147,7 +160,7 @@ def test_a_rejoin_of_a_held_drone_drops_the_previous_agents_command_and_trajecto
     slot = arbiter.slots[1]
     assert slot.state is SlotState.WAITING and slot.agent_alive and slot.pid == 200 and not slot.ready
     assert slot.trajectory_m is None and slot.trajectory_tick == -1 and slot.command_lag_ticks == -1
-    assert slot.rpm_plans.row_for(1) == (None, False) and (slot.in_time_ticks == -1).all()
+    assert slot.plans.row_for(1) == (None, False) and (slot.in_time_ticks == -1).all()
     assert slot.goal_m.tolist() == [1.0, 2.0, 3.0] and slot.command_wall_s == 1.0
     modes, lags, ticks = arbiter.relay(np.array([1]), np.zeros((1, 21, 3)))
     assert modes.tolist() == [DroneMode.WAITING] and lags.tolist() == [-1] and ticks.tolist() == [-1]
@@ -324,7 +337,7 @@ def test_a_command_more_than_three_ticks_late_is_not_flown_and_is_counted():
     arbiter.accept_command(command(1, 10, rpm=RPM + 7.0, aim_tick=13), tick=13, now=0.0)  # 3 late: flown
     assert arbiter.counts.too_late == 0 and arbiter.slots[1].command_lag_ticks == 3
     fly = flight(arbiter, 13)
-    assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + 7.0).tolist()
+    assert isinstance(fly, FlyRow) and fly.values.tolist() == (RPM + 7.0).tolist()
 
 
 def at_tick(arbiter: Arbiter, tick: int) -> Arbiter:
@@ -346,7 +359,7 @@ def test_a_command_up_to_the_delay_limit_late_is_flown_and_a_later_one_counted_a
     fly = flight(arbiter, 10)
     if lag <= MAX_DELAY_TICKS:
         assert arbiter.counts.too_late == 0
-        assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + lag).tolist()
+        assert isinstance(fly, FlyRow) and fly.values.tolist() == (RPM + lag).tolist()
     else:
         assert arbiter.counts.too_late == 1 and isinstance(fly, HoverAt)
 
@@ -359,16 +372,16 @@ def test_a_command_for_a_tick_the_world_has_not_published_is_refused_and_does_no
         assert not outcome.changed and not outcome.reports
         assert outcome.refusal == f"command for tick {future}: the world is at tick 5"
         assert slot.command_tick == -1 and slot.command_wall_s == 0.0 and slot.command_lag_ticks == -1
-        assert slot.rpm_plans.row_for(10**9) == (None, False)
+        assert slot.plans.row_for(10**9) == (None, False)
     assert arbiter.hold_silent(5, 0.3, 0.3, state_of(arbiter)).drone_ids == [1]  # still awaited for tick 5
     # the agent's own command for the tick is taken and flown: the drone is not frozen
     outcome = arbiter.accept_command(command(1, 5, rpm=RPM + 5.0), tick=5, now=0.3)
     assert outcome.changed and outcome.refusal == "" and slot.command_tick == 5
     fly = flight(arbiter, 5)
-    assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + 5.0).tolist()
+    assert isinstance(fly, FlyRow) and fly.values.tolist() == (RPM + 5.0).tolist()
     assert arbiter.accept_command(command(1, 6, rpm=RPM + 6.0), tick=6, now=0.4).changed
     fly = flight(arbiter, 6)
-    assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + 6.0).tolist()
+    assert isinstance(fly, FlyRow) and fly.values.tolist() == (RPM + 6.0).tolist()
     assert arbiter.counts.too_late == 0
 
 
@@ -390,13 +403,13 @@ def test_a_command_aimed_more_than_the_delay_limit_ahead_is_refused():
     arbiter = at_tick(flown(1), 5)
     far = arbiter.accept_command(command(1, 5, rpm=RPM + 4.0, aim_tick=5 + MAX_DELAY_TICKS + 1), tick=5, now=0.1)
     assert not far.changed and far.refusal == "command for tick 5 aims at tick 9: more than 3 ticks ahead"
-    assert arbiter.slots[1].command_tick == -1 and arbiter.slots[1].rpm_plans.row_for(9) == (None, False)
+    assert arbiter.slots[1].command_tick == -1 and arbiter.slots[1].plans.row_for(9) == (None, False)
     # as far ahead as an agent aims: flown from the aimed tick on
     assert arbiter.accept_command(command(1, 5, rpm=RPM + 3.0, aim_tick=5 + MAX_DELAY_TICKS), tick=5, now=0.1).changed
     for tick in range(5, 8):
         assert isinstance(flight(arbiter, tick), HoverAt), tick
     fly = flight(arbiter, 8)
-    assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + 3.0).tolist()
+    assert isinstance(fly, FlyRow) and fly.values.tolist() == (RPM + 3.0).tolist()
 
 
 @pytest.mark.parametrize("where", ["rpm", "rpm_ahead"])
@@ -416,7 +429,7 @@ def test_rpm_at_the_motor_limit_within_float_noise_are_flown():
     outcome = arbiter.accept_command(command(1, 0, rpm=top, rpm_ahead=np.full((2, 4), CF2X.max_rpm)), tick=0, now=0.1)
     assert outcome.changed and outcome.refusal == ""
     fly = flight(arbiter, 0)
-    assert isinstance(fly, FlyRow) and fly.rpm.tolist() == top.tolist()
+    assert isinstance(fly, FlyRow) and fly.values.tolist() == top.tolist()
 
 
 def test_an_out_of_order_command_is_ignored():
@@ -426,7 +439,7 @@ def test_an_out_of_order_command_is_ignored():
     slot = arbiter.slots[1]
     assert slot.command_tick == 5 and slot.command_wall_s == 0.0
     fly = flight(arbiter, 5)
-    assert isinstance(fly, FlyRow) and fly.rpm.tolist() == (RPM + 5.0).tolist()
+    assert isinstance(fly, FlyRow) and fly.values.tolist() == (RPM + 5.0).tolist()
 
 
 def test_a_command_rides_with_its_trajectory_which_is_relayed_while_the_drone_is_flown():
@@ -637,3 +650,52 @@ def test_a_drone_below_the_guard_height_is_held_at_the_flight_floor():
     ids2, s2 = physics(other)
     s2[0, 2] = 0.5
     assert other.guard_ground(0, ids2, s2, 0.0, 0.25, now=99.0) == [] and other.slots[2].state is SlotState.HELD
+
+
+# ---- attitude commands ----------------------------------------------------------------------------
+
+
+def test_an_attitude_command_is_flown_as_setpoints_and_its_planned_rows_after_it():
+    arbiter = flown(1)
+    ahead = np.vstack((SETPOINT + [0.0, 0.01, 0.0, 0.0], SETPOINT + [0.0, 0.02, 0.0, 0.0]))
+    assert arbiter.accept_command(attitude_command(1, 0, setpoints_ahead=ahead), tick=0, now=0.1).changed
+    for tick, expected in ((0, SETPOINT), (1, ahead[0]), (2, ahead[1])):
+        fly = flight(arbiter, tick)
+        assert isinstance(fly, FlyRow) and fly.interface is ControlInterface.ATTITUDE
+        np.testing.assert_array_equal(fly.values, expected)
+
+
+def test_the_watchdog_keeps_the_last_setpoint_for_a_while_then_levels_and_holds_and_counts_it():
+    arbiter = flown(1)
+    arbiter.accept_command(attitude_command(1, 0), tick=0, now=0.1)
+    kept = round(WATCHDOG_S / DT_S)
+    for tick in range(kept + 1):
+        fly = flight(arbiter, tick)
+        assert isinstance(fly, FlyRow), tick
+        np.testing.assert_array_equal(fly.values, SETPOINT)
+    assert arbiter.counts.watchdog == 0
+    held = flight(arbiter, kept + 1)
+    assert isinstance(held, HoverAt)
+    assert arbiter.counts.watchdog == 1
+    assert isinstance(flight(arbiter, kept + 2), HoverAt) and arbiter.counts.watchdog == 1  # once per gap
+
+
+def test_motor_commands_keep_their_one_tick_rule_after_an_agent_switched_from_setpoints():
+    arbiter = flown(1)
+    arbiter.accept_command(attitude_command(1, 0), tick=0, now=0.1)
+    arbiter.accept_command(command(1, 1, rpm=RPM), tick=1, now=0.2)
+    assert flight(arbiter, 1).interface is ControlInterface.MOTORS
+    assert isinstance(flight(arbiter, 2), FlyRow)
+    assert isinstance(flight(arbiter, 3), HoverAt)
+
+
+@pytest.mark.parametrize(("column", "value", "name"), [(1, MAX_TILT_SETPOINT_RAD + 0.1, "roll_rad"),
+                                                       (3, -10.0, "yaw_rate_radps"),
+                                                       (0, 5 * CF2X.max_motor_thrust_n, "thrust_n")])
+def test_setpoints_beyond_the_attitude_loop_limits_are_refused_and_not_flown(column, value, name):
+    arbiter = flown(1)
+    bad = SETPOINT.copy()
+    bad[column] = value
+    outcome = arbiter.accept_command(attitude_command(1, 0, setpoints_ahead=bad[None, :]), tick=0, now=0.1)
+    assert not outcome.changed and name in outcome.refusal and "outside the attitude loop" in outcome.refusal
+    assert isinstance(flight(arbiter, 0), HoverAt)

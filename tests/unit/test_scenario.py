@@ -72,6 +72,11 @@ BAD_INPUTS = [
     ("resolution-too-small", _edit('algorithm = "straight"', "resolution_m = 0.001"), ["planner.resolution_m:"]),
     ("bad-clock", _edit("control_hz = 48", 'control_hz = 48\nclock = "wallclock"'), ["world.clock:", '"wallclock"']),
     ("bad-constraints", _edit("horizon = 20", 'constraints = "maybe"'), ["mpc.constraints:", '"maybe"']),
+    ("bad-interface", _edit("horizon = 20", 'interface = "thrust"'), ["mpc.interface:", '"thrust"', "attitude"]),
+    ("motors-too-slow", _edit("control_hz = 48", "control_hz = 24"),
+     ["world.control_hz:", "the motors interface needs at least 48 Hz, got 24"]),
+    ("attitude-too-slow", _edit("control_hz = 48", "control_hz = 8").replace("horizon = 20", 'interface = "attitude"'),
+     ["world.control_hz:", "the attitude interface needs at least 10 Hz, got 8"]),
     ("bad-algorithm", _edit('algorithm = "straight"', 'algorithm = "dijkstra"'), ["planner.algorithm:"]),
     ("aero-not-bool", _edit("control_hz = 48", "control_hz = 48\naero = 1"), ["world.aero:"]),
     ("bad-kind", _edit('kind = "box"', 'kind = "cone"'), ["world.obstacles[0].kind:", 'unknown kind "cone"']),
@@ -119,6 +124,17 @@ def test_good_base_loads() -> None:
     assert scenario.world.obstacles == (Obstacle("box", (0.0, 0.0, 1.0), (0.4, 0.4, 2.0)),)
     assert scenario.drones == (DroneSpec(0, (-1.0, 0.0, 1.0), (1.0, 0.0, 1.0)),)
     assert scenario.mpc == MpcConfig()
+
+
+def test_the_attitude_interface_flies_at_a_lower_control_rate_and_survives_a_round_trip(tmp_path: Path) -> None:
+    text = _edit("control_hz = 48", "control_hz = 12").replace("horizon = 20", 'horizon = 20\ninterface = "attitude"')
+    path = tmp_path / "slow.toml"
+    path.write_text(text)
+    scenario = load_scenario(str(path))
+    assert scenario.mpc.interface == "attitude" and scenario.world.control_hz == 12
+    again = tmp_path / "again.toml"
+    again.write_text(to_toml(scenario))
+    assert load_scenario(str(again)) == scenario
 
 
 def test_missing_file_is_named(tmp_path: Path) -> None:

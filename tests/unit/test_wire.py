@@ -64,6 +64,13 @@ def all_messages() -> list[wire.Message]:
         wire.MotorCommand(drone_id=4, tick=12, rpm=[15000.0] * 4, seq=9, aim_tick=14,
                           rpm_ahead=np.abs(RNG.normal(size=(4, 4))) * 1e4),
         dataclasses.replace(make_states(3), command_lag_ticks=[0, 2, -1]),
+        dataclasses.replace(make_states(2), rpm_flown=np.full((2, 4), 15000.0),
+                            setpoints_flown=[[0.26, 0.1, -0.1, 0.0], [0.0, 0.0, 0.0, 0.0]]),
+        wire.AttitudeCommand(drone_id=4, tick=10, thrust_n=0.27, roll_rad=0.1, pitch_rad=-0.2, yaw_rate_radps=0.5,
+                             seq=7),
+        wire.AttitudeCommand(drone_id=4, tick=12, thrust_n=0.27, roll_rad=0.0, pitch_rad=0.0, yaw_rate_radps=0.0,
+                             seq=9, aim_tick=13, trajectory_m=RNG.normal(size=(21, 3)),
+                             setpoints_ahead=RNG.normal(size=(3, 4))),
         dataclasses.replace(make_plan(), lead_ticks=2),
         wire.JoinRequest(drone_id=2, start_m=[0, 0, 0.1], goal_m=[3, 4, 1], pid=4242, host="h1"),
         wire.JoinReply(
@@ -499,6 +506,25 @@ def test_commands_aim_at_their_own_tick_or_a_bounded_lead():
     with pytest.raises(wire.WireError) as err:
         wire.MotorCommand(**base, rpm_ahead=np.ones((wire.MAX_LEAD_TICKS + 1, 4)))
     assert err.value.kind == "too_large"
+
+
+def test_an_attitude_command_is_a_command_with_rows_and_a_bounded_lead():
+    base = dict(drone_id=1, tick=100, thrust_n=0.26, roll_rad=0.1, pitch_rad=0.2, yaw_rate_radps=0.3, seq=1)
+    cmd = wire.AttitudeCommand(**base, aim_tick=102, setpoints_ahead=[[0.3, 0.0, 0.0, 0.0]])
+    assert isinstance(cmd, wire.COMMAND_TYPES) and cmd.first_tick == 102
+    np.testing.assert_array_equal(cmd.rows(), [[0.26, 0.1, 0.2, 0.3], [0.3, 0.0, 0.0, 0.0]])
+    assert wire.decode(cmd.pack()) == cmd
+    for bad, kind in ((dict(thrust_n=-0.1), "range"), (dict(roll_rad=float("nan")), "nonfinite"),
+                      (dict(aim_tick=100 + wire.MAX_LEAD_TICKS + 1), "range")):
+        with pytest.raises(wire.WireError) as err:
+            wire.AttitudeCommand.unpack(wire.AttitudeCommand.pack_fields(**{**base, **bad}))
+        assert err.value.kind == kind, bad
+    with pytest.raises(wire.WireError) as err:
+        wire.AttitudeCommand(**base, setpoints_ahead=[[0.3, 0.0, float("inf"), 0.0]])
+    assert err.value.kind == "nonfinite"
+    with pytest.raises(wire.WireError) as err:
+        dataclasses.replace(make_states(3), setpoints_flown=np.zeros((2, 4)))
+    assert err.value.kind == "shape"
 
 
 def test_command_lags_need_one_entry_per_drone_and_plans_a_bounded_lead():

@@ -321,3 +321,43 @@ def test_aero_formulas():
     assert dw[0, 2] < 0 and dw[1, 2] == 0 and dw[2, 2] == 0 and np.all(dw[:, :2] == 0)
     dead = aero.downwash_force_world_n(pos, np.array([0.26, 0.0, 0.26]), 0.26)
     assert dead[0, 2] == 0
+
+
+# ---------------------------------------------------------------- the attitude loop
+def test_a_drone_on_its_attitude_loop_hovers_and_flies_the_tilt_it_is_given(world):
+    from swarm.core.attitude import FirmwarePlant
+
+    world.add_drone(0, [0, 0, 1])
+    world.add_drone(1, [1, 0, 1])
+    world.set_setpoint(0, CF2X.hover_input)
+    world.set_rpm(1, HOVER)
+    world.step(HZ)  # one second
+    hover = world.state_vector(0)
+    assert np.linalg.norm(hover[:3] - [0, 0, 1]) < 0.01 and np.abs(hover[6:9]).max() < 1e-3
+    # a roll step, in PyBullet as on the test plant with the same loop
+    world.set_setpoint(0, [CF2X.weight_n, 0.2, 0.0, 0.0])
+    plant, x = FirmwarePlant(1.0 / HZ), hover.copy()
+    for _ in range(24):
+        world.step(1)
+        x = plant.step(x, np.array([CF2X.weight_n, 0.2, 0.0, 0.0]), 1.0 / HZ)
+    rolled = world.state_vector(0)
+    assert 0.15 < rolled[6] < 0.21
+    assert abs(rolled[6] - x[6]) < 0.01
+    # the rpm drone is not touched by it, and each reports what it flies
+    np.testing.assert_allclose(world.rpm(1), HOVER)
+    np.testing.assert_allclose(world.all_setpoints(), [[CF2X.weight_n, 0.2, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    # back to rpm: the loop lets go
+    world.set_rpm(0, HOVER)
+    world.step(1)
+    np.testing.assert_allclose(world.rpm(0), HOVER)
+    assert not world.all_setpoints().any()
+
+
+def test_setpoints_are_clipped_and_a_non_finite_one_levels_the_drone(world):
+    from swarm.core.attitude import MAX_TILT_SETPOINT_RAD
+
+    world.add_drone(0, [0, 0, 1])
+    world.set_setpoint(0, [CF2X.weight_n, 2.0, -2.0, 0.0])
+    assert world.all_setpoints()[0, 1] == MAX_TILT_SETPOINT_RAD and world.all_setpoints()[0, 2] == -MAX_TILT_SETPOINT_RAD
+    world.set_setpoint(0, [np.nan, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(world.all_setpoints()[0], CF2X.hover_input)
