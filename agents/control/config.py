@@ -11,9 +11,10 @@ from agents.control.planes import PlaneSettings
 from swarm.core.scenario import Scenario
 
 # The planes keep the safety radius and a little more: between two stages a drone cuts the corner of its
-# predicted path, and it flies its plan only as well as it tracks it. At 1.0 a 32-drone swap came to
-# 0.179-0.182 m of the 0.2 m radius from run to run.
-PLANE_RADIUS_FACTOR = 1.05
+# predicted path, and it flies its plan only as well as it tracks it. At 1.0 a 32-drone swap (motors,
+# 48 Hz) came to 0.179-0.182 m of the 0.2 m radius from run to run, at 1.05 to 0.205 m; with setpoints
+# at 24 Hz (stages twice as far apart) 1.05 came to 0.178 m and 1.10 to 0.194 m.
+PLANE_RADIUS_FACTOR = 1.10
 
 
 def pilot_config(scenario: Scenario) -> PilotConfig:

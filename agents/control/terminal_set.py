@@ -78,10 +78,20 @@ def closed_loop_constraints(model: LinearModel, lqr: Lqr, max_speed_mps=2.0, max
     return np.array(rows), np.array(rhs)
 
 
+_LP_BOX = 1e6  # |x| bound of the re-solve below: far beyond any state the limits allow
+
+
 def _row_max(c: np.ndarray, h: np.ndarray, b: np.ndarray) -> float:
     res = linprog(-c, A_ub=h, b_ub=b, bounds=(None, None), method="highs")
     if res.status == 3:
         return float("inf")
+    if res.status == 2 and np.all(b >= 0):
+        # the origin is feasible, so this is an unbounded problem HiGHS' presolve called infeasible (a set
+        # open along the body rates, as the attitude interface's is): solve it in a box to tell
+        boxed = linprog(-c, A_ub=h, b_ub=b, bounds=(-_LP_BOX, _LP_BOX), method="highs")
+        if boxed.status == 0:
+            return float("inf") if np.max(np.abs(boxed.x)) >= 0.99 * _LP_BOX else float(-boxed.fun)
+        res = boxed
     if res.status != 0:
         raise TerminalSetError(f"LP failed: {res.message}")
     return float(-res.fun)
@@ -98,6 +108,12 @@ def maximal_admissible_set(a_closed: np.ndarray, g: np.ndarray, g_rhs: np.ndarra
         candidates = g @ power  # rows of step t+1
         new_rows = []
         for row, rhs in zip(candidates, g_rhs):
+            norm = float(np.linalg.norm(row))
+            if norm < 1e-12:  # a row that has decayed away cannot be broken (rhs > 0)
+                continue
+            # each row at unit norm: rows of very different scales (a fast closed-loop mode decays by
+            # 1e-3 per step) make the LP numerically infeasible
+            row, rhs = row / norm, rhs / norm
             if _row_max(row, h, b) > rhs + tol * max(1.0, abs(rhs)):
                 new_rows.append((row, rhs))
         if not new_rows:

@@ -9,6 +9,7 @@ one with `swarm report` or `swarm view`). Settings run in a process pool (`--job
 cores): each run is itself 3 + N processes, and parallel runs share the CPU, which inflates solve
 times — the horizon study, which measures them, is best run with `--jobs 1`.
 
+The paper's sweeps (the first four) fly the paper's controller, motor speeds at 48 Hz:
 - horizon (Table I, Fig. 8): H = 1, 5, 10, 20, 50 on `hover`;
 - weights (Figs. 6-7): q_position = 15, 50, 150, 500 at r_input = 10, and r_input = 1, 10, 100, 1000 at
   q_position = 150, on `hover`;
@@ -124,8 +125,14 @@ class Study:
 # ---------------------------------------------------------------------------------------------------
 
 
+# The paper's sweeps fly the paper's controller: motor speeds at 48 Hz (the run default is attitude
+# setpoints at 24 Hz).
+PAPER_FLIGHT = {"interface": ControlInterface.MOTORS, "control_hz": 48}
+
+
 def _case(study: Study, out_dir: Path, label: str, params: dict, **overrides) -> None:
-    study.cases.append(Case(label, params, study.scenario, {"duration_s": study.duration_s, **overrides},
+    flight = PAPER_FLIGHT if study.kind != "interface" else {}
+    study.cases.append(Case(label, params, study.scenario, {"duration_s": study.duration_s, **flight, **overrides},
                             str(out_dir / "runs" / label)))
 
 

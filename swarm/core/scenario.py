@@ -67,7 +67,7 @@ class WorldConfig:
     """The simulated world: step rates, clock mode, run length, flight volume, obstacles, aerodynamics."""
 
     physics_hz: int = 240
-    control_hz: int = 48
+    control_hz: int = 24
     clock: Clock = Clock.LOCKSTEP
     duration_s: float | None = None
     bounds: Bounds = DEFAULT_BOUNDS
@@ -113,7 +113,7 @@ class MpcConfig:
     q_other: float = PAPER_Q_OTHER
     r_input: float = PAPER_R_INPUT
     # motor speeds (the paper's), or setpoints for the drone's own attitude loop (swarm.core.attitude)
-    interface: ControlInterface = ControlInterface.MOTORS
+    interface: ControlInterface = ControlInterface.ATTITUDE
 
 
 # The slowest control rate each interface flies: motor commands close the attitude through the bus

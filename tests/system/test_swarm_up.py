@@ -59,7 +59,7 @@ def test_lockstep_runs_of_the_same_scenario_fly_the_same_trajectories(swarm_run,
     assert a.ids == b.ids == [0, 1]
     for drone_id in a.ids:
         drone_a, drone_b = a.rows_of(drone_id), b.rows_of(drone_id)
-        assert drone_a.shape == drone_b.shape and len(drone_a) >= 190
+        assert drone_a.shape == drone_b.shape and len(drone_a) >= 95  # 4 s at 24 Hz
         np.testing.assert_allclose(drone_a.select("x", "y", "z"), drone_b.select("x", "y", "z"), atol=1e-9)
     # and they did move (the comparison is not of two idle drones)
     assert np.ptp(a.rows_of(0).column("x")) > 0.5

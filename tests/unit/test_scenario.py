@@ -73,7 +73,7 @@ BAD_INPUTS = [
     ("bad-clock", _edit("control_hz = 48", 'control_hz = 48\nclock = "wallclock"'), ["world.clock:", '"wallclock"']),
     ("bad-constraints", _edit("horizon = 20", 'constraints = "maybe"'), ["mpc.constraints:", '"maybe"']),
     ("bad-interface", _edit("horizon = 20", 'interface = "thrust"'), ["mpc.interface:", '"thrust"', "attitude"]),
-    ("motors-too-slow", _edit("control_hz = 48", "control_hz = 24"),
+    ("motors-too-slow", _edit("control_hz = 48", "control_hz = 24").replace("horizon = 20", 'interface = "motors"'),
      ["world.control_hz:", "the motors interface needs at least 48 Hz, got 24"]),
     ("attitude-too-slow", _edit("control_hz = 48", "control_hz = 8").replace("horizon = 20", 'interface = "attitude"'),
      ["world.control_hz:", "the attitude interface needs at least 10 Hz, got 8"]),

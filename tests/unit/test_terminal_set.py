@@ -107,3 +107,24 @@ def test_terminal_set_makes_the_seed_scenario_infeasible_at_short_horizons(paper
     x[POS] = [0.5, 0.5, 0.5]
     r = ctl.step(x)
     assert not r.ok and r.fallback == "hold" and np.all(np.isfinite(r.wrench))
+
+
+@pytest.mark.parametrize("control_hz", [24, 12])
+def test_the_attitude_interface_has_a_terminal_set_and_passes_the_stability_checks(control_hz):
+    from swarm.core.attitude import attitude_model
+
+    model = attitude_model(1 / control_hz, 1 / 240)
+    lqr = Lqr.from_model(model, PAPER_Q_DIAG, PAPER_R_DIAG)
+    tset = terminal_set(model, lqr)
+    report = check_stability(model, lqr, tset)
+    assert report.ok, report
+    # the set is open along nothing the limits bound: positions, speeds, angles all finite
+    for i in range(9):
+        e = np.zeros(12)
+        e[i] = 1.0
+        assert 0 < tset.extent(e) < 3.0, i
+    rng = np.random.default_rng(5)
+    xs = tset.sample(rng, 500)
+    for _ in range(40):
+        xs = xs @ lqr.closed_loop(model).T
+        assert np.all(tset.contains(xs, tol=1e-7))
