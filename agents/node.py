@@ -95,6 +95,8 @@ class AgentNode:
         if not alive and self.pilot is not None and not self.stop.is_set():
             self.exit_reason = "world lost"
             self.world_lost = True
+            # said here, not by the loop: one busy solving sees `stop` at its next turn and just ends
+            log.error("the world is gone (liveliness lost): stopping")
             self.stop.set()
             with self._lock:
                 self._new_states.notify_all()
@@ -299,7 +301,6 @@ class AgentNode:
             states = self._next_states(last_tick)
             if states is None:
                 if self.world_lost:
-                    log.error("the world is gone (liveliness lost): stopping")
                     return ExitCode.WORLD_GONE
                 if self.stop.is_set():
                     break
@@ -334,7 +335,7 @@ class AgentNode:
             self.timing_s[1] += t2 - t1
             self.timing_s[2] += t3 - t2
             self.timing_s[3] += 1
-        return ExitCode.OK
+        return ExitCode.WORLD_GONE if self.world_lost else ExitCode.OK
 
     def _flown(self, states: wire.DroneStates, row: int) -> np.ndarray | None:
         """What the world flew in the step before these states, as this agent's model input (None
