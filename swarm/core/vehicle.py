@@ -127,6 +127,15 @@ class Mixer:
         w = np.asarray(wrench, float)
         many = np.atleast_2d(w)
         f_max = self.params.max_motor_thrust_n
+        exact = many @ self.wrench_to_thrust.T  # what the motors must do: where they can, they do it
+        can = (exact.min(axis=1) >= 0.0) & (exact.max(axis=1) <= f_max)
+        if not can.all():
+            exact[~can] = self._attitude_first(many[~can])
+        return exact if w.ndim == 2 else exact[0]
+
+    def _attitude_first(self, many: np.ndarray) -> np.ndarray:
+        """(n, 4) thrusts for (n, 4) wrenches the motors cannot give exactly (see attitude_first_thrusts)."""
+        f_max = self.params.max_motor_thrust_n
         roll_pitch = many[:, 1:3] @ self.wrench_to_thrust[:, 1:3].T  # (n, 4)
         spread = roll_pitch.max(axis=1) - roll_pitch.min(axis=1)
         roll_pitch *= (f_max / np.maximum(spread, f_max))[:, None]
@@ -141,8 +150,7 @@ class Mixer:
         torques = roll_pitch + share[:, None] * yaw
         # collective thrust: as asked where it fits beside the torques, else the nearest that does
         each = np.clip(self.wrench_to_thrust[0, 0] * many[:, 0], -torques.min(axis=1), f_max - torques.max(axis=1))
-        out = np.clip(each[:, None] + torques, 0.0, f_max)
-        return out if w.ndim == 2 else out[0]
+        return np.clip(each[:, None] + torques, 0.0, f_max)
 
     def attitude_first_rpm(self, wrench: np.ndarray) -> np.ndarray:
         """Motor speeds (rpm) for one wrench (4,) or many (n, 4), saturated attitude first (see
