@@ -241,6 +241,7 @@ class Arbiter:
         self.setpoint_lower, self.setpoint_upper = setpoint_limits(CF2X)
         self.watchdog_ticks = max(1, round(WATCHDOG_S / control_dt_s))
         self.interface = interface  # the run's: how a drone is held before its agent has said otherwise
+        self.watchdog_reports: list[Report] = []  # of the last decide(): attitude loops out of setpoints
         self.hang_timeout_s = hang_timeout_s
         self.hang_grace_s = min(ANSWER_GRACE_S, hang_timeout_s)
         self.warm_up_answers = warm_up_answers  # answers an agent may give slowly after it joins
@@ -547,6 +548,7 @@ class Arbiter:
         """What each drone flies at tick `tick` (rows of state12 and of the answer in `ids` order); from
         now on the commands that arrive are for the next tick."""
         self.open_tick = tick + 1
+        self.watchdog_reports = []
         flights: list[Flight] = []
         for row, drone_id in enumerate(ids):
             slot = self.slots[int(drone_id)]
@@ -562,6 +564,9 @@ class Arbiter:
                 if slot.gap_hold_m is None:
                     if slot.interface is ControlInterface.ATTITUDE and slot.command_tick >= 0:
                         self.counts.watchdog += 1
+                        self.watchdog_reports.append(Report(
+                            EventKind.WATCHDOG, slot.drone_id, f"no setpoint for drone {slot.drone_id} for "
+                            f"{self.watchdog_ticks * self.control_dt_s:.2f} s: levelled and held", fault=True))
                     slot.gap_hold_m, slot.gap_yaw_rad = state12[row, :3].copy(), float(state12[row, _YAW])
                 hold, yaw = slot.gap_hold_m, slot.gap_yaw_rad
                 planned = self._planned_point(slot, tick)

@@ -306,6 +306,7 @@ class WorldNode:
                     self.physics.set_rpm(flight.drone_id, flight.values)
                 else:
                     self.physics.set_setpoint(flight.drone_id, flight.values)
+            self._report(self.arbiter.watchdog_reports)
 
     def _check_contacts(self) -> None:
         touching = set()

@@ -82,6 +82,7 @@ class EventKind(enum.StrEnum):
     AGENT_SILENT = "agent_silent"
     AGENT_LATE = "agent_late"
     GROUND_GUARD = "ground_guard"
+    WATCHDOG = "watchdog"  # an attitude loop ran out of setpoints: levelled and held along its plan
     RESUME = "resume"
     RESTART = "restart"
     FAULT_INJECTED = "fault_injected"

@@ -27,10 +27,10 @@ log = logging.getLogger("recorder")
 # messages waiting to be drawn: ~15 s of a 16-drone run (states, a plan in four); beyond that the
 # recorder drops and counts them rather than growing without bound behind a slow disk
 INBOX_MESSAGES = 4096
-PART_TICKS = 48 * 60  # a new part of the recording every minute of a 48 Hz run
+PART_S = 60.0  # a new part of the recording every minute of simulated time
 
 _LEVELS = {EventKind.COLLISION: "ERROR", EventKind.AGENT_LOST: "WARN", EventKind.AGENT_SILENT: "WARN",
-           EventKind.AGENT_LATE: "WARN"}
+           EventKind.AGENT_LATE: "WARN", EventKind.GROUND_GUARD: "WARN", EventKind.WATCHDOG: "WARN"}
 
 
 class PathToDraw(NamedTuple):
@@ -46,11 +46,11 @@ class RecorderNode:
     recording id, gives it back; the viewer merges the parts)."""
 
     def __init__(self, recording: Recording, scenario: Scenario, plan_every: int = wire.PLANES_EVERY_TICKS,
-                 next_part=None, part_ticks: int = PART_TICKS):
+                 next_part=None, part_ticks: int | None = None):
         self.recording = recording
         self.scenario = scenario
         self.next_part = next_part
-        self.part_ticks = part_ticks
+        self.part_ticks = round(PART_S * scenario.world.control_hz) if part_ticks is None else part_ticks
         self._part_first_tick: int | None = None
         self._paths: dict[int, np.ndarray] = {}  # each drone's latest path, drawn again in a new part
         self.parts = 1

@@ -100,11 +100,11 @@ def after(rows: Table, t_s: float) -> Table:
 
 
 def _long_swap(scenario_variant, duration_s: float) -> Path:
-    """Four drones swapping across a 1.5 m circle (some 5 s of flight): a run quick enough to end
+    """Four drones swapping across a 1.5 m circle at 0.5 m/s (some 7 s of flight): a run quick enough to end
     before a watcher has seen its first ticks cannot be faulted mid-flight."""
     drones = [DroneSpec(i, (1.5 * c, 1.5 * s, 1.0), (-1.5 * c, -1.5 * s, 1.0))
               for i, (c, s) in enumerate([(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)])]
-    return scenario_variant("swap4-faults", name="long-swap4", drones=drones, duration_s=duration_s)
+    return scenario_variant("swap4-faults", name="long-swap4", drones=drones, duration_s=duration_s, max_speed_mps=0.5)
 
 
 def test_a_crashed_agent_is_held_at_once_and_a_new_agent_takes_the_drone_back(swarm_run, scenario_variant, tmp_path):
@@ -113,7 +113,7 @@ def test_a_crashed_agent_is_held_at_once_and_a_new_agent_takes_the_drone_back(sw
     proc = swarm_run("--scenario", str(_long_swap(scenario_variant, 120.0)), "--until-done", "--run-dir", str(run_dir))
     watch = RunWatch(run_dir)
     try:
-        watch.wait_tick(30)  # ~0.6 s into the flight: drone 1 is on its way across
+        watch.wait_tick(15)  # ~0.6 s into the flight of ~7 s: drone 1 is on its way across
         killed = swarm(tmp_path, "kill", "--run", str(run_dir), "1", "--signal", "KILL")
         assert killed.returncode == 0, killed.stderr
         kill_unix = time.time()

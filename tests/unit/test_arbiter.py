@@ -677,7 +677,10 @@ def test_the_watchdog_keeps_the_last_setpoint_for_a_while_then_levels_and_holds_
     held = flight(arbiter, kept + 1)
     assert isinstance(held, HoverAt)
     assert arbiter.counts.watchdog == 1
+    (report,) = arbiter.watchdog_reports
+    assert report.kind == EventKind.WATCHDOG and report.fault and report.drone_id == 1
     assert isinstance(flight(arbiter, kept + 2), HoverAt) and arbiter.counts.watchdog == 1  # once per gap
+    assert arbiter.watchdog_reports == []
 
 
 def test_motor_commands_keep_their_one_tick_rule_after_an_agent_switched_from_setpoints():
