@@ -702,3 +702,36 @@ def test_setpoints_beyond_the_attitude_loop_limits_are_refused_and_not_flown(col
     outcome = arbiter.accept_command(attitude_command(1, 0, setpoints_ahead=bad[None, :]), tick=0, now=0.1)
     assert not outcome.changed and name in outcome.refusal and "outside the attitude loop" in outcome.refusal
     assert isinstance(flight(arbiter, 0), HoverAt)
+
+
+# ---- what a drone owns is released -----------------------------------------------------------------
+
+
+def test_a_left_or_replaced_drone_leaves_nothing_behind_in_the_arbiter_over_many_cycles():
+    import gc
+    import weakref
+
+    arbiter = flown(1)
+    released = []
+    for cycle in range(50):
+        drone_id = 2 + cycle % 3  # ids reused
+        now = float(cycle)
+        assert arbiter.join(drone_id, start(drone_id), GOAL, pid=1000 + cycle, host="h", now=now).changed
+        arbiter.ready(drone_id)
+        arbiter.admit(2 * cycle, now)
+        slot = arbiter.slots[drone_id]
+        arbiter.accept_command(command(drone_id, 2 * cycle, trajectory_m=np.zeros((21, 3)),
+                                       rpm_ahead=np.tile(RPM, (5, 1))), tick=2 * cycle, now=now)
+        released.append(weakref.ref(slot))
+        if cycle % 2:  # a graceful leave: the body goes at the next tick
+            arbiter.leave(drone_id)
+            arbiter.admit(2 * cycle + 1, now)
+            assert drone_id not in arbiter.slots
+        else:  # a crash: held, then its id taken by the next agent to join it
+            arbiter.agent_lost(drone_id, state_of(arbiter))
+        del slot
+    gc.collect()
+    alive = [ref for ref in released[:-3] if ref() is not None]
+    assert not alive, f"{len(alive)} slots of gone agents are still referenced"
+    assert set(arbiter.slots) <= {1, 2, 3, 4} and not arbiter.pending
+    assert arbiter.counts.leaves == 25  # (a rejoin of a held body is no new spawn: joins count bodies)
