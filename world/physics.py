@@ -127,6 +127,8 @@ class PhysicsWorld:
         self._rpm = np.zeros((0, 4))
         self._setpoints = np.zeros((0, 4))
         self._on_loop = np.zeros(0, dtype=bool)
+        self._loop_rows = np.zeros(0, dtype=np.int64)  # rows on their attitude loop, and their bodies
+        self._loop_bodies: list[int] = []
         self.attitude_loop = AttitudeLoop(params)
 
         xy = params.motor_positions_m
@@ -237,6 +239,8 @@ class PhysicsWorld:
             self._rpm_of[int(i)] = self._rpm[row]
         setpoints = [self._setpoint_of[int(i)] for i in self._ids]
         self._on_loop = np.array([sp is not None for sp in setpoints], dtype=bool)
+        self._loop_rows = np.flatnonzero(self._on_loop)
+        self._loop_bodies = [self._bodies[row] for row in self._loop_rows]
         self._setpoints = np.array([np.zeros(4) if sp is None else sp for sp in setpoints]).reshape(-1, 4)
         for row, i in enumerate(self._ids):
             if self._on_loop[row]:
@@ -336,12 +340,11 @@ class PhysicsWorld:
     def _run_attitude_loops(self) -> None:
         """Set the rpm of every drone on its attitude loop from its attitude now."""
         cid = self._cid
-        rows = np.flatnonzero(self._on_loop)
+        rows = self._loop_rows
         get_pose, get_vel = p.getBasePositionAndOrientation, p.getBaseVelocity
         to_euler, to_matrix = p.getEulerFromQuaternion, p.getMatrixFromQuaternion
         raw = []
-        for row in rows:
-            body = self._bodies[row]
+        for body in self._loop_bodies:
             quat = get_pose(body, physicsClientId=cid)[1]
             raw.append(to_euler(quat) + get_vel(body, physicsClientId=cid)[1] + to_matrix(quat))
         att = np.array(raw, dtype=float)

@@ -14,18 +14,12 @@ import numpy as np
 from swarm.core.vehicle import LinearModel
 
 
-def disturbance_input(model: LinearModel) -> np.ndarray:
-    """(12, 3) B_d: how a constant acceleration enters one discrete step (through the attitude loop
-    too, for the attitude interface's model)."""
-    return model.disturbance_b
-
-
 class DisturbanceObserver:
     def __init__(self, model: LinearModel, gain: float = 0.2, max_accel_mps2: float = 5.0):
         if not 0 < gain <= 1:
             raise ValueError(f"gain must be in (0, 1], got {gain}")
         self.a, self.b = model.a, model.b
-        self.bd = disturbance_input(model)
+        self.bd = model.disturbance_b  # through the attitude loop too, for the attitude interface's model
         self._bd_pinv = np.linalg.pinv(self.bd)
         self.gain = gain
         self.max_accel_mps2 = max_accel_mps2

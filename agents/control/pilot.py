@@ -131,7 +131,8 @@ class Pilot:
             command_ahead = self.model.mixer.rpm((hover[None, :] + du_plan[1:k + 1]).T).T if k else _NO_COMMAND_AHEAD
         else:
             command = result.wrench
-            command_ahead = hover[None, :] + np.clip(du_plan[1:k + 1], self.model.input_lower, self.model.input_upper)
+            command_ahead = (hover[None, :] + np.clip(du_plan[1:k + 1], self.model.input_lower, self.model.input_upper)
+                             if k else _NO_COMMAND_AHEAD)
         trajectory = self._trajectory
         if d:
             trajectory[:d] = ahead[:d, POS]

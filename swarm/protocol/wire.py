@@ -566,8 +566,25 @@ class DroneStates(Message):
         )
 
 
+class _AimedCommand:
+    """What both command kinds share: the tick they answer and the tick they aim at."""
+
+    tick: int
+    aim_tick: int
+
+    def _check(self) -> None:
+        if self.aim_tick != -1 and not self.tick <= self.aim_tick <= self.tick + MAX_LEAD_TICKS:
+            raise WireError("range", f"aim_tick={self.aim_tick} must be -1 or within {MAX_LEAD_TICKS} ticks "
+                                     f"from tick={self.tick} on")
+
+    @property
+    def first_tick(self) -> int:
+        """The tick at whose step the first row is flown."""
+        return self.tick if self.aim_tick < 0 else self.aim_tick
+
+
 @dataclass(frozen=True, eq=False)
-class MotorCommand(Message):
+class MotorCommand(_AimedCommand, Message):
     """Motor speeds from one agent (``keys.command``), answering state tick ``tick``."""
 
     TYPE: ClassVar[str] = "motor_command"
@@ -586,23 +603,13 @@ class MotorCommand(Message):
     # them while the next command is late or lost
     rpm_ahead: np.ndarray = _wire(_Array(_F64, (_N_AHEAD, 4), lo=0.0), default_factory=_empty(0, 4))
 
-    def _check(self) -> None:
-        if self.aim_tick != -1 and not self.tick <= self.aim_tick <= self.tick + MAX_LEAD_TICKS:
-            raise WireError("range", f"aim_tick={self.aim_tick} must be -1 or within {MAX_LEAD_TICKS} ticks "
-                                     f"from tick={self.tick} on")
-
-    @property
-    def first_tick(self) -> int:
-        """The tick at whose step rpm are flown."""
-        return self.tick if self.aim_tick < 0 else self.aim_tick
-
     def rows(self) -> np.ndarray:
         """(1 + K, 4) rpm for the first tick and the K after it."""
         return np.vstack((self.rpm, self.rpm_ahead)) if len(self.rpm_ahead) else self.rpm[None, :]
 
 
 @dataclass(frozen=True, eq=False)
-class AttitudeCommand(Message):
+class AttitudeCommand(_AimedCommand, Message):
     """Setpoints for the drone's own attitude loop from one agent (``keys.command``), answering state
     tick ``tick``: collective thrust along body z, Z-Y-X roll and pitch, body yaw rate."""
 
@@ -623,16 +630,6 @@ class AttitudeCommand(Message):
     # (K, 4) planned setpoints [thrust_n, roll_rad, pitch_rad, yaw_rate_radps] for the K ticks after
     # the aimed one: the world flies them while the next command is late or lost
     setpoints_ahead: np.ndarray = _wire(_Array(_F64, (_N_AHEAD, 4)), default_factory=_empty(0, 4))
-
-    def _check(self) -> None:
-        if self.aim_tick != -1 and not self.tick <= self.aim_tick <= self.tick + MAX_LEAD_TICKS:
-            raise WireError("range", f"aim_tick={self.aim_tick} must be -1 or within {MAX_LEAD_TICKS} ticks "
-                                     f"from tick={self.tick} on")
-
-    @property
-    def first_tick(self) -> int:
-        """The tick at whose step the setpoint is flown."""
-        return self.tick if self.aim_tick < 0 else self.aim_tick
 
     @property
     def setpoint(self) -> np.ndarray:

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from agents.control.observer import DisturbanceObserver, disturbance_input
+from agents.control.observer import DisturbanceObserver
 from agents.control.pilot import Pilot, PilotConfig
 from swarm.core.vehicle import CF2X, LinearModel, NonlinearQuadrotor
 
@@ -20,7 +20,7 @@ def hover_at(plant, gain, seconds=6.0, point=(0.0, 0.0, 1.0)):
 
 
 def test_disturbance_input_is_a_constant_acceleration_over_one_step():
-    bd = disturbance_input(LinearModel.hover(DT))
+    bd = LinearModel.hover(DT).disturbance_b
     np.testing.assert_allclose(bd[3:6], DT * np.eye(3), rtol=1e-12)  # velocity gains a*dt
     np.testing.assert_allclose(bd[0:3], 0.5 * DT**2 * np.eye(3), rtol=1e-12)  # position a*dt^2/2
 
