@@ -189,7 +189,9 @@ class Mpc:
         rows, cols, vals = [], [], []
 
         def put(r0, c0, block):
-            rr, cc = np.nonzero(np.ones_like(block, dtype=bool))
+            # only the nonzeros: a stored zero is a structural entry that every ADMM iteration and the
+            # KKT factorisation pay for (dense dynamics blocks were 2/3 of A)
+            rr, cc = np.nonzero(block)
             rows.extend(r0 + rr)
             cols.extend(c0 + cc)
             vals.extend(block[rr, cc])
