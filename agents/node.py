@@ -62,7 +62,8 @@ class AgentNode:
         self._new_states = threading.Condition(self._lock)
         self._latest: wire.DroneStates | None = None
         self._seq = 0
-        self.timing_s = [0.0, 0.0, 0.0, 0]  # waiting for plans, pilot step, publishing, ticks
+        # wall s: neighbour tracks, pilot step, publishing; CPU s (this thread): pilot step, publishing; ticks
+        self.timing_s = [0.0, 0.0, 0.0, 0.0, 0.0, 0]
         self.token = bus.token(keys.alive(run_id, "agent", drone_id))
         self._cmd_pub = bus.publisher(keys.command(run_id, drone_id), express=True, priority="real_time",
                                       block_when_congested=True)
@@ -134,7 +135,7 @@ class AgentNode:
             raise RuntimeError(f"the world refused drone {self.drone_id}: {reply.reason}")
         self.scenario = scenario_from_toml_text(reply.scenario_toml, source=f"run {self.run_id}")
         self.clock = reply.clock
-        self.pilot = Pilot(self.drone_id, self.start_m, self.goal_m, pilot_config(self.scenario))
+        self.pilot = Pilot(self.drone_id, self.start_m, self.goal_m, pilot_config(self.scenario, self.clock))
         self.mixer = self.pilot.model.mixer
         self.flies_attitude = self.pilot.model.interface is ControlInterface.ATTITUDE
         self.request_path()
@@ -326,15 +327,19 @@ class AgentNode:
                 delay_ticks = self.latency.ticks
             flown_wrench = self._flown(states, rows[0])
             t1 = time.perf_counter()
+            c1 = time.thread_time()
             step = self.pilot.step(states.tick, x0, neighbours, delay_ticks, flown_wrench)
             self.maybe_replan(x0)
             t2 = time.perf_counter()
+            c2 = time.thread_time()
             self._publish(states, step)
-            t3 = time.perf_counter()
-            self.timing_s[0] += t1 - t0
-            self.timing_s[1] += t2 - t1
-            self.timing_s[2] += t3 - t2
-            self.timing_s[3] += 1
+            timing = self.timing_s
+            timing[0] += t1 - t0
+            timing[1] += t2 - t1
+            timing[2] += time.perf_counter() - t2
+            timing[3] += c2 - c1
+            timing[4] += time.thread_time() - c2
+            timing[5] += 1
         return ExitCode.WORLD_GONE if self.world_lost else ExitCode.OK
 
     def _flown(self, states: wire.DroneStates, row: int) -> np.ndarray | None:
@@ -453,12 +458,15 @@ def run(args: argparse.Namespace) -> int:
         node.flush_plan()
         if code == ExitCode.OK and node.exit_reason != ControlCommand.SHUTDOWN:
             node.leave()  # a graceful leave (TERM/INT): the world removes the body
-        wait_s, step_s, pub_s, ticks = node.timing_s
+        wait_s, step_s, pub_s, step_cpu_s, pub_cpu_s, ticks = node.timing_s
         if ticks:
-            log.info("per tick: %.3f ms neighbour tracks, %.3f ms pilot step, %.3f ms publishing (%d ticks)",
-                     1e3 * wait_s / ticks, 1e3 * step_s / ticks, 1e3 * pub_s / ticks, ticks)
+            log.info("per tick: %.3f ms neighbour tracks, %.3f ms pilot step (%.3f ms CPU), %.3f ms publishing "
+                     "(%.3f ms CPU) (%d ticks)", 1e3 * wait_s / ticks, 1e3 * step_s / ticks, 1e3 * step_cpu_s / ticks,
+                     1e3 * pub_s / ticks, 1e3 * pub_cpu_s / ticks, ticks)
         if node.pilot is not None:
-            log.info("solver statuses: %s", dict(node.pilot.controller.mpc.counters.by_status))
+            counters = node.pilot.controller.mpc.counters
+            log.info("solver statuses: %s; %d solves went past max_iter, for %d iterations more",
+                     dict(counters.by_status), counters.extended, counters.extended_iterations)
         log.info("agent %d exits: %s", args.id, node.exit_reason or "stopped")
         return code
 

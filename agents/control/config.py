@@ -8,6 +8,7 @@ import math
 from agents.control.mpc import SLACK_LINEAR_PER_QUADRATIC, MpcSettings
 from agents.control.pilot import PilotConfig
 from agents.control.planes import PlaneSettings
+from swarm.core.choices import Clock, ControlInterface
 from swarm.core.scenario import Scenario
 
 # The planes keep the safety radius and a little more: between two stages a drone cuts the corner of its
@@ -16,9 +17,21 @@ from swarm.core.scenario import Scenario
 # at 24 Hz (stages twice as far apart) 1.05 came to 0.178 m and 1.10 to 0.194 m.
 PLANE_RADIUS_FACTOR = 1.10
 
+# Realtime: the share of the control period (wall clock) one solve may take. The command is due within
+# the period, and the world, the bus and every other agent on the machine need their part of it.
+REALTIME_SOLVE_SHARE = 0.4
 
-def pilot_config(scenario: Scenario) -> PilotConfig:
+# Planned setpoints sent beyond the aimed tick, flown by the drone's attitude loop when a command is
+# late (the world's watchdog counts from the last of them). Motor commands are not flown open loop:
+# the world bridges a gap in them with its closed-loop hold.
+COMMANDS_AHEAD_TICKS = {ControlInterface.ATTITUDE: 3, ControlInterface.MOTORS: 0}
+
+
+def pilot_config(scenario: Scenario, clock: Clock = Clock.LOCKSTEP) -> PilotConfig:
+    """The pilot of a drone of `scenario`; a realtime clock adds a wall-clock budget to every solve
+    (lockstep runs stay deterministic)."""
     m = scenario.mpc
+    dt_s = scenario.world.control_dt_s
     q = (m.q_position,) * 3 + (m.q_other,) * 9
     # Neighbour slots are fixed when the QP is built: room for every scenario drone plus two that may
     # join later, up to the scenario's cap (empty slots still cost solver time).
@@ -26,11 +39,12 @@ def pilot_config(scenario: Scenario) -> PilotConfig:
     mpc = MpcSettings(horizon=m.horizon, constraints=m.constraints, max_neighbours=slots,
                       slack_weight=m.slack_weight, slack_linear_weight=SLACK_LINEAR_PER_QUADRATIC * m.slack_weight,
                       q_diag=q, r_diag=(m.r_input,) * 4,
-                      position_lower_m=(-math.inf, -math.inf, scenario.world.flight_floor_m))
+                      position_lower_m=(-math.inf, -math.inf, scenario.world.flight_floor_m),
+                      time_limit_s=REALTIME_SOLVE_SHARE * dt_s if clock == Clock.REALTIME else None)
     planes = PlaneSettings(safety_radius_m=PLANE_RADIUS_FACTOR * m.safety_radius_m, vertical_scale=m.vertical_scale)
-    return PilotConfig(dt_s=scenario.world.control_dt_s, interface=m.interface,
-                       physics_dt_s=scenario.world.physics_dt_s, mpc=mpc, planes=planes,
-                       cruise_speed_mps=scenario.planner.max_speed_mps)
+    return PilotConfig(dt_s=dt_s, interface=m.interface, physics_dt_s=scenario.world.physics_dt_s, mpc=mpc,
+                       planes=planes, cruise_speed_mps=scenario.planner.max_speed_mps,
+                       commands_ahead_ticks=COMMANDS_AHEAD_TICKS[m.interface])
 
 
-__all__ = ["pilot_config"]
+__all__ = ["COMMANDS_AHEAD_TICKS", "REALTIME_SOLVE_SHARE", "pilot_config"]

@@ -33,6 +33,10 @@ from swarm.core.scenario import MpcConfig
 from swarm.core.vehicle import ANG, N_INPUTS, N_STATES, POS, VEL, LinearModel
 
 _ACCEPTED = {"solved", "solved inaccurate", "budget reached"}
+_OUT_OF_TIME = "run time limit reached"  # OSQP's statuses
+_OUT_OF_BUDGET = {"maximum iterations reached", _OUT_OF_TIME}
+_NO_TIME_LIMIT_S = 1e10  # OSQP's "off" (it takes no 0)
+_SHIFT_MIN_CHANGE = 1e-3  # (QP units: m, m/s, rad, scaled inputs) below this a shifted warm start is not made
 
 
 _RUN_DEFAULTS = MpcConfig()  # a scenario's [mpc] defaults: the library's too
@@ -77,13 +81,17 @@ class MpcSettings:
     # A real-time budget: the hardest close encounters stop here as "solved inaccurate" with primal
     # residuals of a few mm (measured <= 6e-3), which the next step corrects; it bounds the p99 time.
     # Only a solve that is still far off (a cold start, a big jump of the target) continues, warm
-    # started where it stopped, up to max_iter_extended.
+    # started where it stopped, up to max_iter_extended (and within time_limit_s).
     max_iter: int = 100
     max_iter_extended: int = 2000
     # A solve stopped by its iteration budget is still flown when its primal residual is
     # this small (metres, m/s, rad: the predicted trajectory is that close to consistent), reported
     # as "budget reached": a nearly converged plan beats the fallback.
     budget_prim_res: float = 1e-2
+    # Wall-clock budget of one solve (update and extension included), or None: a realtime agent's
+    # command is due within its control period, and on a busy machine an extended solve took
+    # several periods. A solve cut short by it is judged like one out of iterations.
+    time_limit_s: float | None = None
 
     def __post_init__(self):
         if self.horizon < 1:
@@ -122,6 +130,8 @@ class MpcCounters:
     fallbacks: int = 0
     refactorisations: int = 0
     box_relaxed: int = 0  # solves repeated with the state box soft
+    extended: int = 0  # solves that went on past max_iter
+    extended_iterations: int = 0  # the iterations they took past it
     by_status: dict = field(default_factory=dict)
 
 
@@ -153,6 +163,8 @@ class Mpc:
         self._affine = False
         self._steps_since_plan = 0  # stages (control ticks) since the last solved plan's stage 0
         self._advance = 1  # stages from the previous solve's stage 0 to the next one's
+        self._last_solution: tuple[np.ndarray, np.ndarray] | None = None  # solution, its slots' neighbour ids
+        self._warm_x = np.zeros(self.n_var)
 
     def set_advance(self, stages: int) -> None:
         """How many control ticks the next solve's stage 0 lies after the previous one's (1 unless a
@@ -274,6 +286,10 @@ class Mpc:
         self.A = a_mat
         self._plane_data_idx = np.array([self._csc_index(a_mat, rr, cc) for rr, cc in plane_entries], dtype=np.int64)
 
+        # the stage-indexed blocks of the variables: (slice, entries per stage, indexed by neighbour slot)
+        self._var_blocks = [(slice(0, nx), N_STATES, False), (slice(nx, nx + nu), N_INPUTS, False),
+                            (slice(nx + nu, nx + nu + self.ns), k, True), (slice(nx + nu + self.ns, self.n_var), 1, False)]
+
         lower = np.zeros(self.n_con)
         upper = np.zeros(self.n_con)
         big = np.inf
@@ -393,6 +409,8 @@ class Mpc:
             self._upper[N_STATES : self._rows_dyn.stop] = self._lower[N_STATES : self._rows_dyn.stop]
             self._affine = step_disturbance is not None
         refactored = self._set_planes(planes)
+        if self._last_solution is not None and self._steps_since_plan == 0:
+            self._shifted_warm_start()
         if self._last_states is None:  # the first solve: from the LQR's rollout, not from zero
             self._cold_start(x0, x_ref, du_ref, step_disturbance)
         if self.terminal_set is not None:
@@ -404,17 +422,17 @@ class Mpc:
         relaxed = soft and self._leaving_box(x0)
         self._upper[self._rows_box_slack] = np.inf if relaxed else 0.0
         self.solver.update(q=q, l=self._lower, u=self._upper)
-        res, status, iterations = self._run_osqp()
+        res, status, iterations = self._run_osqp(t0)
         if soft and not relaxed and "infeasible" in status:
             relaxed = True
             self._upper[self._rows_box_slack] = np.inf
             self.solver.update(u=self._upper)
             self.solver.warm_start(x=np.zeros(self.n_var), y=np.zeros(self.n_con))
-            res, status, more = self._run_osqp()
+            res, status, more = self._run_osqp(t0)
             iterations += more
         self.counters.box_relaxed += relaxed
         nearly_converged = res.x is not None and float(res.info.prim_res) <= self.settings.budget_prim_res
-        if status == "maximum iterations reached" and nearly_converged:
+        if status in _OUT_OF_BUDGET and nearly_converged:
             status = "budget reached"
         self.counters.solves += 1
         self.counters.by_status[status] = self.counters.by_status.get(status, 0) + 1
@@ -422,13 +440,17 @@ class Mpc:
         if status not in _ACCEPTED or z is None or not np.all(np.isfinite(z)):
             self.counters.failures += 1
             result = self._fallback(x0, status, t0, iterations, refactored)
-            self._warm_start_from(result)
+            if status != _OUT_OF_TIME or z is None or not np.all(np.isfinite(z)):
+                self._warm_start_from(result)
+            # else the next solve goes on from where the clock stopped this one (a starved agent
+            # converges over a few ticks instead of starting again from the fallback every tick)
             return result
         states = z[:nx].reshape(n + 1, N_STATES)
         inputs = z[nx : nx + self.nu].reshape(n, N_INPUTS) * self.input_scale
         slack = z[nx + self.nu : nx + self.nu + self.ns].reshape(n, self.k_slots) * self.slack_scale_m
         box_slack = np.maximum(z[nx + self.nu + self.ns :], 0.0)
         self._last_states, self._last_inputs = states, inputs
+        self._last_solution = (z, self._plane_ids.copy())
         self._steps_since_plan = 0
         wrench = self._saturated_wrench(inputs[0])
         return MpcResult(
@@ -445,22 +467,56 @@ class Mpc:
             box_slack=box_slack,
         )
 
+    def _shifted_warm_start(self) -> None:
+        """Start from the last solution moved on by the stages since it (its last stage repeated), the
+        neighbour slots matched by id (a slot with a new neighbour starts at zero). OSQP's own warm
+        start is the last solution as it was, every stage one tick behind: shifted, a swap16 crossing
+        took 13 % fewer iterations (p50 20 instead of 40), a pilot step 6 % less CPU. The duals stay OSQP's: shifting them too
+        gained nothing over the primal alone."""
+        assert self._last_solution is not None
+        z, old_ids = self._last_solution
+        a = self._advance
+        match = (self._plane_ids[:, None] == old_ids[None, :]) & (self._plane_ids[:, None] >= 0)
+        source = np.where(match.any(axis=1), match.argmax(axis=1) if match.size else 0, -1)
+        warm = self._warm_x
+        for rows, per, by_slot in self._var_blocks:
+            if per == 0:  # no neighbour slots
+                continue
+            src = z[rows].reshape(-1, per)
+            dst = warm[rows].reshape(-1, per)
+            if by_slot:
+                src = np.where(source[None, :] >= 0, src[:, source], 0.0)
+            dst[: len(dst) - a] = src[a:]
+            dst[len(dst) - a :] = src[-1]
+        # a plan that hardly moves gains nothing from the shift, and a warm start replaces OSQP's own
+        # iterate (its z becomes A x): in a steady hover that cost accuracy (3 mm of offset left)
+        if np.abs(warm - z).max() > _SHIFT_MIN_CHANGE:
+            self.solver.warm_start(x=warm)
+
     def _leaving_box(self, x0: np.ndarray) -> bool:
         """Whether the state, or where it coasts in one step, is outside the state box."""
         coast = (self.model.a @ x0)[self._box_index]
         return bool(np.any(coast < self._box_lo) or np.any(coast > self._box_hi))
 
-    def _run_osqp(self):
-        """(result, status, iterations): max_iter iterations, extended when still unfinished."""
+    def _run_osqp(self, started_s: float):
+        """(result, status, iterations): max_iter iterations, extended when still unfinished, all within
+        the time limit (if any) counted from started_s (perf_counter)."""
+        limit_s = self.settings.time_limit_s
+        if limit_s is not None:
+            self.solver.update_settings(time_limit=max(limit_s - (time.perf_counter() - started_s), 1e-4))
         res = self.solver.solve(raise_error=False)
         status = str(res.info.status)
         iterations = int(res.info.iter)
-        if status == "maximum iterations reached":
-            self.solver.update_settings(max_iter=self.settings.max_iter_extended)
+        left_s = None if limit_s is None else limit_s - (time.perf_counter() - started_s)
+        if status == "maximum iterations reached" and (left_s is None or left_s > 0):
+            self.solver.update_settings(max_iter=self.settings.max_iter_extended,
+                                        time_limit=_NO_TIME_LIMIT_S if left_s is None else left_s)
             res = self.solver.solve(raise_error=False)
             self.solver.update_settings(max_iter=self.settings.max_iter)
             status = str(res.info.status)
             iterations += int(res.info.iter)
+            self.counters.extended += 1
+            self.counters.extended_iterations += int(res.info.iter)
         return res, status, iterations
 
     def _cold_start(self, x0: np.ndarray, x_ref: np.ndarray, du_ref: np.ndarray | None,

@@ -4,6 +4,7 @@ it, and the output MPC on that model (swarm.core.attitude, agents.control)."""
 import numpy as np
 import pytest
 
+from agents.control.config import REALTIME_SOLVE_SHARE, pilot_config
 from agents.control.mpc import MpcSettings, OutputMpc
 from agents.control.pilot import Pilot, PilotConfig
 from agents.control.planes import PlaneSet
@@ -14,7 +15,8 @@ from swarm.core.attitude import (
     attitude_model,
     setpoint_limits,
 )
-from swarm.core.choices import ControlInterface
+from swarm.core.choices import Clock, ControlInterface
+from swarm.core.scenario import load_scenario, with_overrides
 from swarm.core.vehicle import CF2X, POS, LinearModel, Mixer, NonlinearQuadrotor
 
 PHYSICS_DT = 1.0 / 240.0
@@ -162,3 +164,14 @@ def test_an_infeasible_hard_problem_still_returns_a_bounded_setpoint():
     assert np.all(np.isfinite(result.wrench))
     assert np.all(result.wrench >= lower - 1e-9) and np.all(result.wrench <= upper + 1e-9)
     assert np.all(np.abs(result.wrench[1:3]) <= MAX_TILT_SETPOINT_RAD)
+
+
+@pytest.mark.parametrize("interface, ahead", [(ControlInterface.ATTITUDE, 3), (ControlInterface.MOTORS, 0)])
+def test_the_pilot_config_budgets_realtime_solves_and_sends_setpoints_ahead_only_for_the_attitude_loop(interface, ahead):
+    scenario = with_overrides(load_scenario("swap4"), interface=interface, control_hz=48)
+    lockstep, realtime = pilot_config(scenario), pilot_config(scenario, Clock.REALTIME)
+    assert lockstep.mpc.time_limit_s is None  # lockstep runs stay deterministic
+    assert realtime.mpc.time_limit_s == pytest.approx(REALTIME_SOLVE_SHARE / 48)
+    assert lockstep.commands_ahead_ticks == realtime.commands_ahead_ticks == ahead
+    step = Pilot(0, [0.0, 0.0, 1.0], [1.0, 0.0, 1.0], realtime).step(0, np.r_[0.0, 0.0, 1.0, np.zeros(9)], [])
+    assert step.result.ok and step.command_ahead.shape == (ahead, 4)

@@ -185,3 +185,76 @@ def test_normals_are_only_rewritten_when_they_turn():
     nb.position_m = np.array([0.7, 0.7, 1.0])  # moved round by 45 degrees
     nb.state_tick = 2
     assert ctl.solve(x0, ref, planes=builder.build(0, ctl.ego_guess(x0), 2, [nb])).refactored
+
+
+def test_the_qp_stores_no_zeros_of_the_model():
+    """A stored zero is a structural entry that every ADMM iteration pays for: A holds the model's
+    nonzeros, plus the plane coefficients (kept structural, they are rewritten in place)."""
+    model = LinearModel.hover(DT)
+    ctl = Mpc(model, MpcSettings(max_neighbours=3))
+    a = ctl.A.tocsc()
+    plane_entries = set(ctl._plane_data_idx.tolist())
+    stored_zeros = [i for i in np.flatnonzero(a.data == 0.0) if i not in plane_entries]
+    assert stored_zeros == []
+    dyn = a[ctl._rows_dyn.start + 12 : ctl._rows_dyn.start + 24]  # stage 0 -> 1
+    assert dyn.nnz == np.count_nonzero(model.a) + np.count_nonzero(model.b) + 12
+
+
+def moving_reference(ctl: Mpc, k: int, speed_mps: float = 0.5) -> np.ndarray:
+    ref = steady_reference(ctl.n, [0.0, 0.0, 1.0])
+    ref[:, 0] = speed_mps * DT * (k + np.arange(ctl.n + 1))
+    ref[:, 3] = speed_mps
+    return ref
+
+
+def test_the_warm_start_is_the_last_solution_one_stage_on_with_its_neighbour_slots_matched_by_id():
+    ctl = Mpc(LinearModel.hover(DT), MpcSettings(max_neighbours=2))
+    builder = PlaneBuilder(ctl.n, 2, DT)
+    x0 = hover_state([0.0, 0.0, 1.0])
+    near = NeighbourTrack(1, np.array([0.3, 0.0, 1.0]), np.zeros(3), state_tick=0)
+    far = NeighbourTrack(2, np.array([0.0, 0.45, 1.0]), np.zeros(3), state_tick=0)
+    first = ctl.solve(x0, moving_reference(ctl, 0), planes=builder.build(0, ctl.ego_guess(x0), 0, [near, far]))
+    assert first.ok and list(ctl._plane_ids) == [1, 2]
+    z = ctl._last_solution[0].copy()
+    started = {}
+    ctl.solver.warm_start = lambda x=None, y=None: started.setdefault("x", x.copy())
+    # the two swap places in distance order, so in their slots
+    near.position_m, far.position_m = np.array([0.5, 0.0, 1.0]), np.array([0.0, 0.3, 1.0])
+    near.state_tick = far.state_tick = 1
+    x1 = first.states[1]
+    ctl.solve(x1, moving_reference(ctl, 1), planes=builder.build(0, ctl.ego_guess(x1), 1, [near, far]))
+    assert list(ctl._plane_ids) == [2, 1]
+    warm, n, nx, nu = started["x"], ctl.n, ctl.nx, ctl.nu
+    states, last_states = warm[:nx].reshape(n + 1, 12), z[:nx].reshape(n + 1, 12)
+    np.testing.assert_array_equal(states[:-1], last_states[1:])
+    np.testing.assert_array_equal(states[-1], last_states[-1])
+    np.testing.assert_array_equal(warm[nx : nx + nu].reshape(n, 4)[:-1], z[nx : nx + nu].reshape(n, 4)[1:])
+    slack, last_slack = warm[nx + nu : nx + nu + ctl.ns].reshape(n, 2), z[nx + nu : nx + nu + ctl.ns].reshape(n, 2)
+    np.testing.assert_array_equal(slack[:-1], last_slack[1:, ::-1])
+
+
+def test_a_still_plan_keeps_the_solvers_own_warm_start():
+    ctl = Mpc(LinearModel.hover(DT), MpcSettings(max_neighbours=0))
+    x0 = hover_state([0.0, 0.0, 1.0])
+    assert ctl.solve(x0, steady_reference(ctl.n, x0[POS])).ok
+    calls = []
+    ctl.solver.warm_start = lambda x=None, y=None: calls.append(x)
+    assert ctl.solve(x0, steady_reference(ctl.n, x0[POS])).ok
+    assert calls == []
+
+
+def test_a_solve_out_of_time_flies_a_bounded_command_and_the_next_goes_on_from_its_iterate():
+    ctl = Mpc(LinearModel.hover(DT), MpcSettings(max_neighbours=0))
+    target = steady_reference(ctl.n, [1.0, 0.0, 1.0])
+    assert ctl.solve(hover_state([0.0, 0.0, 1.0]), target).ok
+    # knocked 0.4 m aside: the last plan is far from consistent, and there is no time to mend it
+    ctl.settings = MpcSettings(max_neighbours=0, time_limit_s=1e-7)
+    ctl.counters = type(ctl.counters)()
+    x0 = hover_state([0.0, 0.4, 1.0])
+    r = ctl.solve(x0, target)
+    assert not r.ok and r.status == "run time limit reached" and r.fallback is not None
+    assert np.all(np.isfinite(r.wrench)) and np.all(r.wrench[:1] >= 0.0)
+    assert ctl.counters.by_status == {"run time limit reached": 1} and ctl.counters.failures == 1
+    # with time to spare, the same problem is solved from there
+    ctl.settings = MpcSettings(max_neighbours=0, time_limit_s=1.0)
+    assert ctl.solve(x0, target).ok
