@@ -27,6 +27,7 @@ log = logging.getLogger("recorder")
 # messages waiting to be drawn: ~15 s of a 16-drone run (states, a plan in four); beyond that the
 # recorder drops and counts them rather than growing without bound behind a slow disk
 INBOX_MESSAGES = 4096
+RECORDER_NICENESS = 10  # added to the recorder's nice value
 PART_S = 60.0  # a new part of the recording every minute of simulated time
 
 _LEVELS = {EventKind.COLLISION: "ERROR", EventKind.AGENT_LOST: "WARN", EventKind.AGENT_SILENT: "WARN",
@@ -154,6 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--part", type=int, default=0, help="a restarted recorder continues in recording-<part>.rrd")
     args = parser.parse_args(argv)
     shell = ProcessShell.from_args("recorder", args)
+    # its work waits in the inbox for a free core: in a realtime swap16 at full load, agents answered
+    # late about half as often when the recorder yielded to them
+    shell.lower_priority(RECORDER_NICENESS)
     scenario = load_scenario(str(shell.run_dir.scenario), allow_no_drones=True)
     run_dir = shell.run_dir
     if args.part > 0:  # restarted: the dead recorder's parts lack their footer; none is written now

@@ -57,6 +57,15 @@ class ProcessShell:
     def from_args(cls, role: str, args: argparse.Namespace) -> ProcessShell:
         return cls(role, RunDir(Path(args.run_dir)), args.run_id)
 
+    def lower_priority(self, increment: int) -> int:
+        """Raise this process's nice value by `increment` (best effort) and return the new one: for a
+        process whose work can wait for a free core, so the control loop's processes get theirs first."""
+        try:
+            return os.nice(increment)
+        except OSError as err:
+            self.log.warning("could not lower the priority: %s", err)
+            return os.nice(0)
+
     def client_bus(self, endpoint: str) -> Bus:
         return Bus(BusConfig.client(endpoint), name=self.name)
 

@@ -20,6 +20,7 @@ from swarm.core.scenario import DroneSpec, load_scenario
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig
 from swarm.recording.reader import read_component, verify
+from swarm.services.recorder import RECORDER_NICENESS
 from tests.helpers import Table, load_states, load_summary, scenario_file, wait_until
 from tests.system.processes import swarm_cmd
 
@@ -403,6 +404,10 @@ def test_a_dead_planner_and_recorder_are_restarted_and_the_recording_goes_on(swa
     try:
         watch.wait_tick(24)
         old = {name: _pid_of(run_dir, name) for name in ("recorder", "planner")}
+        # the recorder yields the cores to the control loop, the world and the planner do not
+        world_nice = os.getpriority(os.PRIO_PROCESS, _pid_of(run_dir, "world"))
+        assert os.getpriority(os.PRIO_PROCESS, old["recorder"]) == world_nice + RECORDER_NICENESS
+        assert os.getpriority(os.PRIO_PROCESS, old["planner"]) == world_nice
         for name in old:
             os.kill(old[name], signal.SIGKILL)
         for name in old:
@@ -412,6 +417,7 @@ def test_a_dead_planner_and_recorder_are_restarted_and_the_recording_goes_on(swa
         wait_until(lambda: watch.bus.alive_keys(keys.alive(watch.run_id, "recorder"), timeout_s=0.5), 15,
                    "the new recorder on the bus")
         tick_restarted = watch.tick()
+        assert os.getpriority(os.PRIO_PROCESS, _pid_of(run_dir, "recorder")) == world_nice + RECORDER_NICENESS
         added = swarm(tmp_path, "add", "--run", str(run_dir), "--id", "5", "--start=0,1.8,1", "--goal=0,1.2,1")
         assert added.returncode == 0, added.stdout + added.stderr  # its path comes from the new planner
     finally:
