@@ -236,6 +236,7 @@ class Recording:
         send_default_blueprint: bool = True,
         batch_ticks: int = DEFAULT_BATCH_TICKS,
         flush_timeout_s: float = DEFAULT_FLUSH_TIMEOUT_S,
+        _stream: rr.RecordingStream | None = None,
     ) -> None:
         if path is None and viewer_url is None:
             # A stream with no sink buffers everything in memory forever.
@@ -253,10 +254,13 @@ class Recording:
         self.batch_ticks = int(batch_ticks)
 
         # Own stream, never the global one: several recordings (or tests) may live in one process.
-        self._stream = rr.RecordingStream(
-            application_id, recording_id=recording_id, make_default=False, make_thread_default=False
-        )
-        self._stream.set_log_time_enabled(False)
+        # A part after the first (next_part) goes on in its predecessor's stream.
+        if _stream is None:
+            _stream = rr.RecordingStream(
+                application_id, recording_id=recording_id, make_default=False, make_thread_default=False
+            )
+            _stream.set_log_time_enabled(False)
+        self._stream = _stream
         sinks: list[rr.FileSink | rr.GrpcSink] = []
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -311,6 +315,22 @@ class Recording:
             self._stream.flush(timeout_sec=self.flush_timeout_s)
         except RuntimeError as error:  # rerun raises RuntimeError("Flush timed out ...")
             log.warning("rerun flush did not complete: %s", error)
+
+    def next_part(self, path: Path | str) -> Recording:
+        """Finish this file (its footer written) and go on in a new one, same stream and recording id:
+        the returned Recording on `path` has this one's settings and nothing of its static data (log
+        it again) nor the blueprint (the first part's lays out all of them). rerun keeps about 0.8 MB
+        of every stream it makes until the process ends, and sending a blueprint makes one: an hour
+        of 60 parts, each a new stream with its blueprint, grew the recorder by 66 MB."""
+        self._check_open()
+        self._send_pending()
+        self._flush_stream()
+        self._closed = True
+        # the new Recording's set_sinks drops this part's FileSink, which writes its footer
+        return Recording(path, self.recording_id, self.application_id, self.viewer_url,
+                         trail_length=self.trail_length, trail_every_ticks=self.trail_every_ticks,
+                         body_half_size_m=self.body_half_size_m, batch_ticks=self.batch_ticks,
+                         flush_timeout_s=self.flush_timeout_s, send_default_blueprint=False, _stream=self._stream)
 
     def close(self) -> None:
         """Send buffered rows, flush and close all sinks: the .rrd is complete (footer) on return.

@@ -42,9 +42,8 @@ class PathToDraw(NamedTuple):
 
 
 class RecorderNode:
-    """recording: the open part; next_part(): a new part to roll over to, every part_ticks world ticks
-    (rerun's stream holds on to memory in proportion to what it has written: a new stream, same
-    recording id, gives it back; the viewer merges the parts)."""
+    """recording: the open part; next_part(recording): the part to roll over to from it, every
+    part_ticks world ticks (same recording id: the viewer merges the parts)."""
 
     def __init__(self, recording: Recording, scenario: Scenario, plan_every: int = wire.PLANES_EVERY_TICKS,
                  next_part=None, part_ticks: int | None = None):
@@ -79,8 +78,7 @@ class RecorderNode:
             self._part_first_tick = tick
         if tick - self._part_first_tick < self.part_ticks:
             return
-        self.recording.close()
-        self.recording = self.next_part()
+        self.recording = self.next_part(self.recording)
         self.parts += 1
         self._part_first_tick = tick
         self._log_static()
@@ -164,12 +162,12 @@ def main(argv: list[str] | None = None) -> int:
         for path, repaired, text in repair_parts(run_dir.recording_part, args.part - 1):
             (log.info if repaired else log.warning)("recording part %s: %s", path.name, text.strip()[-300:])
 
-    def open_part() -> Recording:
-        path = run_dir.recording_part(run_dir.next_recording_part(args.part))
-        return Recording(path, recording_id=args.run_id, viewer_url=args.viewer_url)
+    def part_path() -> Path:
+        return run_dir.recording_part(run_dir.next_recording_part(args.part))
 
     with shell.client_bus(args.connect) as bus:
-        node = RecorderNode(open_part(), scenario, next_part=open_part)
+        first = Recording(part_path(), recording_id=args.run_id, viewer_url=args.viewer_url)
+        node = RecorderNode(first, scenario, next_part=lambda recording: recording.next_part(part_path()))
         bus.subscribe(keys.states(args.run_id), node.on_message)
         bus.subscribe(keys.events(args.run_id), node.on_message)
         bus.subscribe(keys.all_plans(args.run_id), node.on_plan)

@@ -8,6 +8,7 @@ import argparse
 import logging
 import os
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -97,7 +98,7 @@ def run_profiled(name: str, loop: Callable[[], Any]) -> Any:
         return loop()
     import cProfile
 
-    profiler = cProfile.Profile()
+    profiler = cProfile.Profile(time.thread_time)  # CPU of the loop, not its waits
     try:
         return profiler.runcall(loop)
     finally:

@@ -1,6 +1,6 @@
-"""The recorder rolls its recording over into parts (rerun's stream holds memory in proportion to what
-it wrote); each part verifies and can be viewed alone; a restarted recorder repairs the parts of the
-one that died and never overwrites one."""
+"""The recorder rolls its recording over into parts, on one rerun stream (a new stream per part kept
+0.8 MB each until the process ended); each part verifies and can be viewed alone; a restarted
+recorder repairs the parts of the one that died and never overwrites one."""
 
 from __future__ import annotations
 
@@ -25,10 +25,11 @@ def test_the_recording_rolls_over_into_parts_that_each_verify_and_stand_alone(tm
     run_dir = RunDir(tmp_path / "run")
     run_dir.path.mkdir()
 
-    def open_part() -> Recording:
-        return Recording(run_dir.recording_part(run_dir.next_recording_part()), recording_id="r1")
+    def next_part(recording: Recording) -> Recording:
+        return recording.next_part(run_dir.recording_part(run_dir.next_recording_part()))
 
-    node = RecorderNode(open_part(), circle_swap(2), next_part=open_part, part_ticks=40)
+    first = Recording(run_dir.recording_part(0), recording_id="r1")
+    node = RecorderNode(first, circle_swap(2), next_part=next_part, part_ticks=40)
     for tick in range(100):
         node.handle(_states(tick))
     node.recording.close()
@@ -50,3 +51,28 @@ def test_a_new_part_never_overwrites_one_on_disk(tmp_path):
     run_dir.recording_part(2).write_bytes(b"x")
     assert run_dir.next_recording_part() == 1
     assert run_dir.next_recording_part(2) == 3
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 1e6
+
+
+def test_rolling_over_many_parts_keeps_the_recorder_s_memory_flat(tmp_path):
+    """An hour of a run is 60 parts: each new rerun stream kept ~0.8 MB (66 MB an hour); one stream
+    whose file is swapped keeps nothing of the parts it finished."""
+    run_dir = RunDir(tmp_path / "run")
+    run_dir.path.mkdir()
+    node = RecorderNode(Recording(run_dir.recording_part(0), recording_id="r1"), circle_swap(4),
+                        next_part=lambda rec: rec.next_part(run_dir.recording_part(run_dir.next_recording_part())),
+                        part_ticks=48)
+    rss = []
+    for tick in range(48 * 60):
+        node.handle(_states(tick, n=4))
+        if tick % 48 == 47:
+            rss.append(_rss_mb())
+    node.recording.close()
+    assert node.parts == 60
+    assert rss[-1] - rss[4] < 8.0, rss
+    ok, text = verify(run_dir.recording_part(30))
+    assert ok, text
