@@ -605,6 +605,13 @@ class Recording:
         )
         self._styled_drones.add(drone_id)
 
+    def forget_drone(self, drone_id: int) -> None:
+        """Drop what this recording keeps of `drone_id` (its trail, which of its entities are styled):
+        for a drone that left or is flown by a new agent, whose trail starts again at its next pose."""
+        self._trails.pop(int(drone_id), None)
+        for styled in (self._styled_drones, self._styled_plans, self._styled_solve_plots):
+            styled.discard(int(drone_id))
+
     def log_states(
         self,
         tick: int,

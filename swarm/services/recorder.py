@@ -28,6 +28,7 @@ log = logging.getLogger("recorder")
 # recorder drops and counts them rather than growing without bound behind a slow disk
 INBOX_MESSAGES = 4096
 RECORDER_NICENESS = 10  # added to the recorder's nice value
+_NEW_AGENT_OR_GONE = frozenset({EventKind.JOIN, EventKind.REJOIN, EventKind.LEAVE})
 PART_S = 60.0  # a new part of the recording every minute of simulated time
 
 _LEVELS = {EventKind.COLLISION: "ERROR", EventKind.AGENT_LOST: "WARN", EventKind.AGENT_SILENT: "WARN",
@@ -145,6 +146,10 @@ class RecorderNode:
             rec.log_path(msg.drone_id, msg.waypoints_m)
         elif isinstance(msg, wire.Event):
             rec.log_event(msg.tick, msg.sim_time_s, msg.kind, msg.text, _LEVELS.get(msg.kind, "INFO"))
+            if msg.kind in _NEW_AGENT_OR_GONE and msg.drone_id >= 0:
+                # what the recorder keeps of a drone is its agent's: a leave, or a new agent, ends it
+                self._paths.pop(msg.drone_id, None)
+                rec.forget_drone(msg.drone_id)
 
 
 def main(argv: list[str] | None = None) -> int:

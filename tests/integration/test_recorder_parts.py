@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarm.core.choices import EventKind
 from swarm.core.scenario import circle_swap
 from swarm.protocol import wire
 from swarm.recording.reader import entity_paths, read_component, verify
 from swarm.recording.writer import Recording
-from swarm.services.recorder import RecorderNode
+from swarm.services.recorder import PathToDraw, RecorderNode
 from swarm.shell.runtime import RunDir
 
 
@@ -75,4 +76,32 @@ def test_rolling_over_many_parts_keeps_the_recorder_s_memory_flat(tmp_path):
     assert node.parts == 60
     assert rss[-1] - rss[4] < 8.0, rss
     ok, text = verify(run_dir.recording_part(30))
+    assert ok, text
+
+
+def test_a_leave_or_a_new_agent_releases_what_the_recorder_kept_of_the_drone(tmp_path):
+    rec = Recording(tmp_path / "r.rrd", recording_id="r1")
+    node = RecorderNode(rec, circle_swap(2))
+
+    def event(kind: str, tick: int, drone_id: int = 1) -> wire.Event:
+        return wire.Event(sim_time_s=tick / 48, tick=tick, kind=kind, drone_id=drone_id, text=kind)
+
+    for tick in range(10):
+        node.handle(_states(tick))
+    node.handle(PathToDraw(1, np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]])))
+    assert 1 in node._paths and 1 in rec._trails and 1 in rec._styled_drones
+    node.handle(event(EventKind.LEAVE, 10))
+    assert 1 not in node._paths and 1 not in rec._trails and 1 not in rec._styled_drones
+    assert 0 in rec._trails  # the others keep theirs
+    for tick in range(10, 20):
+        node.handle(_states(tick, n=1))
+    assert 1 not in rec._trails  # nothing comes back for a drone that is not there
+    node.handle(event(EventKind.REJOIN, 20))
+    for tick in range(20, 23):
+        node.handle(_states(tick))
+    assert rec._trails[1].count == 3  # a new agent's trail starts at its first pose
+    node.handle(event(EventKind.COLLISION, 23))  # other events release nothing
+    assert rec._trails[1].count == 3
+    rec.close()
+    ok, text = verify(tmp_path / "r.rrd")
     assert ok, text
