@@ -10,6 +10,7 @@ import logging
 import queue
 import sys
 import threading
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
