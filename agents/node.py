@@ -29,7 +29,7 @@ from agents.planning.reference import Reference
 from swarm.core.choices import Clock, ControlCommand, ControlInterface, DroneMode, EventKind, ExitCode
 from swarm.core.scenario import Scenario, scenario_from_toml_text
 from swarm.core.vehicle import POS
-from swarm.protocol import keys, wire
+from swarm.protocol import auth, keys, wire
 from swarm.protocol.bus import Bus, BusConfig, BusError
 from swarm.shell.process import run_profiled
 from swarm.shell.runtime import OncePerKind, RunDir, UsageError, process_name, setup_logging, stop_on_signals
@@ -62,6 +62,7 @@ class AgentNode:
         self._new_states = threading.Condition(self._lock)
         self._latest: wire.DroneStates | None = None
         self._seq = 0
+        self._key = b""  # from the join reply (swarm.protocol.auth)
         # wall s: neighbour tracks, pilot step, publishing; CPU s (this thread): pilot step, publishing; ticks
         self.timing_s = [0.0, 0.0, 0.0, 0.0, 0.0, 0]
         self.token = bus.token(keys.alive(run_id, "agent", drone_id))
@@ -133,6 +134,10 @@ class AgentNode:
             raise RuntimeError("stopped before joining")
         if not reply.ok:
             raise RuntimeError(f"the world refused drone {self.drone_id}: {reply.reason}")
+        try:
+            self._key = bytes.fromhex(reply.drone_key_hex)
+        except ValueError:
+            raise RuntimeError(f"the world's join reply has no usable drone key ({reply.drone_key_hex[:8]!r}...)") from None
         self.scenario = scenario_from_toml_text(reply.scenario_toml, source=f"run {self.run_id}")
         self.clock = reply.clock
         self.pilot = Pilot(self.drone_id, self.start_m, self.goal_m, pilot_config(self.scenario, self.clock))
@@ -140,8 +145,9 @@ class AgentNode:
         self.flies_attitude = self.pilot.model.interface is ControlInterface.ATTITUDE
         self.request_path()
         # only now can it answer every tick: the world holds the drone and does not wait for it until then
-        self._events_pub.put(wire.Event(sim_time_s=0.0, tick=reply.tick, kind=EventKind.READY, drone_id=self.drone_id,
-                                        text=f"agent of drone {self.drone_id} is ready").pack())
+        self._put_tagged(self._events_pub, wire.Event(sim_time_s=0.0, tick=reply.tick, kind=EventKind.READY,
+                                                      drone_id=self.drone_id,
+                                                      text=f"agent of drone {self.drone_id} is ready").pack())
 
     def request_path(self) -> None:
         """Ask the planner for a path from the start and follow it; keep the straight line when it cannot
@@ -357,14 +363,15 @@ class AgentNode:
         self._seq += 1
         if self.flies_attitude:
             thrust, roll, pitch, yaw_rate = (float(v) for v in step.command)
-            self._cmd_pub.put(wire.AttitudeCommand.pack_fields(
+            payload = wire.AttitudeCommand.pack_fields(
                 drone_id=self.drone_id, tick=tick, thrust_n=thrust, roll_rad=roll, pitch_rad=pitch,
                 yaw_rate_radps=yaw_rate, seq=self._seq, trajectory_m=step.trajectory_m, aim_tick=step.aim_tick,
-                setpoints_ahead=step.command_ahead))
+                setpoints_ahead=step.command_ahead)
         else:
-            self._cmd_pub.put(wire.MotorCommand.pack_fields(
+            payload = wire.MotorCommand.pack_fields(
                 drone_id=self.drone_id, tick=tick, rpm=step.command, seq=self._seq, trajectory_m=step.trajectory_m,
-                aim_tick=step.aim_tick, rpm_ahead=step.command_ahead))
+                aim_tick=step.aim_tick, rpm_ahead=step.command_ahead)
+        self._put_tagged(self._cmd_pub, payload)
         if tick % wire.PLANES_EVERY_TICKS and len(self._earlier_ticks) < MAX_UNPUBLISHED_TICKS:
             self._remember(tick, step)
             self._unpublished = (states, step)
@@ -416,7 +423,11 @@ class AgentNode:
     def leave(self) -> None:
         ev = wire.Event(sim_time_s=0.0, tick=0, kind=EventKind.LEAVE, drone_id=self.drone_id,
                         text=f"agent of drone {self.drone_id} leaves ({self.exit_reason or 'stopped'})")
-        self._events_pub.put(ev.pack())
+        self._put_tagged(self._events_pub, ev.pack())
+
+    def _put_tagged(self, publisher, payload: bytes) -> None:
+        """What the world takes only from this drone's agent carries the tag of its key."""
+        publisher.put(payload, attachment=auth.tag(self._key, payload))
 
 
 def build_parser() -> argparse.ArgumentParser:

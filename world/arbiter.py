@@ -152,6 +152,7 @@ class Slot:
     flown_since_tick: int = 0
     trajectory_tick: int = -1
     answers: int = 0  # commands its agent has sent since it (re)joined
+    key: bytes = b""  # its agent's key (swarm.protocol.auth): what it sends carries this key's tag
     guard_since_s: float = 0.0  # when the ground guard caught it
 
 
@@ -254,10 +255,12 @@ class Arbiter:
 
     # ---- messages ---------------------------------------------------------------------------------
 
-    def join(self, drone_id: int, start_m: np.ndarray, goal_m: np.ndarray, pid: int, host: str, now: float) -> Outcome:
+    def join(self, drone_id: int, start_m: np.ndarray, goal_m: np.ndarray, pid: int, host: str, now: float,
+             key: bytes = b"") -> Outcome:
         """An agent asks to fly drone_id; refused (Outcome.refusal) when a live agent flies it or one is
         queued for it, or the start is out of bounds. A held drone (or one whose agent is gone) is
-        taken back: nothing of the previous agent is flown or relayed for the new one."""
+        taken back: nothing of the previous agent is flown or relayed for the new one, and its key
+        (`key_of`) becomes `key`. The same agent asking again keeps the key it was given."""
         slot = self.slots.get(drone_id)
         queued_slot = next((p for p in self.pending if p.drone_id == drone_id), None)
         asked = queued_slot or slot
@@ -273,7 +276,9 @@ class Arbiter:
             return Outcome(refusal=f"start {[round(float(v), 3) for v in start_m]} is outside the world bounds")
         if slot is None:
             self.pending.append(self._slot(drone_id, start_m, goal_m, pid, host))
+            self.pending[-1].key = key
             return Outcome(changed=True)
+        slot.key = key
         slot.agent_alive, slot.pid, slot.host, slot.ready = True, pid, host, False
         slot.state = SlotState.WAITING
         slot.goal_m = goal_m.copy()
@@ -296,6 +301,11 @@ class Arbiter:
         slot.interface = interface
         slot.plans.clear()
         slot.plans.last_row_ticks = 1 if interface is ControlInterface.MOTORS else self.watchdog_ticks
+
+    def key_of(self, drone_id: int) -> bytes:
+        """The key of the agent that joined drone_id last (b"": no such drone)."""
+        slot = self.slots.get(drone_id) or next((p for p in self.pending if p.drone_id == drone_id), None)
+        return b"" if slot is None else slot.key
 
     def ready(self, drone_id: int) -> Outcome:
         """Its agent is ready: a waiting drone is flown from the next tick on."""

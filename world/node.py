@@ -24,7 +24,7 @@ from swarm.core.attitude import attitude_model
 from swarm.core.choices import Clock, ControlCommand, ControlInterface, EventKind, ExitCode, StopReason
 from swarm.core.hold import HoverHold
 from swarm.core.scenario import MIN_CONTROL_HZ, Scenario, load_scenario, to_toml
-from swarm.protocol import keys, wire
+from swarm.protocol import auth, keys, wire
 from swarm.protocol.bus import Bus, BusConfig
 from swarm.shell.process import ProcessShell, run_profiled, service_parser
 from swarm.shell.runtime import OncePerKind, write_json_atomic
@@ -87,10 +87,11 @@ class WorldNode:
         # lockstep needs every state and command: block rather than drop when zenoh's queue is full
         self._states_pub = bus.publisher(keys.states(run_id), express=True, priority="real_time", block_when_congested=True)
         self._events_pub = bus.publisher(keys.events(run_id), block_when_congested=True)
+        self._own_key = auth.new_key()  # tags the world's own events, which it hears too
         bus.queryable(keys.join(run_id), self._on_join)
-        bus.subscribe(keys.all_commands(run_id), self._on_command)
+        bus.subscribe_attached(keys.all_commands(run_id), self._on_command)
         bus.subscribe(keys.control(run_id), self._on_control)
-        bus.subscribe(keys.events(run_id), self._on_event)
+        bus.subscribe_attached(keys.events(run_id), self._on_event)
         self._agents_alive = bus.watch_alive(keys.alive_role(run_id, "agent"), self._on_agent_alive)
         self._token = bus.token(keys.alive(run_id, "world"))
 
@@ -103,27 +104,37 @@ class WorldNode:
             self.rejected(err.kind, str(err))
             return self._join_reply(False, f"bad join request: {err}")
         with self.lock:
-            outcome = self.arbiter.join(req.drone_id, req.start_m, req.goal_m, req.pid, req.host, time.monotonic())
+            outcome = self.arbiter.join(req.drone_id, req.start_m, req.goal_m, req.pid, req.host, time.monotonic(),
+                                        key=auth.new_key())
             if outcome.refusal:
                 return self._join_reply(False, outcome.refusal)
             self._report(outcome.reports)
             self.commands_changed.notify_all()
-        return self._join_reply(True, "")
+            key = self.arbiter.key_of(req.drone_id)
+        return self._join_reply(True, "", key)
 
-    def _join_reply(self, ok: bool, reason: str) -> bytes:
+    def _join_reply(self, ok: bool, reason: str, key: bytes = b"") -> bytes:
         w = self.scenario.world
         reply = wire.JoinReply(ok=ok, reason=reason, run_id=self.run_id, physics_hz=float(w.physics_hz),
                                control_hz=float(w.control_hz), clock=self.clock, tick=self.tick,
-                               scenario_toml=self._scenario_toml)
+                               scenario_toml=self._scenario_toml, drone_key_hex=key.hex())
         return reply.pack()
 
-    def _on_command(self, key: str, payload: bytes) -> None:
+    def _authentic(self, drone_id: int, payload: bytes, attachment: bytes | None) -> bool:
+        """Whether the message carries the tag of drone_id's agent's key."""
+        with self.lock:
+            key = self.arbiter.key_of(drone_id)
+        return auth.verify(key, payload, attachment)
+
+    def _on_command(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         try:
             cmd = wire.decode(payload)
             if not isinstance(cmd, wire.COMMAND_TYPES):
                 raise wire.WireError("type", f"{cmd.TYPE} is not a command")
             if keys.parse_agent_key(key) != cmd.drone_id:
                 raise wire.WireError("forged", f"command for drone {cmd.drone_id} on the key of another drone")
+            if not self._authentic(cmd.drone_id, payload, attachment):
+                raise wire.WireError("forged", f"command for drone {cmd.drone_id} without its agent's tag")
         except wire.WireError as err:
             self.rejected(err.kind, str(err))
             return
@@ -173,9 +184,14 @@ class WorldNode:
         with self.lock:
             self.commands_changed.notify_all()
 
-    def _on_event(self, _key: str, payload: bytes) -> None:
+    def _on_event(self, _key: str, payload: bytes, attachment: bytes | None = None) -> None:
         ev = self.rejected.unpack(wire.Event, payload)
         if ev is None or ev.drone_id < 0 or ev.kind not in (EventKind.READY, EventKind.LEAVE):
+            return
+        if auth.verify(self._own_key, payload, attachment):
+            return  # its own report of a leave
+        if not self._authentic(ev.drone_id, payload, attachment):
+            self.rejected("forged", f"{ev.kind} of drone {ev.drone_id} without its agent's tag")
             return
         with self.lock:
             outcome = self.arbiter.ready(ev.drone_id) if ev.kind == EventKind.READY else self.arbiter.leave(ev.drone_id)
@@ -237,7 +253,8 @@ class WorldNode:
         log.info("event %s drone %s: %s", kind, drone_id, text)
         ev = wire.Event(sim_time_s=self.tick * self.control_dt_s, tick=self.tick, kind=str(kind), drone_id=drone_id,
                         text=text)
-        self._events_pub.put(ev.pack())
+        payload = ev.pack()
+        self._events_pub.put(payload, attachment=auth.tag(self._own_key, payload))
 
     # ---- the loop ---------------------------------------------------------------------------------
 

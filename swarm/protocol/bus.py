@@ -79,6 +79,7 @@ _MODES = ("peer", "client", "router")
 _PEER_DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 
 SubscriberCallback = Callable[[str, bytes], None]
+AttachedCallback = Callable[[str, bytes, "bytes | None"], None]
 QueryHandler = Callable[[str, bytes], "bytes | None"]
 AliveCallback = Callable[[str, bool], None]
 
@@ -266,12 +267,13 @@ class Declared:
 class Publisher(Declared):
     """A declared publisher for one key; ``put(payload)`` from any thread."""
 
-    def put(self, payload: bytes) -> None:
-        """Publish ``payload`` (bytes). Raises BusError once closed."""
+    def put(self, payload: bytes, attachment: bytes | None = None) -> None:
+        """Publish ``payload`` (bytes), with zenoh's ``attachment`` when given (swarm.protocol.auth's
+        tag). Raises BusError once closed."""
         if self._closed.is_set():
             raise BusError(f"publisher {self.key!r} is closed")
         try:
-            self._entity.put(payload)
+            self._entity.put(payload, attachment=attachment)
         except zenoh.ZError as exc:
             raise BusError(f"put on {self.key!r} failed: {exc}") from None
 
@@ -500,11 +502,11 @@ class Bus:
             pub.close()
         return winner
 
-    def put(self, key: str, payload: bytes) -> None:
+    def put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         """One-off publication (declares nothing). Prefer :meth:`publisher` for streams."""
         self._check_open()
         try:
-            self._session.put(key, payload)
+            self._session.put(key, payload, attachment=attachment)
         except zenoh.ZError as exc:
             raise BusError(f"{self.name}: put {key!r}: {exc}") from None
 
@@ -516,13 +518,26 @@ class Bus:
         same session are delivered too. Keep the returned handle to undeclare early;
         the subscription otherwise lives until :meth:`close`.
         """
+        return self._subscribe(key_expr, lambda sample: callback(str(sample.key_expr), sample.payload.to_bytes()))
+
+    def subscribe_attached(self, key_expr: str, callback: AttachedCallback) -> Declared:
+        """As :meth:`subscribe`, with each sample's attachment: ``callback(key, payload, attachment)``
+        (attachment None when the sample has none)."""
+
+        def deliver(sample: zenoh.Sample) -> None:
+            attached = sample.attachment
+            callback(str(sample.key_expr), sample.payload.to_bytes(), None if attached is None else attached.to_bytes())
+
+        return self._subscribe(key_expr, deliver)
+
+    def _subscribe(self, key_expr: str, deliver: Callable[[zenoh.Sample], None]) -> Declared:
         self._check_open()
 
         def on_sample(sample: zenoh.Sample) -> None:
             if self._closing.is_set():
                 return
             try:
-                callback(str(sample.key_expr), sample.payload.to_bytes())
+                deliver(sample)
             except Exception as exc:
                 self._record_error(key_expr, exc)
 

@@ -723,6 +723,9 @@ class JoinReply(Message):
     clock: str = _wire(_Str(choices=tuple(Clock)))  # the world's clock
     tick: int = _wire(_TICK)  # world tick at the time of the reply
     scenario_toml: str = _wire(_Str(MAX_SCENARIO_CHARS), default="")  # the run's resolved scenario
+    # the agent's key, hex (swarm.protocol.auth): its commands and its ready and leave events carry
+    # HMAC-SHA256(key, payload)[:16] as their zenoh attachment, or the world takes them as forged
+    drone_key_hex: str = _wire(_Str(2 * 64), default="")
 
 
 @dataclass(frozen=True, eq=False)

@@ -213,6 +213,24 @@ def test_wildcard_subscription_and_agent_keys(open_bus, run_id):
     assert other_run.items == []
 
 
+def test_an_attachment_travels_with_its_sample_and_plain_subscribers_do_not_see_it(open_bus, run_id):
+    world, agent = open_bus(name="world"), open_bus(name="agent")
+    attached, plain = Inbox(), Inbox()
+    world.subscribe_attached(keys.command(run_id, 3), attached)
+    world.subscribe(keys.command(run_id, 3), plain)
+    pub = agent.publisher(keys.command(run_id, 3))
+    prime(pub, plain)
+    pub.put(b"tagged", attachment=b"0123456789abcdef")
+    pub.put(b"untagged")
+    agent.put(keys.command(run_id, 3), b"one-off", attachment=b"t2")
+    attached.wait_for(lambda xs: len([x for x in xs if x[1] != PROBE]) == 3, 5.0, "three samples")
+    assert [x for x in attached.items if x[1] != PROBE] == [
+        (keys.command(run_id, 3), b"tagged", b"0123456789abcdef"), (keys.command(run_id, 3), b"untagged", None),
+        (keys.command(run_id, 3), b"one-off", b"t2")]
+    plain.wait_for(lambda xs: len([x for x in xs if x[1] != PROBE]) == 3, 5.0, "three samples")
+    assert all(len(x) == 2 for x in plain.items)
+
+
 def test_raising_callback_does_not_stop_deliveries(open_bus, run_id, caplog):
     sender, receiver = open_bus(name="sender"), open_bus(name="receiver")
     good = Inbox()

@@ -4,6 +4,8 @@ slow link, and an outside program flying its own drone with attitude_command."""
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import os
 import socket
 import threading
@@ -65,11 +67,15 @@ class OutsideAgent:
                                host=socket.gethostname())
         reply = wire.JoinReply.unpack(self.bus.query_one(keys.join(run_id), req.pack(), timeout_s=10.0))
         assert reply.ok, reply.reason
+        # the README's rule, in the program's own words: what the world takes only from this drone's
+        # agent carries HMAC-SHA256(key, payload)[:16] as its attachment
+        key = bytes.fromhex(reply.drone_key_hex)
+        self.tag = lambda payload: hmac.new(key, payload, hashlib.sha256).digest()[:16]
         self._pub = self.bus.publisher(keys.command(run_id, drone_id))
         self._plan_pub = self.bus.publisher(keys.plan(run_id, drone_id))
         self.bus.subscribe(keys.states(run_id), self._on_states)
-        self.bus.put(keys.events(run_id), wire.Event(sim_time_s=0.0, tick=reply.tick, kind="ready", drone_id=drone_id,
-                                                     text="outside agent ready").pack())
+        ready = wire.Event(sim_time_s=0.0, tick=reply.tick, kind="ready", drone_id=drone_id, text="outside agent ready")
+        self.bus.put(keys.events(run_id), ready.pack(), attachment=self.tag(ready.pack()))
         self.lock = threading.Lock()
 
     def _on_states(self, _key, payload):
@@ -85,9 +91,10 @@ class OutsideAgent:
         pitch = np.clip(accel[0] / CF2X.gravity_mps2, -0.3, 0.3)
         roll = np.clip(-accel[1] / CF2X.gravity_mps2, -0.3, 0.3)
         yaw_rate = -2.0 * states.euler_rad[row, 2]
-        self._pub.put(wire.AttitudeCommand(drone_id=self.drone_id, tick=states.tick, thrust_n=float(max(thrust, 0.0)),
-                                           roll_rad=float(roll), pitch_rad=float(pitch),
-                                           yaw_rate_radps=float(yaw_rate), seq=states.tick).pack())
+        command = wire.AttitudeCommand(drone_id=self.drone_id, tick=states.tick, thrust_n=float(max(thrust, 0.0)),
+                                       roll_rad=float(roll), pitch_rad=float(pitch), yaw_rate_radps=float(yaw_rate),
+                                       seq=states.tick).pack()
+        self._pub.put(command, attachment=self.tag(command))
         if states.tick % wire.PLANES_EVERY_TICKS == 0:
             none3, none = np.zeros((0, 3)), np.zeros(0)
             self._plan_pub.put(wire.Plan(

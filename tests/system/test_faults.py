@@ -17,7 +17,7 @@ import pytest
 
 from swarm.core.attitude import setpoint_limits
 from swarm.core.scenario import DroneSpec, load_scenario
-from swarm.protocol import keys, wire
+from swarm.protocol import auth, keys, wire
 from swarm.protocol.bus import Bus, BusConfig
 from swarm.recording.reader import read_component, verify
 from swarm.services.recorder import RECORDER_NICENESS
@@ -328,6 +328,62 @@ def test_garbage_on_every_key_is_counted_and_harms_nobody(swarm_run, tmp_path):
         assert "Traceback" not in text, (log_file.name, text[-3000:])
     for drone_id in range(4):
         assert "exits: shutdown" in (run_dir / "logs" / f"agent-{drone_id}.log").read_text()
+
+
+class Intruder:
+    """A program on the run's bus that is no drone's agent: it forges commands and leave events for
+    drones flown by others, tags them with a key of its own, and replays what it overhears."""
+
+    def __init__(self, watch: RunWatch):
+        self.watch, self.bus, run_id = watch, watch.bus, watch.run_id
+        self.overheard: list[tuple[bytes, bytes | None]] = []
+        self.bus.subscribe_attached(keys.command(run_id, 0), lambda _k, p, a: self.overheard.append((p, a)))
+        self.sent = 0
+
+    def strike(self) -> None:
+        run_id, tick, own_key = self.watch.run_id, self.watch.tick(), b"not the agent's key!"
+        for drone_id in (0, 1):
+            for payload in (wire.MotorCommand(drone_id=drone_id, tick=tick, rpm=np.zeros(4), seq=10**6).pack(),
+                            wire.AttitudeCommand(drone_id=drone_id, tick=tick, thrust_n=0.0, roll_rad=0.6,
+                                                 pitch_rad=0.0, yaw_rate_radps=0.0, seq=10**6).pack()):
+                self.bus.put(keys.command(run_id, drone_id), payload)  # no tag
+                self.bus.put(keys.command(run_id, drone_id), payload, attachment=auth.tag(own_key, payload))
+                self.sent += 2
+        leave = wire.Event(sim_time_s=0.0, tick=tick, kind="leave", drone_id=1, text="forged").pack()
+        self.bus.put(keys.events(run_id), leave)
+        self.bus.put(keys.events(run_id), leave, attachment=auth.tag(own_key, leave))
+        self.sent += 2
+        for payload, attachment in self.overheard[:3]:  # the agent's own, for ticks long answered
+            self.bus.put(keys.command(run_id, 0), payload, attachment=attachment)
+
+
+def test_forged_commands_and_leaves_are_rejected_and_the_drones_fly_as_if_nobody_had_sent_them(swarm_run, tmp_path):
+    """Lockstep is deterministic: the run with an intruder flies exactly like the one without."""
+    def fly(run_dir, intrude: bool):
+        proc = swarm_run("--scenario", "swap4", "--until-done", "--run-dir", str(run_dir))
+        watch = RunWatch(run_dir)
+        intruder = Intruder(watch) if intrude else None
+        try:
+            if intruder is not None:
+                for tick in range(10, 80, 10):
+                    watch.wait_tick(tick)
+                    intruder.strike()
+        finally:
+            watch.close()
+        assert proc.wait(90) == 0, proc.output()[-3000:]
+        return load_summary(run_dir), load_states(run_dir), intruder
+
+    clean, clean_states, _ = fly(tmp_path / "clean", False)
+    attacked, attacked_states, intruder = fly(tmp_path / "attacked", True)
+    assert attacked["success"] is True and attacked["collisions"] == 0, attacked["reason"]
+    assert attacked["rejected_messages"].get("forged", 0) >= intruder.sent, attacked["rejected_messages"]
+    assert not clean["rejected_messages"], clean["rejected_messages"]
+    assert attacked["reached_goal"] == clean["reached_goal"] and all(clean["reached_goal"].values()), clean["reached_goal"]
+    for drone_id in (0, 1, 2, 3):
+        a = attacked_states.rows_of(drone_id).select("x", "y", "z")
+        c = clean_states.rows_of(drone_id).select("x", "y", "z")
+        n = min(len(a), len(c))
+        assert n > 48 and np.array_equal(a[:n], c[:n]), f"drone {drone_id} flew differently"
 
 
 def test_ctrl_c_stops_the_run_cleanly_and_leaves_nothing_behind(swarm_run, tmp_path):

@@ -735,3 +735,20 @@ def test_a_left_or_replaced_drone_leaves_nothing_behind_in_the_arbiter_over_many
     assert not alive, f"{len(alive)} slots of gone agents are still referenced"
     assert set(arbiter.slots) <= {1, 2, 3, 4} and not arbiter.pending
     assert arbiter.counts.leaves == 25  # (a rejoin of a held body is no new spawn: joins count bodies)
+
+
+def test_each_join_gets_its_key_a_retry_keeps_it_and_a_rejoin_replaces_it():
+    arbiter = Arbiter(inside, DT_S)
+    assert arbiter.key_of(2) == b""  # nobody's drone: no key
+    arbiter.join(2, start(2), GOAL, pid=8, host="a", now=0.0, key=b"k1")
+    assert arbiter.key_of(2) == b"k1"  # queued
+    arbiter.join(2, start(2), GOAL, pid=8, host="a", now=0.5, key=b"k2")  # its first reply was lost
+    assert arbiter.key_of(2) == b"k1"
+    arbiter.join(2, start(2), GOAL, pid=9, host="a", now=0.5, key=b"k3")  # refused: another agent
+    assert arbiter.key_of(2) == b"k1"
+    arbiter.admit(1, 1.0)
+    arbiter.ready(2)
+    arbiter.admit(2, 2.0)
+    arbiter.agent_lost(2, state_of(arbiter))
+    assert arbiter.join(2, start(2), GOAL, pid=9, host="a", now=3.0, key=b"k4").changed  # taken back
+    assert arbiter.key_of(2) == b"k4"
