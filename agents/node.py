@@ -72,7 +72,7 @@ class AgentNode:
         # tick is rare enough to wait for the queue rather than drop it
         self._plan_pub = bus.publisher(keys.plan(run_id, drone_id), block_when_congested=True)
         self._events_pub = bus.publisher(keys.events(run_id), block_when_congested=True)
-        bus.subscribe(keys.states(run_id), self._on_states)
+        bus.subscribe_attached(keys.states(run_id), self._on_states)
         bus.subscribe(keys.control(run_id), self._on_control)
         bus.watch_alive(keys.alive(run_id, "world"), self._on_world_alive)
         self.scenario: Scenario | None = None
@@ -83,9 +83,15 @@ class AgentNode:
 
     # ---- bus callbacks -------------------------------------------------------------------------
 
-    def _on_states(self, _key: str, payload: bytes) -> None:
+    def _on_states(self, _key: str, payload: bytes, attachment: bytes | None = None) -> None:
         msg = self.rejected.unpack(wire.DroneStates, payload)
-        if msg is None:
+        if msg is None or not self._key:
+            return  # (before the join there is nothing to answer, nor a key to check them with)
+        rows = np.flatnonzero(msg.ids == self.drone_id)
+        if len(rows) == 0:
+            return  # not spawned yet: nothing in them for this agent
+        if not auth.verify_row(self._key, payload, attachment, int(rows[0])):
+            self.rejected("forged", f"states of tick {msg.tick} without the world's tag for drone {self.drone_id}")
             return
         with self._lock:
             if self._latest is None or msg.tick > self._latest.tick:

@@ -46,10 +46,11 @@ class WorldStats:
 class WorldNode:
     def __init__(self, scenario: Scenario, run_id: str, bus: Bus, wait_for: int = 0,
                  command_deadline_s: float = 2.0, hang_timeout_s: float = HANG_TIMEOUT_S,
-                 stop: threading.Event | None = None):
+                 stop: threading.Event | None = None, service_key: bytes = b""):
         self.scenario = scenario
         self.run_id = run_id
         self.bus = bus
+        self._service_key = service_key  # the run's (RunDir.service_key): its services check states with it
         w = scenario.world
         self.control_dt_s = w.control_dt_s
         self.substeps = w.physics_steps_per_control
@@ -275,12 +276,18 @@ class WorldNode:
             if trajectories.shape[0] != len(st.ids):
                 self._trajectories = trajectories = np.zeros((len(st.ids), self._trajectory_len, 3))
             modes, lags, ticks = self.arbiter.relay(st.ids, trajectories)
+            drone_keys = [self.arbiter.key_of(int(drone_id)) for drone_id in st.ids]
         # straight from PyBullet's arrays, unvalidated on the way out (receivers validate)
-        self._states_pub.put(wire.DroneStates.pack_fields(
+        payload = wire.DroneStates.pack_fields(
             tick=self.tick, sim_time_s=self.tick * self.control_dt_s, ids=st.ids, position_m=st.position,
             quaternion_xyzw=st.quaternion, euler_rad=st.euler, velocity_mps=st.velocity,
             body_rates_radps=st.body_rates, mode=modes, trajectories_m=trajectories, trajectory_tick=ticks,
-            command_lag_ticks=lags, rpm_flown=self.physics.all_rpm(), setpoints_flown=self.physics.all_setpoints()))
+            command_lag_ticks=lags, rpm_flown=self.physics.all_rpm(), setpoints_flown=self.physics.all_setpoints())
+        # one tag per drone, in the order of `ids`, with its agent's key: each agent can tell these
+        # states are the world's, and none can make states another agent would take
+        # (and one more, the last, with the run's service key for its recorder and supervisor)
+        drone_keys.append(self._service_key)
+        self._states_pub.put(payload, attachment=auth.tags(drone_keys, payload))
         return st.state12
 
     def _collect_commands(self, tick_start_wall: float) -> None:
@@ -428,7 +435,8 @@ def main(argv: list[str] | None = None) -> int:
     scenario = load_scenario(str(shell.run_dir.scenario))
     with Bus(BusConfig.router(args.listen), name="world") as bus:
         node = WorldNode(scenario, args.run_id, bus, wait_for=args.wait_for, command_deadline_s=args.command_deadline_s,
-                         hang_timeout_s=args.hang_timeout_s, stop=shell.stop)
+                         hang_timeout_s=args.hang_timeout_s, stop=shell.stop,
+                         service_key=shell.run_dir.service_key())
         try:
             run_profiled("world", node.run)
         finally:

@@ -7,7 +7,12 @@ first TAG_BYTES bytes of HMAC-SHA256(key, payload). Anything else is rejected as
 drone flies on. A replayed tag is one for a tick already answered, which the world ignores. A rejoin
 gets a new key, so the agent a drone was taken from can no longer command it.
 
-Pure stdlib: `hmac.digest` over a command of ~1 KB costs about a microsecond.
+The other way, the world's states carry one tag per drone in the order of their `ids`, each with that
+drone's key, and one more with the run's service key (RunDir.service_key, for the recorder and the
+supervisor): each takes only states whose tag for it is right, and none can forge states another
+would take.
+
+Pure stdlib: a tag of a command of ~1 KB costs about 5 microseconds.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import secrets
 
 KEY_BYTES = 16
 TAG_BYTES = 16
+_NO_TAG = bytes(TAG_BYTES)
 
 
 def new_key() -> bytes:
@@ -30,6 +36,19 @@ def tag(key: bytes, payload: bytes) -> bytes:
     return hmac.digest(key, payload, hashlib.sha256)[:TAG_BYTES]
 
 
+def tags(keys: list[bytes], payload: bytes) -> bytes:
+    """One tag per key, concatenated (zero bytes for a missing key): the attachment of a message
+    for several recipients, each of which checks its own (`verify_row`)."""
+    return b"".join(tag(key, payload) if key else _NO_TAG for key in keys)
+
+
+def verify_row(key: bytes | None, payload: bytes, attachment: bytes | None, row: int) -> bool:
+    """Whether the row-th tag of a `tags` attachment is `key`'s tag of `payload`."""
+    if attachment is None or row < 0 or len(attachment) < (row + 1) * TAG_BYTES:
+        return False
+    return verify(key, payload, attachment[row * TAG_BYTES : (row + 1) * TAG_BYTES])
+
+
 def verify(key: bytes | None, payload: bytes, attachment: bytes | None) -> bool:
     """Whether `attachment` is `key`'s tag of `payload` (False without a key or a tag)."""
     if not key or attachment is None or len(attachment) != TAG_BYTES:
@@ -37,4 +56,4 @@ def verify(key: bytes | None, payload: bytes, attachment: bytes | None) -> bool:
     return hmac.compare_digest(tag(key, payload), attachment)
 
 
-__all__ = ["KEY_BYTES", "TAG_BYTES", "new_key", "tag", "verify"]
+__all__ = ["KEY_BYTES", "TAG_BYTES", "new_key", "tag", "tags", "verify", "verify_row"]

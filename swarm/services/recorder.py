@@ -18,7 +18,7 @@ import numpy as np
 from swarm.core.choices import EventKind
 from swarm.core.geometry import min_pairwise_distance
 from swarm.core.scenario import Scenario, load_scenario
-from swarm.protocol import keys, wire
+from swarm.protocol import auth, keys, wire
 from swarm.recording.reader import repair_parts
 from swarm.recording.writer import Recording
 from swarm.shell.process import ProcessShell, service_parser
@@ -106,6 +106,26 @@ class RecorderNode:
         except queue.Full:
             self.dropped += 1
 
+    def states_checker(self, service_key: bytes):
+        """The callback for the states key: only states with the world's tag for the run's services
+        are drawn (the others are counted as forged)."""
+
+        def on_states(key: str, payload: bytes, attachment: bytes | None) -> None:
+            try:
+                msg = wire.DroneStates.unpack(payload)
+            except wire.WireError as err:
+                self.rejected(err.kind, f"{key}: {err}")
+                return
+            if not auth.verify_row(service_key, payload, attachment, len(msg.ids)):
+                self.rejected("forged", f"{key}: states without the world's tag")
+                return
+            try:
+                self.inbox.put_nowait(msg)
+            except queue.Full:
+                self.dropped += 1
+
+        return on_states
+
     def on_message(self, key: str, payload: bytes) -> None:
         try:
             msg = wire.decode(payload)
@@ -174,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     with shell.client_bus(args.connect) as bus:
         first = Recording(part_path(), recording_id=args.run_id, viewer_url=args.viewer_url)
         node = RecorderNode(first, scenario, next_part=lambda recording: recording.next_part(part_path()))
-        bus.subscribe(keys.states(args.run_id), node.on_message)
+        bus.subscribe_attached(keys.states(args.run_id), node.states_checker(run_dir.service_key()))
         bus.subscribe(keys.events(args.run_id), node.on_message)
         bus.subscribe(keys.all_plans(args.run_id), node.on_plan)
         bus.subscribe(keys.all_paths(args.run_id), node.on_path)

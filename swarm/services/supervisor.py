@@ -23,7 +23,7 @@ import numpy as np
 
 from swarm.core.choices import ControlCommand, EventKind, ExitCode, HoldReason, StopReason
 from swarm.core.scenario import Scenario, to_toml
-from swarm.protocol import keys, wire
+from swarm.protocol import auth, keys, wire
 from swarm.protocol.bus import Bus, BusConfig, BusError, free_tcp_endpoint
 from swarm.services.fault_injection import SignalInjector
 from swarm.services.metrics import SEPARATION_COLUMNS, RunMetrics
@@ -117,6 +117,8 @@ class Supervisor:
         self._gone_agents: set[int] = set()  # drones whose agent was lost or left (until one joins again)
         self._faults_lock = threading.Lock()
         self.collisions = 0
+        self._service_key = b""  # the run's (RunDir.service_key), once start() made the run directory
+        self.forged_states = 0  # states without the world's tag for the run's services: not recorded
         self._metrics_lock = threading.Lock()
         self._settled_since: float | None = None
         self.bus: Bus | None = None
@@ -196,6 +198,7 @@ class Supervisor:
 
     def start(self) -> None:
         rd = self.run_dir.create()
+        self._service_key = rd.service_key()
         rd.scenario.write_text(to_toml(self.scenario))
         rd.register("supervisor")
         common = ["--run-dir", str(rd.path), "--run-id", self.run_id]
@@ -228,15 +231,18 @@ class Supervisor:
 
     def _subscribe(self) -> None:
         bus, run = self.bus, self.run_id
-        bus.subscribe(keys.states(run), self._on_states)
+        bus.subscribe_attached(keys.states(run), self._on_states)
         bus.subscribe(keys.all_plans(run), self._on_plan)
         bus.subscribe(keys.events(run), self._on_event)
         bus.watch_alive(keys.alive_all(run), self._on_alive)
 
-    def _on_states(self, _key: str, payload: bytes) -> None:
+    def _on_states(self, _key: str, payload: bytes, attachment: bytes | None = None) -> None:
         try:
             msg = wire.DroneStates.unpack(payload)
         except wire.WireError:
+            return
+        if not auth.verify_row(self._service_key, payload, attachment, len(msg.ids)):
+            self.forged_states += 1  # not the world's: not in the run's record
             return
         now = time.monotonic()
         if self._first_states is None:

@@ -13,6 +13,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from swarm.protocol import auth
+
 RUNS_DIR = Path("runs")
 
 
@@ -87,7 +89,23 @@ class RunDir:
     def create(self) -> RunDir:
         self.logs.mkdir(parents=True, exist_ok=True)
         self.procs.mkdir(parents=True, exist_ok=True)
+        if not self.service_key_file.exists():
+            # the run's own processes share this key (swarm.protocol.auth): readable by the owner only
+            fd = os.open(self.service_key_file, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "wb") as f:
+                f.write(auth.new_key())
         return self
+
+    @property
+    def service_key_file(self) -> Path:
+        return self.path / "service.key"
+
+    def service_key(self) -> bytes:
+        """The key the world tags its states with for the run's services (b"" if there is none)."""
+        try:
+            return self.service_key_file.read_bytes()
+        except OSError:
+            return b""
 
     def write_info(self, **info) -> None:
         write_json_atomic(self.info_file, info)

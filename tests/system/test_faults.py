@@ -338,7 +338,8 @@ class Intruder:
         self.watch, self.bus, run_id = watch, watch.bus, watch.run_id
         self.overheard: list[tuple[bytes, bytes | None]] = []
         self.bus.subscribe_attached(keys.command(run_id, 0), lambda _k, p, a: self.overheard.append((p, a)))
-        self.sent = 0
+        self.sent = 0  # to the world
+        self.sent_states = 0  # to the agents
 
     def strike(self) -> None:
         run_id, tick, own_key = self.watch.run_id, self.watch.tick(), b"not the agent's key!"
@@ -355,9 +356,21 @@ class Intruder:
         self.sent += 2
         for payload, attachment in self.overheard[:3]:  # the agent's own, for ticks long answered
             self.bus.put(keys.command(run_id, 0), payload, attachment=attachment)
+        with self.watch.lock:
+            real = self.watch.states[-1]
+        # the next tick's states with drone 0 shown 0.8 m low (it climbed to 2.45 m on such once)
+        low = real.position_m.copy()
+        low[real.ids == 0, 2] -= 0.8
+        fake = wire.DroneStates(tick=real.tick + 1, sim_time_s=real.sim_time_s + 1 / 24, ids=real.ids, position_m=low,
+                                quaternion_xyzw=real.quaternion_xyzw, euler_rad=real.euler_rad,
+                                velocity_mps=real.velocity_mps, body_rates_radps=real.body_rates_radps,
+                                mode=real.mode).pack()
+        self.bus.put(keys.states(run_id), fake)
+        self.bus.put(keys.states(run_id), fake, attachment=auth.tags([own_key] * len(real.ids), fake))
+        self.sent_states += 2
 
 
-def test_forged_commands_and_leaves_are_rejected_and_the_drones_fly_as_if_nobody_had_sent_them(swarm_run, tmp_path):
+def test_forged_commands_leaves_and_states_are_rejected_and_the_drones_fly_as_if_nobody_had_sent_them(swarm_run, tmp_path):
     """Lockstep is deterministic: the run with an intruder flies exactly like the one without."""
     def fly(run_dir, intrude: bool):
         proc = swarm_run("--scenario", "swap4", "--until-done", "--run-dir", str(run_dir))
@@ -378,6 +391,9 @@ def test_forged_commands_and_leaves_are_rejected_and_the_drones_fly_as_if_nobody
     assert attacked["success"] is True and attacked["collisions"] == 0, attacked["reason"]
     assert attacked["rejected_messages"].get("forged", 0) >= intruder.sent, attacked["rejected_messages"]
     assert not clean["rejected_messages"], clean["rejected_messages"]
+    for drone_id in range(4):  # each agent took none of the forged states (its log names the first)
+        text = (tmp_path / "attacked" / "logs" / f"agent-{drone_id}.log").read_text()
+        assert "without the world's tag" in text, text[-2000:]
     assert attacked["reached_goal"] == clean["reached_goal"] and all(clean["reached_goal"].values()), clean["reached_goal"]
     for drone_id in (0, 1, 2, 3):
         a = attacked_states.rows_of(drone_id).select("x", "y", "z")

@@ -2,8 +2,10 @@
 
 import hashlib
 import hmac
+import stat
 
 from swarm.protocol import auth
+from swarm.shell.runtime import RunDir
 
 
 def test_a_tag_is_the_first_16_bytes_of_the_payloads_hmac_sha256_under_the_key():
@@ -24,3 +26,25 @@ def test_anything_but_the_keys_own_tag_of_that_payload_is_refused():
     assert not auth.verify(key, payload + b" ", good)  # another payload
     assert not auth.verify(b"", payload, auth.tag(b"", payload))  # no key: nothing is authentic
     assert not auth.verify(None, payload, good)
+
+
+def test_a_message_for_several_recipients_carries_one_tag_each_and_each_checks_its_own():
+    keys = [auth.new_key(), b"", auth.new_key()]  # the middle drone has no agent yet
+    payload = b"drone_states of tick 7"
+    attachment = auth.tags(keys, payload)
+    assert len(attachment) == 3 * auth.TAG_BYTES and attachment[16:32] == bytes(16)
+    assert auth.verify_row(keys[0], payload, attachment, 0) and auth.verify_row(keys[2], payload, attachment, 2)
+    assert not auth.verify_row(keys[0], payload, attachment, 2)  # another drone's row
+    assert not auth.verify_row(keys[2], payload, attachment, 3)  # past the end
+    assert not auth.verify_row(keys[0], payload, None, 0)
+    assert not auth.verify_row(keys[0], payload + b"!", attachment, 0)
+    assert not auth.verify_row(b"", payload, attachment, 1)  # a zero tag is nobody's
+
+
+def test_a_run_directory_holds_one_service_key_only_its_owner_can_read(tmp_path):
+    run_dir = RunDir(tmp_path / "run")
+    assert run_dir.service_key() == b""  # none before the run is made
+    key = run_dir.create().service_key()
+    assert len(key) == auth.KEY_BYTES
+    assert stat.S_IMODE(run_dir.service_key_file.stat().st_mode) == 0o600
+    assert run_dir.create().service_key() == key  # made once: a restarted process reads the same
