@@ -233,7 +233,8 @@ class Arbiter:
 
     def __init__(self, contains: Callable[[tuple[float, ...]], bool], control_dt_s: float,
                  hang_timeout_s: float = HANG_TIMEOUT_S, max_rpm: float = CF2X.max_rpm,
-                 warm_up_answers: int = WARM_UP_ANSWERS, interface: ControlInterface = ControlInterface.MOTORS):
+                 warm_up_answers: int = WARM_UP_ANSWERS, interface: ControlInterface = ControlInterface.MOTORS,
+                 join_clearance_m: float = 0.0, scenario_starts: dict[int, np.ndarray] | None = None):
         self.contains = contains  # whether a start position lies inside the world's bounds
         self.control_dt_s = control_dt_s
         # how late (world ticks past the tick answered) a command may come and still be taken
@@ -242,6 +243,8 @@ class Arbiter:
         self.setpoint_lower, self.setpoint_upper = setpoint_limits(CF2X)
         self.watchdog_ticks = max(1, round(WATCHDOG_S / control_dt_s))
         self.interface = interface  # the run's: how a drone is held before its agent has said otherwise
+        self.join_clearance_m = join_clearance_m  # a new drone keeps this far from every other (0: no rule)
+        self.scenario_starts = {} if scenario_starts is None else dict(scenario_starts)
         self.watchdog_reports: list[Report] = []  # of the last decide(): attitude loops out of setpoints
         self.hang_timeout_s = hang_timeout_s
         self.hang_grace_s = min(ANSWER_GRACE_S, hang_timeout_s)
@@ -256,11 +259,13 @@ class Arbiter:
     # ---- messages ---------------------------------------------------------------------------------
 
     def join(self, drone_id: int, start_m: np.ndarray, goal_m: np.ndarray, pid: int, host: str, now: float,
-             key: bytes = b"") -> Outcome:
+             key: bytes = b"", others_m: np.ndarray | None = None) -> Outcome:
         """An agent asks to fly drone_id; refused (Outcome.refusal) when a live agent flies it or one is
         queued for it, or the start is out of bounds. A held drone (or one whose agent is gone) is
         taken back: nothing of the previous agent is flown or relayed for the new one, and its key
-        (`key_of`) becomes `key`. The same agent asking again keeps the key it was given."""
+        (`key_of`) becomes `key`. The same agent asking again keeps the key it was given. A new body
+        is refused within join_clearance_m of the others (others_m: where the bodies of the other
+        drones are; the queued ones count at their starts) unless the scenario places it there."""
         slot = self.slots.get(drone_id)
         queued_slot = next((p for p in self.pending if p.drone_id == drone_id), None)
         asked = queued_slot or slot
@@ -275,6 +280,11 @@ class Arbiter:
         if not self.contains(tuple(start_m)):
             return Outcome(refusal=f"start {[round(float(v), 3) for v in start_m]} is outside the world bounds")
         if slot is None:
+            nearest_m = self._clearance(drone_id, start_m, others_m)
+            if nearest_m < self.join_clearance_m:
+                return Outcome(refusal=f"start {[round(float(v), 3) for v in start_m]} is {nearest_m:.3f} m from "
+                                       f"another drone: a new drone keeps the safety radius "
+                                       f"({self.join_clearance_m:g} m) from every other")
             self.pending.append(self._slot(drone_id, start_m, goal_m, pid, host))
             self.pending[-1].key = key
             return Outcome(changed=True)
@@ -301,6 +311,18 @@ class Arbiter:
         slot.interface = interface
         slot.plans.clear()
         slot.plans.last_row_ticks = 1 if interface is ControlInterface.MOTORS else self.watchdog_ticks
+
+    def _clearance(self, drone_id: int, start_m: np.ndarray, others_m: np.ndarray | None) -> float:
+        """How far start_m is from the nearest other drone (inf where the scenario puts this one)."""
+        placed = self.scenario_starts.get(drone_id)
+        if placed is not None and np.allclose(placed, start_m, atol=1e-6):
+            return math.inf  # the scenario's own placement (checked when it was loaded)
+        points = [p.start_m for p in self.pending if p.drone_id != drone_id]
+        if others_m is not None and len(others_m):
+            points.extend(np.asarray(others_m, float).reshape(-1, 3))
+        if not points:
+            return math.inf
+        return float(np.linalg.norm(np.asarray(points) - np.asarray(start_m, float), axis=1).min())
 
     def key_of(self, drone_id: int) -> bytes:
         """The key of the agent that joined drone_id last (b"": no such drone)."""

@@ -58,7 +58,10 @@ class WorldNode:
         self.duration_s = w.duration_s
         self.wait_for = wait_for
         self.command_deadline_s = command_deadline_s
-        self.arbiter = Arbiter(w.contains, self.control_dt_s, hang_timeout_s, interface=scenario.mpc.interface)
+        self.arbiter = Arbiter(w.contains, self.control_dt_s, hang_timeout_s, interface=scenario.mpc.interface,
+                               join_clearance_m=scenario.mpc.safety_radius_m,
+                               scenario_starts={d.id: np.array(d.start, float) for d in scenario.drones})
+        self._positions: tuple[np.ndarray, np.ndarray] = (np.zeros(0, np.int64), np.zeros((0, 3)))  # last states
         self.physics = PhysicsWorld(physics_hz=w.physics_hz, bounds=w.bounds, aero=w.aero)
         self.obstacle_bodies = {}
         for ob in w.obstacles:
@@ -105,8 +108,9 @@ class WorldNode:
             self.rejected(err.kind, str(err))
             return self._join_reply(False, f"bad join request: {err}")
         with self.lock:
+            ids, positions = self._positions
             outcome = self.arbiter.join(req.drone_id, req.start_m, req.goal_m, req.pid, req.host, time.monotonic(),
-                                        key=auth.new_key())
+                                        key=auth.new_key(), others_m=positions[ids != req.drone_id])
             if outcome.refusal:
                 return self._join_reply(False, outcome.refusal)
             self._report(outcome.reports)
@@ -277,6 +281,7 @@ class WorldNode:
                 self._trajectories = trajectories = np.zeros((len(st.ids), self._trajectory_len, 3))
             modes, lags, ticks = self.arbiter.relay(st.ids, trajectories)
             drone_keys = [self.arbiter.key_of(int(drone_id)) for drone_id in st.ids]
+            self._positions = (np.array(st.ids), np.array(st.position, float))
         # straight from PyBullet's arrays, unvalidated on the way out (receivers validate)
         payload = wire.DroneStates.pack_fields(
             tick=self.tick, sim_time_s=self.tick * self.control_dt_s, ids=st.ids, position_m=st.position,

@@ -27,8 +27,14 @@ def test_a_drone_added_during_a_run_is_flown_to_its_goal_and_avoided(swarm_run, 
     with Bus(BusConfig.client(info["endpoint"]), name="test") as bus:
         seen = threading.Event()
 
+        lock, latest = threading.Lock(), [np.zeros(3)]
+
         def on_states(_key, payload):
-            ticks.append(wire.DroneStates.unpack(payload).tick)
+            states = wire.DroneStates.unpack(payload)
+            ticks.append(states.tick)
+            if 0 in states:
+                with lock:
+                    latest[0] = states.position_m[states.index_of(0)].copy()
             if ticks[-1] >= 20:
                 seen.set()
 
@@ -38,6 +44,19 @@ def test_a_drone_added_during_a_run_is_flown_to_its_goal_and_avoided(swarm_run, 
                              cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert dup.returncode == 2 and "already" in dup.stderr, dup.stderr
         assert len(dup.stderr.strip().splitlines()) == 1
+        # a new drone 3 cm from another is not spawned there (drone 0, once it holds its goal)
+        goal_0 = np.array([1.0, 0.0, 1.0])
+
+        def at_goal() -> bool:
+            with lock:
+                return bool(np.linalg.norm(latest[0] - goal_0) < 0.05)
+
+        wait_until(at_goal, 30, "drone 0 at its goal")
+        near = ",".join(f"{v:.3f}" for v in goal_0 + np.array([0.0, 0.03, 0.0]))
+        crowded = subprocess.run(swarm_cmd("add", "--run", str(run_dir), "--id", "8", f"--start={near}",
+                                           "--goal=1,1,2"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert crowded.returncode == 2 and "from another drone" in crowded.stderr, (near, crowded.stdout, crowded.stderr)
+        assert len(crowded.stderr.strip().splitlines()) == 1
         # its straight line runs through drone 0's goal: early or late, the two must meet
         added = subprocess.run(swarm_cmd("add", "--run", str(run_dir), "--id", "7", "--start=1,-1.5,1",
                                          "--goal=1,1.5,1"), cwd=tmp_path, capture_output=True, text=True, timeout=60)

@@ -752,3 +752,30 @@ def test_each_join_gets_its_key_a_retry_keeps_it_and_a_rejoin_replaces_it():
     arbiter.agent_lost(2, state_of(arbiter))
     assert arbiter.join(2, start(2), GOAL, pid=9, host="a", now=3.0, key=b"k4").changed  # taken back
     assert arbiter.key_of(2) == b"k4"
+
+
+def test_a_new_drone_keeps_the_safety_radius_from_every_other_unless_the_scenario_puts_it_there():
+    arbiter = Arbiter(inside, DT_S, join_clearance_m=0.2, scenario_starts={1: start(1), 2: np.array([1.1, 0.0, 1.0])})
+    flying = np.array([[0.0, 0.0, 1.0]])  # drone 0's body, where the last states had it
+    near = np.array([0.03, 0.0, 1.0])
+    refused = arbiter.join(7, near, GOAL, pid=1, host="h", now=0.0, others_m=flying)
+    assert "0.030 m from another drone" in refused.refusal and not arbiter.pending
+    assert arbiter.join(7, np.array([0.25, 0.0, 1.0]), GOAL, pid=1, host="h", now=0.0, others_m=flying).changed
+    # a queued drone counts at its start
+    assert "from another drone" in arbiter.join(8, np.array([0.3, 0.0, 1.0]), GOAL, pid=2, host="h", now=0.0,
+                                                others_m=flying).refusal
+    # the scenario's own placements are the scenario's business (validated when it was loaded)
+    assert arbiter.join(1, start(1), GOAL, pid=3, host="h", now=0.0, others_m=flying).changed
+    assert arbiter.join(2, np.array([1.1, 0.0, 1.0]), GOAL, pid=4, host="h", now=0.0, others_m=flying).changed
+    # ... but not a scenario id asking for somewhere else
+    assert arbiter.join(3, np.array([1.05, 0.0, 1.0]), GOAL, pid=5, host="h", now=0.0, others_m=flying).refusal
+
+
+def test_a_rejoin_takes_the_body_where_it_is_whatever_start_it_names():
+    arbiter = Arbiter(inside, DT_S, join_clearance_m=0.2)
+    arbiter.join(1, start(1), GOAL, pid=1, host="h", now=0.0)
+    arbiter.ready(1)
+    arbiter.admit(0, 0.0)
+    arbiter.agent_lost(1, state_of(arbiter))
+    others = np.array([[1.01, 0.0, 1.0]])
+    assert arbiter.join(1, start(1), GOAL, pid=2, host="h", now=1.0, others_m=others).changed
