@@ -73,7 +73,8 @@ class AgentNode:
         self._plan_pub = bus.publisher(keys.plan(run_id, drone_id), block_when_congested=True)
         self._events_pub = bus.publisher(keys.events(run_id), block_when_congested=True)
         bus.subscribe_attached(keys.states(run_id), self._on_states)
-        bus.subscribe(keys.control(run_id), self._on_control)
+        # the run's shutdown comes relayed by the world, tagged for this agent alone
+        bus.subscribe_attached(keys.agent_control(run_id, drone_id), self._on_control)
         bus.watch_alive(keys.alive(run_id, "world"), self._on_world_alive)
         self.scenario: Scenario | None = None
         self.pilot: Pilot | None = None
@@ -109,9 +110,12 @@ class AgentNode:
             with self._lock:
                 self._new_states.notify_all()
 
-    def _on_control(self, _key: str, payload: bytes) -> None:
+    def _on_control(self, _key: str, payload: bytes, attachment: bytes | None = None) -> None:
         msg = self.rejected.unpack(wire.Control, payload)
         if msg is None:
+            return
+        if not auth.verify(self._key, payload, attachment):
+            self.rejected("forged", f"control {msg.command!r} without the world's tag for drone {self.drone_id}")
             return
         if msg.command == ControlCommand.SHUTDOWN:
             self.exit_reason = ControlCommand.SHUTDOWN

@@ -25,7 +25,7 @@ from swarm.core.choices import Clock, ControlCommand, ControlInterface, EventKin
 from swarm.core.hold import HoverHold
 from swarm.core.scenario import MIN_CONTROL_HZ, Scenario, load_scenario, to_toml
 from swarm.protocol import auth, keys, wire
-from swarm.protocol.bus import Bus, BusConfig
+from swarm.protocol.bus import Bus, BusConfig, BusError
 from swarm.shell.process import ProcessShell, run_profiled, service_parser
 from swarm.shell.runtime import OncePerKind, write_json_atomic
 from world.arbiter import HANG_TIMEOUT_S, Arbiter, HoverAt, Report
@@ -94,7 +94,7 @@ class WorldNode:
         self._own_key = auth.new_key()  # tags the world's own events, which it hears too
         bus.queryable(keys.join(run_id), self._on_join)
         bus.subscribe_attached(keys.all_commands(run_id), self._on_command)
-        bus.subscribe(keys.control(run_id), self._on_control)
+        bus.subscribe_attached(keys.control(run_id), self._on_control)
         bus.subscribe_attached(keys.events(run_id), self._on_event)
         self._agents_alive = bus.watch_alive(keys.alive_role(run_id, "agent"), self._on_agent_alive)
         self._token = bus.token(keys.alive(run_id, "world"))
@@ -124,6 +124,19 @@ class WorldNode:
                                control_hz=float(w.control_hz), clock=self.clock, tick=self.tick,
                                scenario_toml=self._scenario_toml, drone_key_hex=key.hex())
         return reply.pack()
+
+    def _tell_agents(self, control: wire.Control) -> None:
+        """Relay the run's control to every agent on its own key, tagged with its key: agents take it
+        from nobody else (the run-wide key is for the services, which hold the run's key)."""
+        payload = control.pack()
+        with self.lock:
+            agents = [(slot.drone_id, slot.key) for slot in [*self.arbiter.slots.values(), *self.arbiter.pending]
+                      if slot.key]
+        for drone_id, key in agents:
+            try:
+                self.bus.put(keys.agent_control(self.run_id, drone_id), payload, attachment=auth.tag(key, payload))
+            except BusError as err:
+                log.warning("could not tell agent %d: %s", drone_id, err)
 
     def _authentic(self, drone_id: int, payload: bytes, attachment: bytes | None) -> bool:
         """Whether the message carries the tag of drone_id's agent's key."""
@@ -177,14 +190,18 @@ class WorldNode:
                 self._report(outcome.reports)
                 self.commands_changed.notify_all()
 
-    def _on_control(self, _key: str, payload: bytes) -> None:
+    def _on_control(self, _key: str, payload: bytes, attachment: bytes | None = None) -> None:
         msg = self.rejected.unpack(wire.Control, payload)
         if msg is None:
+            return
+        if not auth.verify(self._service_key, payload, attachment):
+            self.rejected("forged", f"control {msg.command!r} without the run's tag")
             return
         if msg.command != ControlCommand.SHUTDOWN:
             self.rejected("range", f"unknown control command {msg.command!r}")
             return
         self.stop_reason = msg.reason or StopReason.SHUTDOWN
+        self._tell_agents(msg)
         self.stop.set()
         with self.lock:
             self.commands_changed.notify_all()
@@ -392,8 +409,11 @@ class WorldNode:
                 break
         self._event(EventKind.WORLD_STOPPED, -1, f"world stopped at tick {self.tick}: {self.stop_reason or 'stopped'}")
         if not self.stop.is_set():  # it stopped by itself: say so before its token vanishes (no "world lost")
-            self.bus.put(keys.control(self.run_id),
-                         wire.Control(command=ControlCommand.SHUTDOWN, reason=self.stop_reason).pack())
+            shutdown = wire.Control(command=ControlCommand.SHUTDOWN, reason=self.stop_reason)
+            self._tell_agents(shutdown)
+            payload = shutdown.pack()
+            # for the run's services
+            self.bus.put(keys.control(self.run_id), payload, attachment=auth.tag(self._service_key, payload))
 
     def wait_agents_gone(self, timeout_s: float = 2.0) -> None:
         """After the loop: the world hosts the router, so it leaves last. Agents that were told to stop

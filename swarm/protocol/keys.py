@@ -112,6 +112,12 @@ def all_commands(run_id: str) -> str:
     return f"{run_prefix(run_id)}/agents/*/command"
 
 
+def agent_control(run_id: str, drone_id: int) -> str:
+    """``swarm/<run>/agents/<id>/control``: Control for agent ``id`` alone, from the world (tagged with
+    that agent's key), e.g. the run's shutdown relayed."""
+    return f"{run_prefix(run_id)}/agents/{validate_drone_id(drone_id)}/control"
+
+
 def plan(run_id: str, drone_id: int) -> str:
     """``swarm/<run>/agents/<id>/plan``: Plan (predicted trajectory, constraints) of agent ``id``."""
     return f"{run_prefix(run_id)}/agents/{validate_drone_id(drone_id)}/plan"

@@ -435,8 +435,8 @@ class Supervisor:
             self._await_world_stats()
         if self.bus is not None:
             try:
-                control = wire.Control(command=ControlCommand.SHUTDOWN, reason=str(self.stop_reason or ""))
-                self.bus.put(keys.control(self.run_id), control.pack())
+                payload = wire.Control(command=ControlCommand.SHUTDOWN, reason=str(self.stop_reason or "")).pack()
+                self.bus.put(keys.control(self.run_id), payload, attachment=auth.tag(self._service_key, payload))
             except BusError as err:  # the bus may already be gone with the world; we still stop children
                 log.warning("could not send shutdown: %s", err)
         if world_died:  # its router is gone with it: nobody hears the shutdown message

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from swarm.core.choices import ControlCommand
-from swarm.protocol import keys, wire
+from swarm.protocol import auth, keys, wire
 from swarm.protocol.bus import Bus, BusConfig
 from swarm.shell.runtime import OncePerKind, RunDir, process_name, setup_logging, stop_on_signals
 
@@ -71,11 +71,17 @@ class ProcessShell:
         return Bus(BusConfig.client(endpoint), name=self.name)
 
     def stop_on_shutdown(self, bus: Bus, rejected: OncePerKind, on_stop: Callable[[], None] | None = None) -> None:
-        """Set `stop` when the supervisor's `shutdown` arrives on the run's control key."""
+        """Set `stop` when the supervisor's `shutdown` arrives on the run's control key, tagged with the
+        run's service key (swarm.protocol.auth); anything else there is counted as forged."""
 
-        def on_control(_key: str, payload: bytes) -> None:
+        service_key = self.run_dir.service_key()
+
+        def on_control(_key: str, payload: bytes, attachment: bytes | None) -> None:
             msg = rejected.unpack(wire.Control, payload)
             if msg is None:
+                return
+            if not auth.verify(service_key, payload, attachment):
+                rejected("forged", f"control {msg.command!r} without the run's tag")
                 return
             if msg.command == ControlCommand.SHUTDOWN:
                 self.stop.set()
@@ -84,7 +90,7 @@ class ProcessShell:
             else:
                 rejected("range", f"unknown control command {msg.command!r}")
 
-        bus.subscribe(keys.control(self.run_id), on_control)
+        bus.subscribe_attached(keys.control(self.run_id), on_control)
 
     def alive_token(self, bus: Bus):
         """This process's liveliness token (`alive/<role>[/<id>]`); close it before leaving."""

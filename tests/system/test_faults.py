@@ -350,6 +350,10 @@ class Intruder:
                 self.bus.put(keys.command(run_id, drone_id), payload)  # no tag
                 self.bus.put(keys.command(run_id, drone_id), payload, attachment=auth.tag(own_key, payload))
                 self.sent += 2
+        stop = wire.Control(command="shutdown", reason="forged").pack()
+        for key in (keys.control(run_id), keys.agent_control(run_id, 0)):  # the run's, and one agent's
+            self.bus.put(key, stop)
+            self.bus.put(key, stop, attachment=auth.tag(own_key, stop))
         leave = wire.Event(sim_time_s=0.0, tick=tick, kind="leave", drone_id=1, text="forged").pack()
         self.bus.put(keys.events(run_id), leave)
         self.bus.put(keys.events(run_id), leave, attachment=auth.tag(own_key, leave))
@@ -370,7 +374,8 @@ class Intruder:
         self.sent_states += 2
 
 
-def test_forged_commands_leaves_and_states_are_rejected_and_the_drones_fly_as_if_nobody_had_sent_them(swarm_run, tmp_path):
+def test_forged_commands_leaves_states_and_shutdowns_are_rejected_and_the_drones_fly_as_if_nobody_had_sent_them(
+        swarm_run, tmp_path):
     """Lockstep is deterministic: the run with an intruder flies exactly like the one without."""
     def fly(run_dir, intrude: bool):
         proc = swarm_run("--scenario", "swap4", "--until-done", "--run-dir", str(run_dir))
@@ -393,7 +398,9 @@ def test_forged_commands_leaves_and_states_are_rejected_and_the_drones_fly_as_if
     assert not clean["rejected_messages"], clean["rejected_messages"]
     for drone_id in range(4):  # each agent took none of the forged states (its log names the first)
         text = (tmp_path / "attacked" / "logs" / f"agent-{drone_id}.log").read_text()
-        assert "without the world's tag" in text, text[-2000:]
+        assert "without the world's tag" in text and "exits: shutdown" in text, text[-2000:]
+    assert "control 'shutdown' without the world's tag for drone 0" in (
+        tmp_path / "attacked" / "logs" / "agent-0.log").read_text()
     assert attacked["reached_goal"] == clean["reached_goal"] and all(clean["reached_goal"].values()), clean["reached_goal"]
     for drone_id in (0, 1, 2, 3):
         a = attacked_states.rows_of(drone_id).select("x", "y", "z")

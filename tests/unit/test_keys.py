@@ -17,6 +17,7 @@ def test_layout():
     assert keys.planner(run) == "swarm/r-1_A/planner/path"
     assert keys.events(run) == "swarm/r-1_A/events"
     assert keys.control(run) == "swarm/r-1_A/control"
+    assert keys.agent_control(run, 4) == "swarm/r-1_A/agents/4/control"
     assert keys.alive(run, "world") == "swarm/r-1_A/alive/world"
     assert keys.alive(run, "agent", 3) == "swarm/r-1_A/alive/agent/3"
     assert keys.alive_all(run) == "swarm/r-1_A/alive/**"
