@@ -165,6 +165,7 @@ class Mpc:
         self._advance = 1  # stages from the previous solve's stage 0 to the next one's
         self._last_solution: tuple[np.ndarray, np.ndarray] | None = None  # solution, its slots' neighbour ids
         self._warm_x = np.zeros(self.n_var)
+        self._solver_ran = False  # OSQP has solved once (its first solve's time includes its setup)
 
     def set_advance(self, stages: int) -> None:
         """How many control ticks the next solve's stage 0 lies after the previous one's (1 unless a
@@ -501,10 +502,12 @@ class Mpc:
     def _run_osqp(self, started_s: float):
         """(result, status, iterations): max_iter iterations, extended when still unfinished, all within
         the time limit (if any) counted from started_s (perf_counter)."""
-        limit_s = self.settings.time_limit_s
+        # (not the solver's first solve: OSQP counts its setup, the factorisation, into that one's time)
+        limit_s = self.settings.time_limit_s if self._solver_ran else None
         if limit_s is not None:
             self.solver.update_settings(time_limit=max(limit_s - (time.perf_counter() - started_s), 1e-4))
         res = self.solver.solve(raise_error=False)
+        self._solver_ran = True
         status = str(res.info.status)
         iterations = int(res.info.iter)
         left_s = None if limit_s is None else limit_s - (time.perf_counter() - started_s)

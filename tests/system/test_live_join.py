@@ -9,6 +9,7 @@ import threading
 import numpy as np
 import pytest
 
+from swarm.core.scenario import load_scenario
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig
 from tests.helpers import load_states, load_summary, scenario_file, wait_until
@@ -27,14 +28,8 @@ def test_a_drone_added_during_a_run_is_flown_to_its_goal_and_avoided(swarm_run, 
     with Bus(BusConfig.client(info["endpoint"]), name="test") as bus:
         seen = threading.Event()
 
-        lock, latest = threading.Lock(), [np.zeros(3)]
-
         def on_states(_key, payload):
-            states = wire.DroneStates.unpack(payload)
-            ticks.append(states.tick)
-            if 0 in states:
-                with lock:
-                    latest[0] = states.position_m[states.index_of(0)].copy()
+            ticks.append(wire.DroneStates.unpack(payload).tick)
             if ticks[-1] >= 20:
                 seen.set()
 
@@ -44,19 +39,6 @@ def test_a_drone_added_during_a_run_is_flown_to_its_goal_and_avoided(swarm_run, 
                              cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert dup.returncode == 2 and "already" in dup.stderr, dup.stderr
         assert len(dup.stderr.strip().splitlines()) == 1
-        # a new drone 3 cm from another is not spawned there (drone 0, once it holds its goal)
-        goal_0 = np.array([1.0, 0.0, 1.0])
-
-        def at_goal() -> bool:
-            with lock:
-                return bool(np.linalg.norm(latest[0] - goal_0) < 0.05)
-
-        wait_until(at_goal, 30, "drone 0 at its goal")
-        near = ",".join(f"{v:.3f}" for v in goal_0 + np.array([0.0, 0.03, 0.0]))
-        crowded = subprocess.run(swarm_cmd("add", "--run", str(run_dir), "--id", "8", f"--start={near}",
-                                           "--goal=1,1,2"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
-        assert crowded.returncode == 2 and "from another drone" in crowded.stderr, (near, crowded.stdout, crowded.stderr)
-        assert len(crowded.stderr.strip().splitlines()) == 1
         # its straight line runs through drone 0's goal: early or late, the two must meet
         added = subprocess.run(swarm_cmd("add", "--run", str(run_dir), "--id", "7", "--start=1,-1.5,1",
                                          "--goal=1,1.5,1"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
@@ -104,3 +86,33 @@ def test_bad_input_is_one_line_exit_2_and_starts_nothing(tmp_path, args, needle)
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], result.stderr
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_new_drone_is_not_spawned_within_the_safety_radius_of_another(swarm_run, tmp_path):
+    run_dir = tmp_path / "run"
+    proc = swarm_run("--scenario", "hover", "--clock", "realtime", "--duration", "12", "--run-dir", str(run_dir))
+    info = wait_until(lambda: (run_dir / "run.json").exists() and json.loads((run_dir / "run.json").read_text()),
+                      30, "run.json")
+    goal = np.array(load_scenario("hover").drones[0].goal)
+    lock, latest = threading.Lock(), [np.zeros(3)]
+
+    def on_states(_key, payload):
+        states = wire.DroneStates.unpack(payload)
+        if 0 in states:
+            with lock:
+                latest[0] = states.position_m[states.index_of(0)].copy()
+
+    def holds_its_goal() -> bool:
+        with lock:
+            return bool(np.linalg.norm(latest[0] - goal) < 0.05)
+
+    with Bus(BusConfig.client(info["endpoint"]), name="test") as bus:
+        bus.subscribe(keys.states(info["run_id"]), on_states)
+        wait_until(holds_its_goal, 30, "drone 0 holding its goal")
+        near = ",".join(f"{v:.3f}" for v in goal + np.array([0.0, 0.03, 0.0]))
+        crowded = subprocess.run(swarm_cmd("add", "--run", str(run_dir), "--id", "8", f"--start={near}", "--goal=0,0,1"),
+                                 cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert crowded.returncode == 2 and "0.030 m from another drone" in crowded.stderr, (crowded.stdout, crowded.stderr)
+    assert len(crowded.stderr.strip().splitlines()) == 1
+    assert proc.wait(60) == 0, proc.output()[-3000:]
+    assert load_summary(run_dir)["drones"] == 1  # nothing was spawned for it

@@ -258,3 +258,13 @@ def test_a_solve_out_of_time_flies_a_bounded_command_and_the_next_goes_on_from_i
     # with time to spare, the same problem is solved from there
     ctl.settings = MpcSettings(max_neighbours=0, time_limit_s=1.0)
     assert ctl.solve(x0, target).ok
+
+
+def test_the_first_solve_is_not_cut_by_the_time_limit_which_would_count_the_solvers_setup():
+    """OSQP counts its setup (the factorisation) into the first solve's run time: on a loaded machine a
+    realtime agent's first solve ran out of its budget before one iteration."""
+    ctl = Mpc(LinearModel.hover(DT), MpcSettings(max_neighbours=0, time_limit_s=1e-7))
+    x0 = hover_state([0.0, 0.0, 1.0])
+    first = ctl.solve(x0, steady_reference(ctl.n, [0.5, 0.0, 1.0]))
+    assert first.ok and first.iterations > 0
+    assert ctl.solve(hover_state([0.0, 0.4, 1.0]), steady_reference(ctl.n, [0.5, 0.0, 1.0])).status == "run time limit reached"
