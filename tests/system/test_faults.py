@@ -100,21 +100,25 @@ def after(rows: Table, t_s: float) -> Table:
     return rows.where(rows.column("sim_time_s") > t_s)
 
 
-def _long_swap(scenario_variant, duration_s: float) -> Path:
+def _long_swap(scenario_variant, duration_s: float, max_speed_mps: float = 0.5) -> Path:
     """Four drones swapping across a 1.5 m circle at 0.5 m/s (some 7 s of flight): a run quick enough to end
     before a watcher has seen its first ticks cannot be faulted mid-flight."""
     drones = [DroneSpec(i, (1.5 * c, 1.5 * s, 1.0), (-1.5 * c, -1.5 * s, 1.0))
               for i, (c, s) in enumerate([(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)])]
-    return scenario_variant("swap4-faults", name="long-swap4", drones=drones, duration_s=duration_s, max_speed_mps=0.5)
+    return scenario_variant("swap4-faults", name="long-swap4", drones=drones, duration_s=duration_s,
+                            max_speed_mps=max_speed_mps)
 
 
 def test_a_crashed_agent_is_held_at_once_and_a_new_agent_takes_the_drone_back(swarm_run, scenario_variant, tmp_path):
     run_dir = tmp_path / "run"
-    # until done: the run cannot end before the new agent has flown drone 1 to its goal
-    proc = swarm_run("--scenario", str(_long_swap(scenario_variant, 120.0)), "--until-done", "--run-dir", str(run_dir))
+    # until done: the run cannot end before the new agent has flown drone 1 to its goal. At 0.2 m/s the
+    # flight lasts some 15 s: at 0.5 m/s a lockstep run at RTF 5 flew it all in the second that
+    # `swarm kill` takes to start
+    proc = swarm_run("--scenario", str(_long_swap(scenario_variant, 120.0, max_speed_mps=0.2)), "--until-done",
+                     "--run-dir", str(run_dir))
     watch = RunWatch(run_dir)
     try:
-        watch.wait_tick(15)  # ~0.6 s into the flight of ~7 s: drone 1 is on its way across
+        watch.wait_tick(15)  # ~0.6 s into the flight: drone 1 is on its way across
         killed = swarm(tmp_path, "kill", "--run", str(run_dir), "1", "--signal", "KILL")
         assert killed.returncode == 0, killed.stderr
         kill_unix = time.time()
