@@ -324,14 +324,18 @@ class Arbiter:
             return math.inf
         return float(np.linalg.norm(np.asarray(points) - np.asarray(start_m, float), axis=1).min())
 
+    def _slot_or_queued(self, drone_id: int) -> Slot | None:
+        """drone_id's slot, or its queued one before the spawn."""
+        return self.slots.get(drone_id) or next((p for p in self.pending if p.drone_id == drone_id), None)
+
     def key_of(self, drone_id: int) -> bytes:
         """The key of the agent that joined drone_id last (b"": no such drone)."""
-        slot = self.slots.get(drone_id) or next((p for p in self.pending if p.drone_id == drone_id), None)
+        slot = self._slot_or_queued(drone_id)
         return b"" if slot is None else slot.key
 
     def ready(self, drone_id: int) -> Outcome:
         """Its agent is ready: a waiting drone is flown from the next tick on."""
-        slot = self.slots.get(drone_id) or next((p for p in self.pending if p.drone_id == drone_id), None)
+        slot = self._slot_or_queued(drone_id)
         if slot is None or slot.state is not SlotState.WAITING:
             return Outcome()
         slot.ready = True
