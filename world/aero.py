@@ -84,14 +84,16 @@ def downwash_force_world_n(
     force = np.zeros((n, 3))
     if n < 2:
         return force
-    # [i, j]: drone j relative to drone i (j above i when dz > 0).
-    dz = pos[None, :, 2] - pos[:, None, 2]
-    dxy = np.linalg.norm(pos[None, :, :2] - pos[:, None, :2], axis=2)
-    below, above = np.nonzero((dz > 0.0) & (dxy < aero.downwash_radius_m))  # the pairs that interact
+    # the pairs that interact: drone `above` higher than drone `below`, within the radius in x-y
+    x, y, z = pos[:, 0], pos[:, 1], pos[:, 2]
+    dx, dy = x[None, :] - x[:, None], y[None, :] - y[:, None]
+    below, above = np.nonzero((z[None, :] > z[:, None]) & (dx * dx + dy * dy < aero.downwash_radius_m**2))
     if len(below) == 0:
         return force
     sources = thrust[above]
-    push = wake_force_n(wake_velocity_mps(dz[below, above], dxy[below, above], sources, aero.wake), aero.wake)
+    dz = z[above] - z[below]
+    dxy = np.hypot(dx[below, above], dy[below, above])
+    push = wake_force_n(wake_velocity_mps(dz, dxy, sources, aero.wake), aero.wake)
     push = np.minimum(push, np.maximum(sources, 0.0))
     np.add.at(force[:, 2], below, -push)
     return force

@@ -131,9 +131,7 @@ class PhysicsWorld:
         self._loop_bodies: list[int] = []
         self.attitude_loop = AttitudeLoop(params)
 
-        xy = params.motor_positions_m
-        self._motor_pos = [[float(x), float(y), 0.0] for x, y in xy]
-        self._motor_xy = xy
+        self._motor_xy = np.asarray(params.motor_positions_m, float)  # (4, 2) in the body frame
         self._yaw_signs = params.motor_yaw_signs
 
     # ------------------------------------------------------------------ lifecycle
@@ -306,57 +304,73 @@ class PhysicsWorld:
         return self._rpm.copy()
 
     def step(self, n_substeps: int = 1) -> None:
-        """Advance n_substeps physics steps, applying motor (and aero) forces before each one (the
-        attitude loops set their drones' rpm first)."""
+        """Advance n_substeps physics steps. Before each one the attitude loops set their drones' rpm,
+        and each drone gets its motors' wrench (with the aero forces) as one force at its centre of mass
+        and one torque, in its body frame: the wrench of a thrust at each motor, in two PyBullet calls
+        per drone instead of five (calls are most of the world's time)."""
         cid = self._cid
-        kf = self.params.kf_n_per_rpm2
-        apply_force = p.applyExternalForce
-        apply_torque = p.applyExternalTorque
+        kf, km = self.params.kf_n_per_rpm2, self.params.km_nm_per_rpm2
+        apply_force, apply_torque = p.applyExternalForce, p.applyExternalTorque
         link_frame = p.LINK_FRAME
         looped = bool(self._on_loop.any())
+        origin = [0.0, 0.0, 0.0]
+        forces: list = []
+        torques: list = []
         for substep in range(int(n_substeps)):
-            if looped:
-                self._run_attitude_loops()
-            if looped or substep == 0:
+            if self._bodies and (looped or self.aero or substep == 0):
+                kinematics = self._kinematics() if looped or self.aero else None
+                if looped:
+                    self._run_attitude_loops(kinematics)
                 rpm2 = self._rpm**2
-                thrust = kf * rpm2  # (n, 4) N
-                yaw_torque = (self.params.km_nm_per_rpm2 * (rpm2 @ self._yaw_signs)).tolist()
-                thrust_lists = thrust.tolist()
+                thrust = kf * rpm2  # (n, 4) N per motor
+                force = np.zeros((len(self._bodies), 3))
+                if self.aero:
+                    thrust, extra_world = self._aero_terms(thrust, kinematics)
+                    force += np.einsum("nji,nj->ni", kinematics[3], extra_world)  # R^T f: in the body frame
+                force[:, 2] += thrust.sum(axis=1)
+                torque = np.empty_like(force)
+                torque[:, 0] = thrust @ self._motor_xy[:, 1]  # sum of r_i x (0, 0, f_i)
+                torque[:, 1] = -(thrust @ self._motor_xy[:, 0])
+                torque[:, 2] = km * (rpm2 @ self._yaw_signs)
+                forces, torques = force.tolist(), torque.tolist()
             # PyBullet clears external forces after every stepSimulation, so re-apply each substep.
-            if self.aero and self._bodies:
-                motor_thrust, extra_force, positions = self._aero_terms(thrust)
-                thrust_lists = motor_thrust.tolist()
-                for body, f, pos in zip(self._bodies, extra_force, positions):
-                    apply_force(body, -1, f, pos, p.WORLD_FRAME, physicsClientId=cid)
-            for body, motor, tau_z in zip(self._bodies, thrust_lists, yaw_torque):
-                for pos, f in zip(self._motor_pos, motor):
-                    apply_force(body, -1, [0.0, 0.0, f], pos, link_frame, physicsClientId=cid)
-                apply_torque(body, -1, [0.0, 0.0, tau_z], link_frame, physicsClientId=cid)
+            for body, f, tau in zip(self._bodies, forces, torques):
+                apply_force(body, -1, f, origin, link_frame, physicsClientId=cid)
+                apply_torque(body, -1, tau, link_frame, physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
             self.physics_step += 1
         # Recomputed from the count so a long run does not accumulate float error.
         self.t_s = self.physics_step * self.dt_s
 
-    def _run_attitude_loops(self) -> None:
-        """Set the rpm of every drone on its attitude loop from its attitude now."""
+    def _kinematics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(position (n, 3), velocity (n, 3), angular velocity (n, 3) world, R (n, 3, 3) body->world) of
+        every drone, in three PyBullet calls each."""
         cid = self._cid
-        rows = self._loop_rows
-        get_pose, get_vel = p.getBasePositionAndOrientation, p.getBaseVelocity
-        to_euler, to_matrix = p.getEulerFromQuaternion, p.getMatrixFromQuaternion
-        raw = []
-        for body in self._loop_bodies:
-            quat = get_pose(body, physicsClientId=cid)[1]
-            raw.append(to_euler(quat) + get_vel(body, physicsClientId=cid)[1] + to_matrix(quat))
-        att = np.array(raw, dtype=float)
-        rot = att[:, 6:15].reshape(-1, 3, 3)
-        body_rates = np.matmul(att[:, None, 3:6], rot)[:, 0, :]  # R^T w
-        self._rpm[rows] = self.attitude_loop.rpm(att[:, 0:3], body_rates, self._setpoints[rows])
+        get_pose, get_vel, to_matrix = p.getBasePositionAndOrientation, p.getBaseVelocity, p.getMatrixFromQuaternion
+        rows = []
+        for body in self._bodies:
+            pos, quat = get_pose(body, physicsClientId=cid)
+            vel, omega = get_vel(body, physicsClientId=cid)
+            rows.append(pos + vel + omega + to_matrix(quat))
+        raw = np.array(rows, dtype=float)
+        return raw[:, 0:3], raw[:, 3:6], raw[:, 6:9], raw[:, 9:18].reshape(-1, 3, 3)
 
-    def _aero_terms(self, thrust: np.ndarray):
-        """Per-motor thrust incl. ground effect (n, 4), extra world force (n, 3) as lists, positions."""
-        raw = self._raw()
-        pos, vel = raw[:, _POS], raw[:, _VEL]
-        rot = raw[:, _ROT].reshape(-1, 3, 3)
+    def _run_attitude_loops(self, kinematics) -> None:
+        """Set the rpm of every drone on its attitude loop from its attitude now."""
+        rows = self._loop_rows
+        _, _, omega, rot = kinematics
+        rot = rot[rows]
+        body_rates = np.einsum("nji,nj->ni", rot, omega[rows])  # R^T w
+        # Z-Y-X Euler angles from R (as PyBullet's getEulerFromQuaternion gives them)
+        euler = np.empty((len(rows), 3))
+        euler[:, 0] = np.arctan2(rot[:, 2, 1], rot[:, 2, 2])
+        euler[:, 1] = np.arcsin(np.clip(-rot[:, 2, 0], -1.0, 1.0))
+        euler[:, 2] = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
+        self._rpm[rows] = self.attitude_loop.rpm(euler, body_rates, self._setpoints[rows])
+
+    def _aero_terms(self, thrust: np.ndarray, kinematics) -> tuple[np.ndarray, np.ndarray]:
+        """(per-motor thrust incl. ground effect (n, 4), extra world force (n, 3): drag and downwash)."""
+        pos, vel, _, rot = kinematics
         a = self.aero_params
         motor_thrust = thrust
         if self._ground_body is not None:
@@ -367,7 +381,7 @@ class PhysicsWorld:
         vel_body = np.einsum("nji,nj->ni", rot, vel)
         drag_world = np.einsum("nij,nj->ni", rot, aero_model.drag_force_body_n(self._rpm, vel_body, a))
         downwash = aero_model.downwash_force_world_n(pos, thrust.sum(axis=1), self.params.weight_n, a)
-        return motor_thrust, (drag_world + downwash).tolist(), pos.tolist()
+        return motor_thrust, drag_world + downwash
 
     # ------------------------------------------------------------------ state
     def _raw(self) -> np.ndarray:

@@ -15,6 +15,8 @@ from agents.control.terminal_set import StabilityReport, TerminalSet, check_stab
 from swarm.core.choices import Clock, ControlInterface
 from swarm.core.lqr import Lqr
 from swarm.core.scenario import Scenario
+from swarm.core.vehicle import CF2X
+from swarm.core.wake import wake_vertical_scale
 
 # The planes keep the safety radius and a little more: between two stages a drone cuts the corner of its
 # predicted path, and it flies its plan only as well as it tracks it. At 1.0 a 32-drone swap (motors,
@@ -46,12 +48,23 @@ def pilot_config(scenario: Scenario, clock: Clock = Clock.LOCKSTEP) -> PilotConf
                       q_diag=q, r_diag=(m.r_input,) * 4,
                       position_lower_m=(-math.inf, -math.inf, scenario.world.flight_floor_m),
                       time_limit_s=REALTIME_SOLVE_SHARE * dt_s if clock == Clock.REALTIME else None)
-    planes = PlaneSettings(safety_radius_m=PLANE_RADIUS_FACTOR * m.safety_radius_m, vertical_scale=m.vertical_scale)
+    plane_radius_m = PLANE_RADIUS_FACTOR * m.safety_radius_m
+    planes = PlaneSettings(safety_radius_m=plane_radius_m, vertical_scale=plane_vertical_scale(scenario, plane_radius_m))
     return PilotConfig(dt_s=dt_s, interface=m.interface, physics_dt_s=scenario.world.physics_dt_s, mpc=mpc,
                        planes=planes, cruise_speed_mps=scenario.planner.max_speed_mps,
                        commands_ahead_ticks=COMMANDS_AHEAD_TICKS[m.interface], controller=m.controller,
                        observer_gain=OBSERVER_GAIN if m.observer else None,
                        predict_wakes=scenario.world.aero and m.predict_wakes)
+
+
+def plane_vertical_scale(scenario: Scenario, plane_radius_m: float) -> float:
+    """The scenario's [mpc] vertical_scale, or when it sets none: stretched out of the wakes when the
+    world has them (swarm.core.wake.wake_vertical_scale), a ball when it does not."""
+    if scenario.mpc.vertical_scale is not None:
+        return scenario.mpc.vertical_scale
+    if not scenario.world.aero:
+        return 1.0
+    return wake_vertical_scale(plane_radius_m, CF2X.weight_n)  # the drone the pilots plan for
 
 
 def _terminal_inputs(config: PilotConfig):
@@ -84,5 +97,5 @@ def terminal_set_report(config: PilotConfig, tset: TerminalSet) -> StabilityRepo
     return check_stability(model, lqr, tset, **limits)
 
 
-__all__ = ["COMMANDS_AHEAD_TICKS", "REALTIME_SOLVE_SHARE", "pilot_config", "pilot_terminal_set", "terminal_set_key",
-           "terminal_set_report"]
+__all__ = ["COMMANDS_AHEAD_TICKS", "REALTIME_SOLVE_SHARE", "pilot_config", "pilot_terminal_set", "plane_vertical_scale",
+           "terminal_set_key", "terminal_set_report"]

@@ -120,7 +120,7 @@ class Neighbours:
 @dataclass(frozen=True)
 class PlaneSettings:
     safety_radius_m: float = _RUN_DEFAULTS.safety_radius_m
-    vertical_scale: float = _RUN_DEFAULTS.vertical_scale
+    vertical_scale: float = 1.0  # a ball (a run's: agents.control.config.plane_vertical_scale)
     max_speed_mps: float = 2.0
     traffic_angle_rad: float = 0.15  # turn of the normals about +z that breaks head-on symmetry
     interaction_range_m: float = 3.0  # neighbours farther than this (now) are ignored

@@ -131,9 +131,21 @@ def parse_flights(text: str) -> list[Flight]:
     return flights
 
 
-def run_one(n_drones: int, duration_s: float, clock: str, root: Path, flight: Flight = DEFAULT_FLIGHTS[0]) -> dict:
+def parse_aero(text: str) -> list[bool | None]:
+    """"on,off" -> [True, False]; "" -> [None] (the scenario's default). ValueError naming a bad item."""
+    choices = {"on": True, "off": False}
+    items = [part.strip() for part in text.split(",") if part.strip()]
+    bad = [item for item in items if item not in choices]
+    if bad:
+        raise ValueError(f"expected on and/or off, comma-separated, got {bad[0]!r}")
+    return [choices[item] for item in items] or [None]
+
+
+def run_one(n_drones: int, duration_s: float, clock: str, root: Path, flight: Flight = DEFAULT_FLIGHTS[0],
+            aero: bool | None = None) -> dict:
+    """aero: the world's aerodynamics on or off (None: the scenario's default)."""
     scenario = with_overrides(circle_swap(n_drones), clock=clock, duration_s=duration_s,
-                              interface=flight.interface, control_hz=flight.control_hz)
+                              interface=flight.interface, control_hz=flight.control_hz, aero=aero)
     run_id = new_run_id()
     probe: TickingProbe | None = None
 
@@ -161,6 +173,7 @@ def run_one(n_drones: int, duration_s: float, clock: str, root: Path, flight: Fl
         "drones": n_drones,
         "interface": str(flight.interface),
         "control_hz": flight.control_hz,
+        "aero": scenario.world.aero,
         "clock": clock,
         "sim_time_s": s["sim_time_s"],
         "wall_time_s": s["wall_time_s"],
@@ -188,15 +201,23 @@ def run_one(n_drones: int, duration_s: float, clock: str, root: Path, flight: Fl
 
 
 def run(counts: list[int], duration_s: float, clock: str = "lockstep", progress=None,
-        flights: tuple[Flight, ...] | list[Flight] = DEFAULT_FLIGHTS) -> dict:
+        flights: tuple[Flight, ...] | list[Flight] = DEFAULT_FLIGHTS, aero: list[bool | None] | None = None) -> dict:
     results = []
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as tmp:
         for flight in flights:
-            for n in counts:
-                if progress:
-                    progress(f"{n} drones, {flight.label}, {duration_s:g} s simulated, {clock}")
-                results.append(run_one(n, duration_s, clock, Path(tmp), flight))
+            for with_aero in aero or [None]:
+                for n in counts:
+                    if progress:
+                        said = "" if with_aero is None else f", aero {'on' if with_aero else 'off'}"
+                        progress(f"{n} drones, {flight.label}{said}, {duration_s:g} s simulated, {clock}")
+                    results.append(run_one(n, duration_s, clock, Path(tmp), flight, with_aero))
     return {"results": results}
+
+
+def _series(row: dict, with_aero: bool) -> str:
+    """A result row's line in the plot: its interface and rate (and its aerodynamics, with_aero)."""
+    label = f"{row.get('interface', 'motors')}@{row.get('control_hz', 48)}"
+    return label + (f", aero {'on' if row.get('aero') else 'off'}" if with_aero else "")
 
 
 def plot(results: list[dict], path: Path) -> Path:
@@ -207,10 +228,11 @@ def plot(results: list[dict], path: Path) -> Path:
     drones = np.array(sorted({r["drones"] for r in results}), float)
     fig = Figure(figsize=(11.0, 4.5), dpi=110, layout="constrained")
     rtf_ax, cpu_ax = fig.subplots(1, 2)
-    labels = list(dict.fromkeys(f"{r.get('interface', 'motors')}@{r.get('control_hz', 48)}" for r in results))
+    with_aero = len({r.get("aero") for r in results}) > 1  # both flown
+    labels = list(dict.fromkeys(_series(r, with_aero) for r in results))
     styles = ("-", "--", ":", "-.")
     for label, style in zip(labels, styles * len(labels)):
-        rows = [r for r in results if f"{r.get('interface', 'motors')}@{r.get('control_hz', 48)}" == label]
+        rows = [r for r in results if _series(r, with_aero) == label]
         x = np.array([r["drones"] for r in rows], float)
         rtf = np.array([np.nan if r["real_time_factor"] is None else r["real_time_factor"] for r in rows], float)
         rtf_ax.plot(x, rtf, "o" + style, color="black", label=label)

@@ -144,13 +144,18 @@ class Study:
 # The paper's sweeps fly the paper's controller: motor speeds at 48 Hz (the run default is attitude
 # setpoints at 24 Hz).
 PAPER_FLIGHT = {"interface": ControlInterface.MOTORS, "control_hz": 48}
+# ... and every sweep but the downwash study the paper's plant: no aerodynamics (gym-pybullet-drones'
+# plain PyBullet physics; the run default has ground effect, drag and wakes). The README's figures are
+# flown so.
+STUDY_PLANT = {"aero": False}
 
 
 def _case(study: Study, out_dir: Path, label: str, params: dict, scenario: str | None = None, **overrides) -> None:
     """scenario: this case's, when not the study's."""
     flight = PAPER_FLIGHT if study.kind != "interface" else {}
     study.cases.append(Case(label, params, scenario or study.scenario,
-                            {"duration_s": study.duration_s, **flight, **overrides}, str(out_dir / "runs" / label)))
+                            {"duration_s": study.duration_s, **STUDY_PLANT, **flight, **overrides},
+                            str(out_dir / "runs" / label)))
 
 
 def horizon_study(out_dir: Path, quick: bool) -> Study:
@@ -265,6 +270,9 @@ DOWNWASH_PASS_HALF_LENGTH_M = 1.5
 DOWNWASH_NEAR_M = 0.6  # the dip is measured while the lower drone is this close (in x-y) under the other
 # (the world's wake model, the agents' prediction of it): with it, without the prediction, and no wake at all
 DOWNWASH_CASES = ((True, True), (True, False), (False, False))
+# the planes a ball: stretched out of the wakes (the default with aero) they would keep the lower drone
+# 0.41 m below, and the study is of the pass at the depth it names
+DOWNWASH_VERTICAL_SCALE = 1.0
 
 
 def downwash_study(out_dir: Path, quick: bool) -> Study:
@@ -281,7 +289,8 @@ def downwash_study(out_dir: Path, quick: bool) -> Study:
             label = f"depth={depth:g},aero={'on' if aero else 'off'}" + (",predicted" if predict else "")
             _case(study, out_dir, label, {"depth_m": depth, "aero": aero, "predict_wakes": predict},
                   drones=drones, aero=aero, predict_wakes=predict, max_speed_mps=DOWNWASH_PASS_SPEED_MPS,
-                  duration_s=duration_s, interface=ControlInterface.ATTITUDE, control_hz=24)
+                  duration_s=duration_s, interface=ControlInterface.ATTITUDE, control_hz=24,
+                  vertical_scale=DOWNWASH_VERTICAL_SCALE)
     return study
 
 

@@ -139,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--interface", default="motors@48,attitude@24", metavar="INTERFACE@HZ,...",
                     help="what the agents send and how often, each flown at every drone count "
                          "(default motors@48,attitude@24)")
+    sw.add_argument("--aero", default="", metavar="on,off",
+                    help="the world's aerodynamics (ground effect, drag, wakes), each flown at every drone count "
+                         "(default: the scenario's, on)")
     sw.add_argument("--json", action="store_true")
     sw.add_argument("--plot", default=None, metavar="FILE.png",
                     help="also write a PNG: real-time factor and CPU ms per tick per process vs drone count")
@@ -205,9 +208,13 @@ def _bench_swarm(args) -> int:
             with_overrides(circle_swap(1), interface=flight.interface, control_hz=flight.control_hz)
     except (ValueError, ScenarioError) as err:
         raise UsageError(f"swarm bench swarm: --interface: {err}") from None
+    try:
+        aero = bench_swarm.parse_aero(args.aero)
+    except ValueError as err:
+        raise UsageError(f"swarm bench swarm: --aero: {err}") from None
     plot = _png_path("swarm", args.plot)
     progress = _progress(args)
-    result = bench_swarm.run(counts, args.duration, args.clock, progress, flights)
+    result = bench_swarm.run(counts, args.duration, args.clock, progress, flights, aero)
     if plot is not None:
         bench_swarm.plot(result["results"], plot)
     _print_json(result, args)

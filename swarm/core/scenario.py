@@ -73,7 +73,8 @@ class WorldConfig:
     duration_s: float | None = None
     bounds: Bounds = DEFAULT_BOUNDS
     obstacles: tuple[Obstacle, ...] = ()
-    aero: bool = False
+    # ground effect, rotor drag and the drones' wakes (world.aero); off, the plant the paper flew
+    aero: bool = True
 
     @property
     def physics_dt_s(self) -> float:
@@ -105,7 +106,9 @@ class MpcConfig:
     horizon: int = 20
     constraints: ConstraintMode = ConstraintMode.SOFT
     safety_radius_m: float = 0.2
-    vertical_scale: float = 1.0
+    # the safety region's vertical over its horizontal semi-axis; None: from the wake model with [world]
+    # aero (swarm.core.wake.wake_vertical_scale), else 1 (a ball)
+    vertical_scale: float | None = None
     slack_weight: float = 5e4
     # planes against up to this many nearest neighbours (slots cost solver time). 16 was measured too
     # few where 32 drones cross one point (down to 0.13 m in-process, every plane honoured); 31 kept 0.187 m
@@ -429,7 +432,7 @@ def _parse_mpc(raw: Any) -> MpcConfig:
         horizon=t.int("horizon", _Range(1, 400)),
         constraints=t.choice("constraints", ConstraintMode, "constraints mode"),
         safety_radius_m=t.num("safety_radius_m", _Range(0, 5, lo_open=True)),
-        vertical_scale=t.num("vertical_scale", _Range(0, 10, lo_open=True)),
+        vertical_scale=t.optional_num("vertical_scale", _Range(0, 10, lo_open=True)),
         slack_weight=t.num("slack_weight", _Range(0, 1e12, lo_open=True)),
         max_neighbours=t.int("max_neighbours", _Range(0, MAX_DRONE_ID)),
         q_position=t.num("q_position", _Range(0, 1e9)),

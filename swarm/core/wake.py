@@ -72,3 +72,29 @@ def wake_force_n(wake_speed_mps: np.ndarray, aero: WakeParams = DEFAULT_WAKE) ->
     the four rotor disks (1/2 rho C A u^2)."""
     u = np.asarray(wake_speed_mps, float)
     return 0.5 * aero.air_density_kg_m3 * aero.wake_drag_coefficient * aero.rotor_disk_area_m2 * u * u
+
+
+# With the wake model on, the separating planes stretch vertically (agents.control.planes) until a drone
+# on the safety region's edge straight below a hovering neighbour is pushed down by at most this share
+# of its weight. On the axis of a hovering Crazyflie the push is 45 % of the weight at 0.2 m below,
+# 25 % at 0.4 m and 8 % at 1 m; beside it (0.2 m off its axis) it stays under 1 % down to 2 m.
+WAKE_PUSH_LIMIT_WEIGHTS = 0.25
+_DEPTH_GRID_M = np.linspace(0.0, 5.0, 5001)  # 1 mm steps; the push falls monotonically past its peak
+
+
+def wake_depth_m(push_limit_weights: float, thrust_n: float, weight_n: float, aero: WakeParams = DEFAULT_WAKE) -> float:
+    """How far below a source of thrust `thrust_n`, on its axis, its wake's push on a drone of weight
+    `weight_n` falls to `push_limit_weights` of that weight and stays below (0 if it never exceeds it,
+    the grid's 5 m if it does not fall that far)."""
+    zero = np.zeros_like(_DEPTH_GRID_M)
+    push = wake_force_n(wake_velocity_mps(_DEPTH_GRID_M, zero, zero + thrust_n, aero), aero)
+    over = np.flatnonzero(push > push_limit_weights * weight_n)
+    return 0.0 if len(over) == 0 else float(_DEPTH_GRID_M[min(over[-1] + 1, len(_DEPTH_GRID_M) - 1)])
+
+
+def wake_vertical_scale(safety_radius_m: float, weight_n: float, push_limit_weights: float = WAKE_PUSH_LIMIT_WEIGHTS,
+                        aero: WakeParams = DEFAULT_WAKE) -> float:
+    """The planes' vertical scale (the safety region's vertical over its horizontal semi-axis) that keeps
+    a drone of weight `weight_n` out of a hovering neighbour's wake where it pushes harder than
+    `push_limit_weights` of the weight; never below 1 (the region is at least a ball)."""
+    return max(1.0, wake_depth_m(push_limit_weights, weight_n, weight_n, aero) / safety_radius_m)

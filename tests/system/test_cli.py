@@ -93,12 +93,13 @@ def test_bench_swarm_prints_one_row_per_drone_count_and_interface(tmp_path):
 
 
 @pytest.mark.slow
-def test_bench_swarm_reports_cpu_per_tick_per_process_and_writes_the_plot(tmp_path):
+def test_bench_swarm_reports_cpu_per_tick_per_process_with_aero_off_and_on_and_writes_the_plot(tmp_path):
     png = tmp_path / "b.png"
     result = run(tmp_path, "bench", "swarm", "--drones", "1", "--duration", "1", "--interface", "motors@48", "--json",
-                 "--plot", str(png))
+                 "--plot", str(png), "--aero", "off,on")
     assert result.returncode == 0, result.stderr
-    (row,) = json.loads(result.stdout)["results"]
+    row, with_aero = json.loads(result.stdout)["results"]
+    assert (row["aero"], with_aero["aero"]) == (False, True)
     cpu = row["cpu_ms_per_tick"]
     assert set(cpu) == {"world", "agent_p50", "agent_p99", "supervisor", "recorder", "planner"}, cpu
     assert cpu["world"] > 0 and cpu["agent_p50"] > 0 and cpu["agent_p99"] >= cpu["agent_p50"], cpu
@@ -120,7 +121,7 @@ def test_bench_swarm_takes_up_to_64_drones_and_checks_the_plot_path_before_runni
     assert asked == [[1, 64], tmp_path / "p.png"]
     for bad in (["--drones", "65"], ["--drones", "0"], ["--plot", str(tmp_path / "p.svg")],
                 ["--plot", str(tmp_path / "missing" / "p.png")], ["--interface", "motors@24"],
-                ["--interface", "attitude@7"], ["--interface", "rotors@48"]):
+                ["--interface", "attitude@7"], ["--interface", "rotors@48"], ["--aero", "on,maybe"]):
         assert parser.main(["bench", "swarm", *bad]) == 2, bad
         assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert asked == [[1, 64], tmp_path / "p.png"]  # nothing ran for a bad flag

@@ -34,7 +34,8 @@ def test_the_predicted_push_is_the_wake_of_each_neighbour_above_at_each_stage():
 
 
 def test_a_pilot_that_predicts_the_wake_above_it_asks_for_more_thrust_at_once():
-    scenario = with_overrides(load_scenario("hover"), aero=True)
+    # (planes a ball: stretched out of the wake they would push the lower drone away, not just lift it)
+    scenario = with_overrides(load_scenario("hover"), aero=True, vertical_scale=1.0)
     start, goal = [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]
     above = NeighbourTrack(drone_id=1, position_m=np.array([0.0, 0.0, 1.3]), velocity_mps=np.zeros(3), state_tick=0)
     state = np.r_[start, np.zeros(9)]
@@ -46,3 +47,15 @@ def test_a_pilot_that_predicts_the_wake_above_it_asks_for_more_thrust_at_once():
         thrust[predict] = step.result.wrench[0]
     push = wake_force_n(wake_velocity_mps(np.array(0.3), np.array(0.0), np.array(CF2X.weight_n)))
     assert thrust[True] - thrust[False] > 0.5 * push  # most of the push met by the first command already
+
+
+def test_the_run_s_planes_stretch_out_of_the_wakes_only_where_there_are_wakes_and_unless_told():
+    from agents.control.config import PLANE_RADIUS_FACTOR
+    from swarm.core.wake import wake_vertical_scale
+
+    scenario = load_scenario("swap4")
+    assert scenario.world.aero and scenario.mpc.vertical_scale is None  # the defaults
+    radius = PLANE_RADIUS_FACTOR * scenario.mpc.safety_radius_m
+    assert pilot_config(scenario).planes.vertical_scale == wake_vertical_scale(radius, CF2X.weight_n) > 1.5
+    assert pilot_config(with_overrides(scenario, aero=False)).planes.vertical_scale == 1.0
+    assert pilot_config(with_overrides(scenario, vertical_scale=1.2)).planes.vertical_scale == 1.2
