@@ -254,6 +254,7 @@ class Arbiter:
         self.open_tick = 0  # the tick whose step has not taken its commands yet
         self.counts = Counts()
         self._asked: tuple[int, float] = (-1, 0.0)  # lockstep: the tick awaited, and when it was asked
+        self._unanswered: set[int] = set()  # lockstep: the drones awaited at the ask that have not answered
         self._slowest_answer_s = np.zeros(SLOW_ANSWER_WINDOW_TICKS)  # per tick (ring): its slowest answer
 
     # ---- messages ---------------------------------------------------------------------------------
@@ -402,6 +403,8 @@ class Arbiter:
         slot.command_tick = cmd.tick
         slot.command_wall_s = now
         slot.answers += 1
+        if cmd.tick >= self._asked[0]:
+            self._unanswered.discard(slot.drone_id)
         if cmd.tick == self._asked[0]:
             ring = cmd.tick % SLOW_ANSWER_WINDOW_TICKS
             self._slowest_answer_s[ring] = max(self._slowest_answer_s[ring], now - self._asked[1])
@@ -509,7 +512,14 @@ class Arbiter:
     def asked(self, tick: int, asked_at: float) -> None:
         """Lockstep: the states of tick `tick` went out at asked_at; answers to it are timed from then."""
         self._asked = (tick, asked_at)
+        self._unanswered = {s.drone_id for s in self._waiting_on(tick)}
         self._slowest_answer_s[tick % SLOW_ANSWER_WINDOW_TICKS] = 0.0
+
+    def all_answered(self) -> bool:
+        """Lockstep: every drone awaited when the tick was asked has answered it (or no tick was asked).
+        The collector looks again only then, not at every one of n answers: n scans of n slots a tick
+        were the world's one n^2 term."""
+        return not self._unanswered
 
     def hold_silent(self, tick: int, now: float, asked_at: float, state_of: StateOf) -> Awaited:
         """Lockstep, while waiting for tick `tick`'s commands (asked at asked_at): hold every flown

@@ -214,7 +214,8 @@ class WorldNode:
                 self.rejected("range", outcome.refusal)
             elif outcome.changed:
                 self._report(outcome.reports)
-                self.commands_changed.notify_all()
+                if outcome.reports or self.arbiter.all_answered():
+                    self.commands_changed.notify_all()
 
     def _on_control(self, _key: str, payload: bytes, attachment: bytes | None = None) -> None:
         msg = self.rejected.unpack(wire.Control, payload)

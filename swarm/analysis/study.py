@@ -271,7 +271,7 @@ DOWNWASH_NEAR_M = 0.6  # the dip is measured while the lower drone is this close
 # (the world's wake model, the agents' prediction of it): with it, without the prediction, and no wake at all
 DOWNWASH_CASES = ((True, True), (True, False), (False, False))
 # the planes a ball: stretched out of the wakes (the default with aero) they would keep the lower drone
-# 0.41 m below, and the study is of the pass at the depth it names
+# 0.30 m below, and the study is of the pass at the depth it names
 DOWNWASH_VERTICAL_SCALE = 1.0
 
 

@@ -77,8 +77,10 @@ def wake_force_n(wake_speed_mps: np.ndarray, aero: WakeParams = DEFAULT_WAKE) ->
 # With the wake model on, the separating planes stretch vertically (agents.control.planes) until a drone
 # on the safety region's edge straight below a hovering neighbour is pushed down by at most this share
 # of its weight. On the axis of a hovering Crazyflie the push is 45 % of the weight at 0.2 m below,
-# 25 % at 0.4 m and 8 % at 1 m; beside it (0.2 m off its axis) it stays under 1 % down to 2 m.
-WAKE_PUSH_LIMIT_WEIGHTS = 0.25
+# 33 % at 0.3 m, 25 % at 0.4 m and 8 % at 1 m; beside it (0.2 m off its axis) it stays under 1 % down
+# to 2 m. A third (0.30 m, a scale of 1.36 on the planes' 0.22 m): at a quarter (0.41 m, 1.86) the
+# crowd of a 16-drone swap could no longer pass over and under each other and came to 0.189 m.
+WAKE_PUSH_LIMIT_WEIGHTS = 1.0 / 3.0
 _DEPTH_GRID_M = np.linspace(0.0, 5.0, 5001)  # 1 mm steps; the push falls monotonically past its peak
 
 

@@ -91,7 +91,7 @@ def test_the_planes_vertical_scale_keeps_a_drone_out_of_the_strong_part_of_a_wak
     depth = wake.wake_depth_m(wake.WAKE_PUSH_LIMIT_WEIGHTS, HOVER_THRUST_N, HOVER_THRUST_N)
     push = wake.wake_force_n(_u([depth - 0.01, depth, depth + 0.5])) / HOVER_THRUST_N
     assert push[0] > wake.WAKE_PUSH_LIMIT_WEIGHTS >= push[1] > push[2]  # the depth where it falls to the limit
-    assert 0.3 < depth < 0.5  # (0.41 m below a hovering Crazyflie)
+    assert 0.25 < depth < 0.35  # (0.30 m below a hovering Crazyflie)
     assert wake.wake_depth_m(1.0, HOVER_THRUST_N, HOVER_THRUST_N) == 0.0  # it never pushes a whole weight
     assert wake.wake_depth_m(0.1, 0.0, HOVER_THRUST_N) == 0.0  # no thrust, no wake
     assert wake.wake_depth_m(0.1, HOVER_THRUST_N, HOVER_THRUST_N) > depth  # a stricter limit reaches deeper

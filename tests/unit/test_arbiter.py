@@ -223,6 +223,27 @@ def test_a_leave_holds_the_drone_until_it_is_removed_at_the_next_tick_and_report
 # ---- the lockstep hang rule -----------------------------------------------------------------------
 
 
+def test_the_collector_is_told_only_once_every_awaited_drone_has_answered_the_asked_tick():
+    arbiter = flown(1, 2, 3)
+    assert arbiter.all_answered()  # nothing asked yet
+    arbiter.asked(0, asked_at=0.0)
+    assert not arbiter.all_answered()
+    arbiter.accept_command(command(1, 0), tick=0, now=0.01)
+    arbiter.accept_command(command(1, 0), tick=0, now=0.011)  # the same drone again is no other's answer
+    arbiter.accept_command(command(2, 0), tick=0, now=0.02)
+    assert not arbiter.all_answered()
+    arbiter.accept_command(command(3, 0), tick=0, now=0.03)
+    assert arbiter.all_answered()
+    assert arbiter.hold_silent(0, 0.03, 0.0, state_of(arbiter)).drone_ids == []  # the truth agrees
+    arbiter.accept_command(command(1, 1), tick=1, now=0.04)  # one answered ahead is not awaited at the next ask
+    arbiter.asked(1, asked_at=0.05)
+    arbiter.accept_command(command(2, 1), tick=1, now=0.06)
+    assert not arbiter.all_answered()
+    arbiter.accept_command(command(3, 1), tick=1, now=0.07)
+    assert arbiter.all_answered()
+
+
+
 @pytest.mark.parametrize(("last_command_s", "asked_s", "silent_s"), [
     (10.0, 10.05, 10.0 + HANG_TIMEOUT_S),  # a recent command: silent HANG_TIMEOUT_S after it
     (5.0, 10.0, 10.0 + ANSWER_GRACE_S),  # an old one: the tick's grace still counts

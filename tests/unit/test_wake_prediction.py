@@ -56,6 +56,6 @@ def test_the_run_s_planes_stretch_out_of_the_wakes_only_where_there_are_wakes_an
     scenario = load_scenario("swap4")
     assert scenario.world.aero and scenario.mpc.vertical_scale is None  # the defaults
     radius = PLANE_RADIUS_FACTOR * scenario.mpc.safety_radius_m
-    assert pilot_config(scenario).planes.vertical_scale == wake_vertical_scale(radius, CF2X.weight_n) > 1.5
+    assert pilot_config(scenario).planes.vertical_scale == wake_vertical_scale(radius, CF2X.weight_n) > 1.2
     assert pilot_config(with_overrides(scenario, aero=False)).planes.vertical_scale == 1.0
     assert pilot_config(with_overrides(scenario, vertical_scale=1.2)).planes.vertical_scale == 1.2
