@@ -18,7 +18,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.core.wake import CF2X_PROP_RADIUS_M, DEFAULT_WAKE, WakeParams, wake_force_n, wake_velocity_mps
+from swarm.core.wake import (
+    CF2X_PROP_RADIUS_M,
+    DEFAULT_WAKE,
+    WAKE_RADIUS_M,
+    WakeParams,
+    wake_force_n,
+    wake_reach_m,
+    wake_velocity_mps,
+)
 
 RPM_TO_RAD_S = 2.0 * np.pi / 60.0
 
@@ -36,10 +44,8 @@ class AeroParams:
     drag_z_n_per_mps_rads: float = 10.311e-7
     # the wake below each drone (swarm.core.wake: a round turbulent jet)
     wake: WakeParams = DEFAULT_WAKE
-    # Drones further apart than this horizontally do not interact: 2.5 m below a drone (the bounds'
-    # height) the wake's half-velocity radius is 0.27 m, so at 1 m its push is below 1e-5 of the
-    # centre's; only the pairs this close are computed.
-    downwash_radius_m: float = 1.0
+    # drones further apart than this horizontally do not interact: only the pairs this close are computed
+    downwash_radius_m: float = WAKE_RADIUS_M
 
 
 DEFAULT_AERO = AeroParams()
@@ -90,9 +96,11 @@ def downwash_force_world_n(
     below, above = np.nonzero((z[None, :] > z[:, None]) & (dx * dx + dy * dy < aero.downwash_radius_m**2))
     if len(below) == 0:
         return force
-    sources = thrust[above]
     dz = z[above] - z[below]
     dxy = np.hypot(dx[below, above], dy[below, above])
+    inside = dxy < wake_reach_m(dz, aero.wake)  # in the cone where the wake is more than a trace
+    below, above, dz, dxy = below[inside], above[inside], dz[inside], dxy[inside]
+    sources = thrust[above]
     push = wake_force_n(wake_velocity_mps(dz, dxy, sources, aero.wake), aero.wake)
     push = np.minimum(push, np.maximum(sources, 0.0))
     np.add.at(force[:, 2], below, -push)

@@ -111,11 +111,18 @@ class Pilot:
             self.controller.set_target(self.goal_m)
 
     def _predicted_wakes(self, ego_m: np.ndarray, tick_now: int, lead_ticks: int, neighbours) -> np.ndarray | None:
-        """(N, 12) the neighbours' wakes' effect on each step of the horizon, or None where there is none."""
-        rows = near_rows(neighbours.positions_m, ego_m[0])
-        if len(rows) == 0:
+        """(N, 12) the neighbours' wakes' effect on each step of the horizon, or None where there is none.
+        The planes just predicted the paths of the nearest neighbours; when they took every one within
+        their range (3 m: a wake from further off pushes with under 3 % of the weight) those are all it needs."""
+        if self.planes.saw_every_neighbour:
+            paths = self.planes.paths_m
+        else:
+            rows = near_rows(neighbours.positions_m, ego_m[0])
+            if len(rows) == 0:
+                return None
+            paths, _, _ = neighbours.predicted_paths(rows, tick_now, self.n, self.config.dt_s, lead_ticks)
+        if paths.shape[1] == 0:
             return None
-        paths, _, _ = neighbours.predicted_paths(rows, tick_now, self.n, self.config.dt_s, lead_ticks)
         params = self.model.params
         accel = wake_accel_mps2(ego_m, paths, params.weight_n, params.mass_kg)
         if not np.any(accel[:-1]):

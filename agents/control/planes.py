@@ -176,7 +176,11 @@ class PlaneBuilder:
         self.scale = np.array([1.0, 1.0, 1.0 / settings.vertical_scale])
         c, s = np.cos(settings.traffic_angle_rad), np.sin(settings.traffic_angle_rad)
         self._turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        self._neighbour_path = np.zeros((n_stages + 1, 3))
+        self._no_paths = np.zeros((n_stages + 1, 0, 3))
+        # the predicted paths (N+1, k, 3) of the neighbours the last build chose (the wake prediction
+        # reads them: agents.control.pilot), and whether that build looked at all of the neighbours
+        self.paths_m = self._no_paths
+        self.saw_every_neighbour = True
 
     def build(
         self,
@@ -192,18 +196,23 @@ class PlaneBuilder:
         planes = PlaneSet.empty(self.n_stages, self.n_slots, self.scale)
         if not isinstance(neighbours, Neighbours):
             neighbours = Neighbours.from_tracks(neighbours)
+        self.paths_m = self._no_paths
+        self.saw_every_neighbour = self.n_slots > 0
         if len(neighbours) == 0 or self.n_slots == 0:
             return planes
         ego_now = ego_predicted_m[0]
         now = neighbours.positions_m
         distances = np.linalg.norm(now - ego_now, axis=1)
         order = np.argsort(distances, kind="stable")
-        order = order[distances[order] <= st.interaction_range_m][: self.n_slots]
+        order = order[distances[order] <= st.interaction_range_m]
+        self.saw_every_neighbour = len(order) <= self.n_slots  # the rest are out of range
+        order = order[: self.n_slots]
         k = len(order)
         if k == 0:
             return planes
         # every chosen neighbour's predicted path, then all planes at once: (N+1, k, 3)
         paths, has_plan, plan_ticks = neighbours.predicted_paths(order, tick_now, self.n_stages, self.dt_s, lead_ticks)
+        self.paths_m = paths
         state_ticks = neighbours.state_ticks[order]
         cooperative = has_plan & self._sees_us(ego_now, now, order)
         age_ticks = tick_now - lead_ticks - np.where(cooperative, plan_ticks, state_ticks)

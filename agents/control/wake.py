@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.core.wake import DEFAULT_WAKE, WakeParams, wake_force_n, wake_velocity_mps
+from swarm.core.wake import DEFAULT_WAKE, WAKE_RADIUS_M, WakeParams, wake_force_n, wake_reach_m, wake_velocity_mps
 
 WAKE_RANGE_M = 1.5  # neighbours further off than this in x-y at stage 0 are not looked at (their push is ~0)
 
@@ -20,13 +20,22 @@ WAKE_RANGE_M = 1.5  # neighbours further off than this in x-y at stage 0 are not
 def wake_accel_mps2(ego_path_m: np.ndarray, neighbour_paths_m: np.ndarray, thrust_n: float, mass_kg: float,
                     wake: WakeParams = DEFAULT_WAKE) -> np.ndarray:
     """(S,) vertical acceleration (<= 0) at each stage: ego_path_m (S, 3), neighbour_paths_m (S, k, 3)."""
+    accel = np.zeros(len(ego_path_m))
     if neighbour_paths_m.shape[1] == 0:
-        return np.zeros(len(ego_path_m))
+        return accel
     depth = neighbour_paths_m[:, :, 2] - ego_path_m[:, None, 2]
-    radial = np.linalg.norm(neighbour_paths_m[:, :, :2] - ego_path_m[:, None, :2], axis=2)
-    push = np.minimum(wake_force_n(wake_velocity_mps(depth, radial, np.full(depth.shape, thrust_n), wake), wake),
-                      thrust_n)
-    return -push.sum(axis=1) / mass_kg
+    offset = neighbour_paths_m[:, :, :2] - ego_path_m[:, None, :2]
+    radial2 = np.einsum("skd,skd->sk", offset, offset)
+    stage, row = np.nonzero((depth > 0.0) & (radial2 < WAKE_RADIUS_M**2))  # the (few) stages under a wake
+    radial = np.sqrt(radial2[stage, row])
+    inside = radial < wake_reach_m(depth[stage, row], wake)
+    stage, row, radial = stage[inside], row[inside], radial[inside]
+    if len(stage) == 0:
+        return accel
+    speed = wake_velocity_mps(depth[stage, row], radial, np.full(len(stage), thrust_n), wake)
+    push = np.minimum(wake_force_n(speed, wake), thrust_n)
+    np.add.at(accel, stage, -push / mass_kg)
+    return accel
 
 
 def near_rows(neighbour_positions_m: np.ndarray, ego_position_m: np.ndarray, range_m: float = WAKE_RANGE_M) -> np.ndarray:

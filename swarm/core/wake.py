@@ -8,6 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 
 CF2X_PROP_RADIUS_M = 2.31348e-2  # a Crazyflie 2.x propeller
+# A drone further than this off another's axis is outside its wake: 2.5 m below a drone (the bounds'
+# height) the wake's half-velocity radius is 0.27 m, so at 1 m its push is below 1e-5 of the centre's.
+WAKE_RADIUS_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,21 @@ def wake_velocity_mps(depth_m: np.ndarray, radial_m: np.ndarray, thrust_n: np.nd
     u_centre = k / r_half
     onset = 1.0 - np.exp(-below / aero.wake_onset_m)
     return np.where(s > 0.0, u_centre * onset * np.exp(-np.log(2.0) * (r / r_half) ** 2), 0.0)
+
+
+# where a wake's push has fallen to this share of its push on the axis at the same depth, it is left out
+WAKE_EDGE_PUSH_SHARE = 1e-6
+
+
+def wake_reach_m(depth_m: np.ndarray, aero: WakeParams = DEFAULT_WAKE) -> np.ndarray:
+    """How far off a source's axis its wake reaches at `depth_m` below it: beyond it the push is under
+    WAKE_EDGE_PUSH_SHARE of the push on the axis. The virtual origin s0 = sqrt(4 ln2) R / S does not
+    depend on the thrust (R the propeller radius, S the spread rate), and the push goes as
+    exp(-2 ln2 (r / r_half)^2), so the reach is a cone: 0.12 m at the rotor plane of a Crazyflie,
+    0.86 m 2.5 m below it. Drones beside each other at about one height are outside it."""
+    s0 = np.sqrt(4.0 * np.log(2.0)) * aero.prop_radius_m / aero.jet_spread_rate
+    ratio = np.sqrt(np.log(1.0 / WAKE_EDGE_PUSH_SHARE) / (2.0 * np.log(2.0)))
+    return ratio * aero.jet_spread_rate * (np.maximum(np.asarray(depth_m, float), 0.0) + s0)
 
 
 def wake_force_n(wake_speed_mps: np.ndarray, aero: WakeParams = DEFAULT_WAKE) -> np.ndarray:

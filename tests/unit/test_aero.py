@@ -77,14 +77,28 @@ def test_the_world_force_is_symmetric_additive_and_capped():
     assert capped[0, 2] == pytest.approx(-HOVER_THRUST_N)
 
 
-def test_only_the_pairs_within_the_radius_are_computed_and_the_rest_would_add_nothing():
+def test_only_the_pairs_within_the_wake_s_reach_are_computed_and_the_rest_would_add_nothing():
     rng = np.random.default_rng(3)
     pos = rng.uniform([-2.0, -2.0, 0.3], [2.0, 2.0, 2.5], (64, 3))
     thrust = np.full(64, HOVER_THRUST_N)
     culled = aero.downwash_force_world_n(pos, thrust)
-    everything = aero.downwash_force_world_n(pos, thrust, aero=aero.AeroParams(downwash_radius_m=100.0))
-    assert np.any(culled[:, 2] < 0)
-    np.testing.assert_allclose(culled, everything, atol=1e-5 * HOVER_THRUST_N)
+    # every pair, straight from the model
+    depth = pos[None, :, 2] - pos[:, None, 2]  # [i, j]: j above i
+    radial = np.linalg.norm(pos[None, :, :2] - pos[:, None, :2], axis=2)
+    push = np.minimum(wake.wake_force_n(_u(depth, radial, np.full(depth.shape, HOVER_THRUST_N))), HOVER_THRUST_N)
+    everything = -push.sum(axis=1)
+    assert np.sum(culled[:, 2] < 0) >= 5
+    np.testing.assert_allclose(culled[:, 2], everything, atol=1e-5 * HOVER_THRUST_N)
+    assert np.all(culled[:, :2] == 0.0)
+
+
+def test_the_wake_s_reach_is_where_its_push_falls_to_a_trace_of_the_push_on_its_axis():
+    depth = np.array([0.0, 0.05, 0.3, 1.0, 2.5])
+    reach = wake.wake_reach_m(depth)
+    on_axis = wake.wake_force_n(_u(depth + 1e-9))
+    at_reach = wake.wake_force_n(_u(depth + 1e-9, reach))
+    np.testing.assert_allclose(at_reach / on_axis, wake.WAKE_EDGE_PUSH_SHARE, rtol=1e-6)
+    assert np.all(np.diff(reach) > 0) and 0.1 < reach[0] < 0.15 and reach[-1] < wake.WAKE_RADIUS_M
 
 
 def test_the_planes_vertical_scale_keeps_a_drone_out_of_the_strong_part_of_a_wake():

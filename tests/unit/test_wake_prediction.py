@@ -23,7 +23,8 @@ def test_the_predicted_push_is_the_wake_of_each_neighbour_above_at_each_stage():
     above[:, 0, 2] = 0.3  # hovering 0.3 m up at the origin
     accel = wake_accel_mps2(ego, above, CF2X.weight_n, CF2X.mass_kg)
     expected = -wake_force_n(wake_velocity_mps(np.full(stages, 0.3), np.abs(ego[:, 0]), np.full(stages, CF2X.weight_n)))
-    np.testing.assert_allclose(accel, expected / CF2X.mass_kg)
+    # (beyond the wake's reach, swarm.core.wake.wake_reach_m, a push under 1e-6 of the axis' is left out)
+    np.testing.assert_allclose(accel, expected / CF2X.mass_kg, atol=1e-6 * np.abs(expected).max() / CF2X.mass_kg)
     assert accel[stages // 2] == accel.min() < 0  # strongest right under it
     beside = above.copy()
     beside[:, 0, 2] = 0.0
