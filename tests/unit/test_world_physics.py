@@ -361,3 +361,31 @@ def test_setpoints_are_clipped_and_a_non_finite_one_levels_the_drone(world):
     assert world.all_setpoints()[0, 1] == MAX_TILT_SETPOINT_RAD and world.all_setpoints()[0, 2] == -MAX_TILT_SETPOINT_RAD
     world.set_setpoint(0, [np.nan, 0.0, 0.0, 0.0])
     np.testing.assert_allclose(world.all_setpoints()[0], CF2X.hover_input)
+
+
+def test_each_drone_s_wrench_is_the_thrust_at_each_motor_and_the_rotor_drag_torque():
+    """The world applies a drone's motors as one force and one torque; the same motion as each motor's
+    thrust at its own position, integrated by PyBullet itself (the reference, applied here by hand)."""
+    import pybullet as p
+
+    rpm = CF2X.hover_rpm * np.array([1.08, 0.93, 1.05, 0.97])  # a tilting, yawing command
+    quat = Rotation.from_euler("xyz", [0.3, -0.2, 1.1]).as_quat().tolist()
+    with PhysicsWorld(ground=False) as ours, PhysicsWorld(ground=False) as reference:
+        for w in (ours, reference):
+            w.add_drone(0, [0.0, 0.0, 1.0])
+            p.resetBasePositionAndOrientation(w.body_id(0), [0.0, 0.0, 1.0], quat, physicsClientId=w.client_id)
+            p.resetBaseVelocity(w.body_id(0), [0.2, -0.1, 0.0], [1.0, -2.0, 0.5], physicsClientId=w.client_id)
+        ours.set_rpm(0, rpm)
+        thrust = CF2X.kf_n_per_rpm2 * rpm**2
+        yaw_torque = CF2X.km_nm_per_rpm2 * float(rpm**2 @ CF2X.motor_yaw_signs)
+        body, cid = reference.body_id(0), reference.client_id
+        for _ in range(60):
+            ours.step(1)
+            for (x, y), f in zip(CF2X.motor_positions_m, thrust):
+                p.applyExternalForce(body, -1, [0.0, 0.0, float(f)], [float(x), float(y), 0.0], p.LINK_FRAME,
+                                     physicsClientId=cid)
+            p.applyExternalTorque(body, -1, [0.0, 0.0, yaw_torque], p.LINK_FRAME, physicsClientId=cid)
+            p.stepSimulation(physicsClientId=cid)
+        got, want = ours.state_vector(0), reference.state_vector(0)
+        assert np.abs(got[3:6]).max() > 0.2 and np.abs(got[9:12] - [1.0, -2.0, 0.5]).max() > 0.5  # it moved
+        np.testing.assert_allclose(got, want, atol=1e-12)
