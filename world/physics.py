@@ -2,8 +2,9 @@
 
 Frames: world is z-up, gravity -z. Each drone is a single rigid base link whose frame is the body frame
 of swarm.core.vehicle (x forward, y left, z up, origin at the centre of mass). Motors are driven by rpm; each
-substep applies per-motor thrust KF rpm^2 along body z at the motor position and the rotor drag
-torque KM sum(sign_i rpm_i^2) about body z, i.e. exactly the wrench swarm.core.vehicle.Mixer predicts.
+substep applies the wrench of a thrust KF rpm^2 along body z at each motor's position and the rotor drag
+torque KM sum(sign_i rpm_i^2) about body z, i.e. exactly the wrench swarm.core.vehicle.Mixer predicts (as
+one force at the centre of mass and one torque).
 A drone given setpoints instead of rpm is flown by its own attitude loop (swarm.core.attitude), which
 sets its rpm from its attitude before every substep, as the drone's board would.
 """
@@ -127,8 +128,7 @@ class PhysicsWorld:
         self._rpm = np.zeros((0, 4))
         self._setpoints = np.zeros((0, 4))
         self._on_loop = np.zeros(0, dtype=bool)
-        self._loop_rows = np.zeros(0, dtype=np.int64)  # rows on their attitude loop, and their bodies
-        self._loop_bodies: list[int] = []
+        self._loop_rows = np.zeros(0, dtype=np.int64)  # rows on their attitude loop
         self.attitude_loop = AttitudeLoop(params)
 
         self._motor_xy = np.asarray(params.motor_positions_m, float)  # (4, 2) in the body frame
@@ -238,7 +238,6 @@ class PhysicsWorld:
         setpoints = [self._setpoint_of[int(i)] for i in self._ids]
         self._on_loop = np.array([sp is not None for sp in setpoints], dtype=bool)
         self._loop_rows = np.flatnonzero(self._on_loop)
-        self._loop_bodies = [self._bodies[row] for row in self._loop_rows]
         self._setpoints = np.array([np.zeros(4) if sp is None else sp for sp in setpoints]).reshape(-1, 4)
         for row, i in enumerate(self._ids):
             if self._on_loop[row]:
