@@ -41,6 +41,14 @@ def test_a_message_for_several_recipients_carries_one_tag_each_and_each_checks_i
     assert not auth.verify_row(b"", payload, attachment, 1)  # a zero tag is nobody's
 
 
+def test_a_row_tag_is_the_hmac_of_the_payloads_sha256_so_the_payload_is_hashed_once_for_all_rows():
+    key = auth.new_key()
+    payload = bytes(range(256)) * 160  # a states message of 40 KB
+    row = auth.tags([key], payload)
+    assert row == hmac.new(key, hashlib.sha256(payload).digest(), hashlib.sha256).digest()[:16]  # what the README says
+    assert row != auth.tag(key, payload)  # a single message's tag stays the HMAC of the payload itself
+
+
 def test_a_run_directory_holds_one_service_key_only_its_owner_can_read(tmp_path):
     run_dir = RunDir(tmp_path / "run")
     assert run_dir.service_key() == b""  # none before the run is made
