@@ -73,15 +73,39 @@ def drag_force_body_n(rpm: np.ndarray, velocity_body_mps: np.ndarray, aero: Aero
     return -coeff[None, :] * rotor_speed_rad_s[:, None] * np.asarray(velocity_body_mps, float)
 
 
+def downwash_pairs(position_m: np.ndarray, velocity_mps: np.ndarray, horizon_s: float,
+                   aero: AeroParams = DEFAULT_AERO) -> tuple[np.ndarray, np.ndarray]:
+    """(below, above) index arrays of the pairs that may interact at any time within `horizon_s` from
+    now: drone `above` above drone `below` (or close to it) and in its wake's reach, with room for both
+    moving at up to their speed now plus 2 g of acceleration meanwhile. Screened once per control tick,
+    they make every physics step's downwash_force_world_n the same as screening every pair there."""
+    pos = np.asarray(position_m, float)
+    n = pos.shape[0]
+    if n < 2:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    speed = float(np.sqrt(np.max(np.sum(np.asarray(velocity_mps, float) ** 2, axis=1))))
+    margin = 2.0 * (speed + 2.0 * 9.81 * horizon_s) * horizon_s + 1e-3  # the most two drones can close in
+    x, y, z = pos[:, 0], pos[:, 1], pos[:, 2]
+    dx, dy = x[None, :] - x[:, None], y[None, :] - y[:, None]
+    dz = z[None, :] - z[:, None]
+    dxy = np.sqrt(dx * dx + dy * dy)
+    # the reach grows with depth: the deepest the pair can be is dz + margin
+    near = (dz > -margin) & (dxy < aero.downwash_radius_m + margin) & (dxy < wake_reach_m(dz + margin, aero.wake) + margin)
+    np.fill_diagonal(near, False)
+    below, above = np.nonzero(near)
+    return below, above
+
+
 def downwash_force_world_n(
     position_m: np.ndarray, thrust_n: np.ndarray, hover_thrust_n: float | None = None,
-    aero: AeroParams = DEFAULT_AERO
+    aero: AeroParams = DEFAULT_AERO, pairs: tuple[np.ndarray, np.ndarray] | None = None
 ) -> np.ndarray:
     """(n, 3) world-frame downwash force on each drone from the wakes of the drones above it.
 
     position_m (n, 3) world; thrust_n (n,) total thrust of each drone. Each wake is wake_velocity_mps of
     its source, its force wake_force_n at the lower drone's centre, capped at the source's thrust (a
     wake carries no more momentum than that); forces from several drones above add.
+    pairs: (below, above) the only pairs to look at (downwash_pairs), else every pair.
     hover_thrust_n: unused (the model needs the thrust only); kept for callers of the older fit.
     """
     pos = np.asarray(position_m, float)
@@ -90,15 +114,21 @@ def downwash_force_world_n(
     force = np.zeros((n, 3))
     if n < 2:
         return force
-    # the pairs that interact: drone `above` higher than drone `below`, within the radius in x-y
-    x, y, z = pos[:, 0], pos[:, 1], pos[:, 2]
-    dx, dy = x[None, :] - x[:, None], y[None, :] - y[:, None]
-    below, above = np.nonzero((z[None, :] > z[:, None]) & (dx * dx + dy * dy < aero.downwash_radius_m**2))
+    if pairs is None:
+        # the pairs that interact: drone `above` higher than drone `below`, within the radius in x-y
+        x, y, z = pos[:, 0], pos[:, 1], pos[:, 2]
+        dx, dy = x[None, :] - x[:, None], y[None, :] - y[:, None]
+        below, above = np.nonzero((z[None, :] > z[:, None]) & (dx * dx + dy * dy < aero.downwash_radius_m**2))
+    else:
+        below, above = pairs
     if len(below) == 0:
         return force
-    dz = z[above] - z[below]
-    dxy = np.hypot(dx[below, above], dy[below, above])
-    inside = dxy < wake_reach_m(dz, aero.wake)  # in the cone where the wake is more than a trace
+    dz = pos[above, 2] - pos[below, 2]
+    dxy = np.hypot(pos[above, 0] - pos[below, 0], pos[above, 1] - pos[below, 1])
+    # above it, within the radius, in the cone where the wake is more than a trace
+    inside = (dz > 0.0) & (dxy < aero.downwash_radius_m) & (dxy < wake_reach_m(dz, aero.wake))
+    if not inside.any():
+        return force
     below, above, dz, dxy = below[inside], above[inside], dz[inside], dxy[inside]
     sources = thrust[above]
     push = wake_force_n(wake_velocity_mps(dz, dxy, sources, aero.wake), aero.wake)

@@ -315,6 +315,7 @@ class PhysicsWorld:
         origin = [0.0, 0.0, 0.0]
         forces: list = []
         torques: list = []
+        wake_pairs = None
         for substep in range(int(n_substeps)):
             if self._bodies and (looped or self.aero or substep == 0):
                 kinematics = self._kinematics() if looped or self.aero else None
@@ -324,7 +325,10 @@ class PhysicsWorld:
                 thrust = kf * rpm2  # (n, 4) N per motor
                 force = np.zeros((len(self._bodies), 3))
                 if self.aero:
-                    thrust, extra_world = self._aero_terms(thrust, kinematics)
+                    if wake_pairs is None:  # the pairs that may meet in a wake before this call ends
+                        wake_pairs = aero_model.downwash_pairs(kinematics[0], kinematics[1], n_substeps * self.dt_s,
+                                                               self.aero_params)
+                    thrust, extra_world = self._aero_terms(thrust, kinematics, wake_pairs)
                     force += np.einsum("nji,nj->ni", kinematics[3], extra_world)  # R^T f: in the body frame
                 force[:, 2] += thrust.sum(axis=1)
                 torque = np.empty_like(force)
@@ -367,8 +371,9 @@ class PhysicsWorld:
         euler[:, 2] = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
         self._rpm[rows] = self.attitude_loop.rpm(euler, body_rates, self._setpoints[rows])
 
-    def _aero_terms(self, thrust: np.ndarray, kinematics) -> tuple[np.ndarray, np.ndarray]:
-        """(per-motor thrust incl. ground effect (n, 4), extra world force (n, 3): drag and downwash)."""
+    def _aero_terms(self, thrust: np.ndarray, kinematics, wake_pairs) -> tuple[np.ndarray, np.ndarray]:
+        """(per-motor thrust incl. ground effect (n, 4), extra world force (n, 3): drag and downwash
+        within the (below, above) pairs that may meet in a wake, aero.downwash_pairs)."""
         pos, vel, _, rot = kinematics
         a = self.aero_params
         motor_thrust = thrust
@@ -379,7 +384,7 @@ class PhysicsWorld:
             motor_thrust = thrust + aero_model.ground_effect_thrust_n(thrust, prop_z, upright, a)
         vel_body = np.einsum("nji,nj->ni", rot, vel)
         drag_world = np.einsum("nij,nj->ni", rot, aero_model.drag_force_body_n(self._rpm, vel_body, a))
-        downwash = aero_model.downwash_force_world_n(pos, thrust.sum(axis=1), self.params.weight_n, a)
+        downwash = aero_model.downwash_force_world_n(pos, thrust.sum(axis=1), aero=a, pairs=wake_pairs)
         return motor_thrust, drag_world + downwash
 
     # ------------------------------------------------------------------ state

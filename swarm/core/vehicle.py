@@ -26,9 +26,17 @@ ANG = slice(6, 9)
 RATE = slice(9, 12)
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
 @dataclass(frozen=True)
 class DroneParams:
-    """Physical constants of one quadrotor (defaults: Bitcraze Crazyflie 2.x, X configuration)."""
+    """Physical constants of one quadrotor (defaults: Bitcraze Crazyflie 2.x, X configuration).
+
+    What follows from them is computed once per instance (the control loops read it every tick);
+    the arrays are read-only."""
 
     mass_kg: float = 0.027
     arm_m: float = 0.0397
@@ -42,45 +50,45 @@ class DroneParams:
     collision_radius_m: float = 0.06
     collision_height_m: float = 0.025
 
-    @property
+    @cached_property
     def weight_n(self) -> float:
         return self.mass_kg * self.gravity_mps2
 
-    @property
+    @cached_property
     def inertia_kgm2(self) -> np.ndarray:
-        return np.diag([self.ixx_kgm2, self.iyy_kgm2, self.izz_kgm2])
+        return _read_only(np.diag([self.ixx_kgm2, self.iyy_kgm2, self.izz_kgm2]))
 
-    @property
+    @cached_property
     def max_rpm(self) -> float:
         return float(np.sqrt(self.thrust_to_weight * self.weight_n / (4.0 * self.kf_n_per_rpm2)))
 
-    @property
+    @cached_property
     def hover_rpm(self) -> float:
         return float(np.sqrt(self.weight_n / (4.0 * self.kf_n_per_rpm2)))
 
-    @property
+    @cached_property
     def max_motor_thrust_n(self) -> float:
         return self.kf_n_per_rpm2 * self.max_rpm**2
 
-    @property
+    @cached_property
     def yaw_per_thrust_m(self) -> float:
         """Yaw drag torque per newton of thrust of one motor (KM/KF)."""
         return self.km_nm_per_rpm2 / self.kf_n_per_rpm2
 
-    @property
+    @cached_property
     def motor_positions_m(self) -> np.ndarray:
         """(4, 2) body-frame (x, y) of motors 0..3, the gym-pybullet-drones cf2x layout."""
         d = self.arm_m / np.sqrt(2.0)
-        return np.array([[d, -d], [-d, -d], [-d, d], [d, d]])
+        return _read_only(np.array([[d, -d], [-d, -d], [-d, d], [d, d]]))
 
-    @property
+    @cached_property
     def motor_yaw_signs(self) -> np.ndarray:
         """Sign of each motor's drag torque about body z: tau_z = KM/KF * (-F0 + F1 - F2 + F3)."""
-        return np.array([-1.0, 1.0, -1.0, 1.0])
+        return _read_only(np.array([-1.0, 1.0, -1.0, 1.0]))
 
-    @property
+    @cached_property
     def hover_input(self) -> np.ndarray:
-        return np.array([self.weight_n, 0.0, 0.0, 0.0])
+        return _read_only(np.array([self.weight_n, 0.0, 0.0, 0.0]))
 
 
 CF2X = DroneParams()

@@ -112,3 +112,22 @@ def test_the_planes_vertical_scale_keeps_a_drone_out_of_the_strong_part_of_a_wak
     scale = wake.wake_vertical_scale(0.22, HOVER_THRUST_N)
     assert scale == pytest.approx(depth / 0.22)
     assert wake.wake_vertical_scale(1.0, HOVER_THRUST_N) == 1.0  # never flatter than a ball
+
+
+def test_pairs_screened_once_for_a_control_tick_give_the_same_downwash_as_every_pair_at_each_step_of_it():
+    rng = np.random.default_rng(5)
+    n, horizon_s = 64, 10 / 240
+    pos = rng.uniform([-1.5, -1.5, 0.5], [1.5, 1.5, 2.0], (n, 3))
+    vel = rng.uniform(-2.0, 2.0, (n, 3))
+    accel = rng.uniform(-2.0, 2.0, (n, 3)) * 9.81 / np.sqrt(3.0)  # up to 2 g
+    thrust = np.full(n, HOVER_THRUST_N)
+    pairs = aero.downwash_pairs(pos, vel, horizon_s)
+    assert len(pairs[0]) < n * (n - 1) / 4  # a screen, not every pair
+    felt = 0
+    for t in np.linspace(0.0, horizon_s, 11):
+        now = pos + vel * t + 0.5 * accel * t * t
+        every = aero.downwash_force_world_n(now, thrust)
+        screened = aero.downwash_force_world_n(now, thrust, pairs=pairs)
+        np.testing.assert_array_equal(screened, every)
+        felt += int(np.sum(every[:, 2] < 0))
+    assert felt >= 10  # pairs in each other's wake were there to find
