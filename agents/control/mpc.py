@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 import numpy as np
 import osqp
@@ -43,6 +44,38 @@ _OUT_OF_TIME = "run time limit reached"  # OSQP's statuses
 _OUT_OF_BUDGET = {"maximum iterations reached", _OUT_OF_TIME}
 _NO_TIME_LIMIT_S = 1e10  # OSQP's "off" (it takes no 0)
 _SHIFT_MIN_CHANGE = 1e-3  # (QP units: m, m/s, rad, scaled inputs) below this a shifted warm start is not made
+
+
+class _Solved(NamedTuple):
+    x: np.ndarray  # a fresh copy of the primal solution
+    info: Any  # OSQP's info: status, iter, prim_res
+
+
+class _FastOsqp:
+    """OSQP's solver without its Python wrapper's work per call: the wrapper builds a namespace of every
+    info field at each solve and looks its infinity up at each update (~30 us a tick, measured). With an
+    osqp that has no `_solver` it is the wrapper itself."""
+
+    def __init__(self, wrapper: osqp.OSQP, n_con: int):
+        self.wrapper = wrapper
+        self.raw = getattr(wrapper, "_solver", None)
+        self.infinity = float(wrapper.constant("OSQP_INFTY"))
+        self._l = np.empty(n_con)
+        self._u = np.empty(n_con)
+
+    def update_bounds(self, q: np.ndarray | None, lower: np.ndarray | None, upper: np.ndarray) -> None:
+        if self.raw is None:
+            self.wrapper.update(**{k: v for k, v in (("q", q), ("l", lower), ("u", upper)) if v is not None})
+            return
+        lo = None if lower is None else np.maximum(lower, -self.infinity, out=self._l)
+        self.raw.update_data_vec(q=q, l=lo, u=np.minimum(upper, self.infinity, out=self._u))
+
+    def solve(self) -> _Solved:
+        if self.raw is None:
+            res = self.wrapper.solve(raise_error=False)
+            return _Solved(res.x, res.info)
+        self.raw.solve()
+        return _Solved(self.raw.solution.x, self.raw.info)
 
 
 _RUN_DEFAULTS = MpcConfig()  # a scenario's [mpc] defaults: the library's too
@@ -341,6 +374,7 @@ class Mpc:
             warm_starting=True,
             verbose=False,
         )
+        self._osqp = _FastOsqp(self.solver, self.n_con)
 
     @staticmethod
     def _csc_index(mat: sp.csc_matrix, row: int, col: int) -> int:
@@ -370,7 +404,7 @@ class Mpc:
         """The solve repeated from a cold start with these slack rows unbounded (an infeasible one
         proved that they must give)."""
         self._upper[slack_rows] = np.inf
-        self.solver.update(u=self._upper)
+        self._osqp.update_bounds(None, None, self._upper)
         self.solver.warm_start(x=np.zeros(self.n_var), y=np.zeros(self.n_con))
         return self._run_osqp(t0)
 
@@ -392,7 +426,7 @@ class Mpc:
             return False
         refactor = False
         active = planes.active
-        if np.any(active):
+        if active.any():
             cos = np.einsum("nkd,nkd->nk", planes.normals_scaled, self._plane_normals)
             if np.any(active & (cos < self._cos_refresh)):
                 self._plane_normals[:] = planes.normals_scaled
@@ -419,7 +453,7 @@ class Mpc:
         t0 = time.perf_counter()
         n, nx = self.n, self.nx
         x0 = np.asarray(x0, float)
-        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(x_ref))):
+        if not (np.isfinite(x0).all() and np.isfinite(x_ref).all()):
             return self._fallback(x0, "bad input", t0, 0, False)
         q = self._q
         q[:] = self._q_template
@@ -458,7 +492,7 @@ class Mpc:
         planes_relaxed = hard and planes is not None and self._inside_margin(x0, planes)
         if hard:
             self._upper[self._rows_slack] = np.inf if planes_relaxed else 0.0
-        self.solver.update(q=q, l=self._lower, u=self._upper)
+        self._osqp.update_bounds(q, self._lower, self._upper)
         res, status, iterations = self._run_osqp(t0)
         if soft and not relaxed and "infeasible" in status:
             relaxed = True
@@ -477,10 +511,10 @@ class Mpc:
         self.counters.solves += 1
         self.counters.by_status[status] = self.counters.by_status.get(status, 0) + 1
         z = res.x
-        if status not in _ACCEPTED or z is None or not np.all(np.isfinite(z)):
+        if status not in _ACCEPTED or z is None or not np.isfinite(z).all():
             self.counters.failures += 1
             result = self._fallback(x0, status, t0, iterations, refactored)
-            if status != _OUT_OF_TIME or z is None or not np.all(np.isfinite(z)):
+            if status != _OUT_OF_TIME or z is None or not np.isfinite(z).all():
                 self._warm_start_from(result)
             # else the next solve goes on from where the clock stopped this one (a starved agent
             # converges over a few ticks instead of starting again from the fallback every tick)
@@ -549,7 +583,7 @@ class Mpc:
         limit_s = self.settings.time_limit_s if self._solver_ran else None
         if limit_s is not None:
             self.solver.update_settings(time_limit=max(limit_s - (time.perf_counter() - started_s), 1e-4))
-        res = self.solver.solve(raise_error=False)
+        res = self._osqp.solve()
         self._solver_ran = True
         status = str(res.info.status)
         iterations = int(res.info.iter)
@@ -557,7 +591,7 @@ class Mpc:
         if status == "maximum iterations reached" and (left_s is None or left_s > 0):
             self.solver.update_settings(max_iter=self.settings.max_iter_extended,
                                         time_limit=_NO_TIME_LIMIT_S if left_s is None else left_s)
-            res = self.solver.solve(raise_error=False)
+            res = self._osqp.solve()
             self.solver.update_settings(max_iter=self.settings.max_iter)
             status = str(res.info.status)
             iterations += int(res.info.iter)
@@ -601,7 +635,7 @@ class Mpc:
         self._steps_since_plan += self._advance
         age = self._steps_since_plan
         n = self.n
-        if self._last_inputs is not None and self._last_states is not None and age < n and np.all(np.isfinite(x0)):
+        if self._last_inputs is not None and self._last_states is not None and age < n and np.isfinite(x0).all():
             # the plan's input for now, corrected by the LQR gain for how far the drone is off the plan:
             # open loop, an unstable attitude would drift off for the whole rest of the horizon
             du = self._last_inputs[age] - self.lqr.k @ (x0 - self._last_states[age])

@@ -28,7 +28,7 @@ class DisturbanceObserver:
 
     def update(self, state: np.ndarray) -> np.ndarray:
         """Correct d from the state just measured; returns the (3,) estimate."""
-        if self._predicted is not None and np.all(np.isfinite(state)):
+        if self._predicted is not None and np.isfinite(state).all():
             missed = self._bd_pinv @ (state - self._predicted)
             self.estimate_mps2 = np.clip(self.estimate_mps2 + self.gain * missed,
                                          -self.max_accel_mps2, self.max_accel_mps2)

@@ -105,7 +105,7 @@ class TargetSelector:
         self._qp.update(q=q, l=lower, u=upper)
         res = self._qp.solve(raise_error=False)
         self.qp_solves += 1
-        if str(res.info.status) != "solved" or res.x is None or not np.all(np.isfinite(res.x)):
+        if str(res.info.status) != "solved" or res.x is None or not np.isfinite(res.x).all():
             self.qp_failures += 1
             # no admissible steady state (e.g. a disturbance larger than the motors can hold): clip
             out = fallback.copy()

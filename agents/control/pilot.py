@@ -125,7 +125,7 @@ class Pilot:
             return None
         params = self.model.params
         accel = wake_accel_mps2(ego_m, paths, params.weight_n, params.mass_kg)
-        if not np.any(accel[:-1]):
+        if not accel[:-1].any():
             return None
         return accel[:-1, None] * self.model.disturbance_b[:, 2][None, :]
 

@@ -79,7 +79,7 @@ class Neighbours:
         plan_ticks = self.plan_ticks[rows]
         age = tick_now - lead_ticks - plan_ticks
         from_plan = (plan_ticks >= 0) & (age >= 0) & (age <= self.plan_fresh_ticks)
-        if np.any(from_plan):
+        if from_plan.any():
             chosen = rows[from_plan]
             last = plans.shape[1] - 1
             idx = (age[from_plan] + lead_ticks)[None, :] + stages[:, None]  # (n_stages+1, kp)
@@ -222,7 +222,7 @@ class PlaneBuilder:
         diff = ego - others
         norm = np.linalg.norm(diff, axis=2)
         degenerate = norm < 1e-6
-        if np.any(degenerate):  # coincident predictions: split by id so the two pick opposite sides
+        if degenerate.any():  # coincident predictions: split by id so the two pick opposite sides
             side = np.where(ego_id > planes.neighbour_ids[:k], 1.0, -1.0)
             stage_idx, slot_idx = np.nonzero(degenerate)
             diff[stage_idx, slot_idx] = 0.0
