@@ -53,9 +53,9 @@ DEFAULT_AERO = AeroParams()
 
 def ground_effect_gain(prop_height_m: np.ndarray, aero: AeroParams = DEFAULT_AERO) -> np.ndarray:
     """Extra thrust as a fraction of the free-air thrust, per rotor; prop_height_m any shape (m above ground)."""
-    h = np.maximum(np.asarray(prop_height_m, float), 1e-6)
-    gain = aero.ground_effect_coeff * (aero.prop_radius_m / (4.0 * h)) ** 2
-    return np.minimum(gain, aero.ground_effect_max_gain)
+    h = np.maximum(prop_height_m, 1e-6)
+    ratio = aero.prop_radius_m / (4.0 * h)
+    return np.minimum(aero.ground_effect_coeff * ratio * ratio, aero.ground_effect_max_gain)
 
 
 def ground_effect_thrust_n(
@@ -68,9 +68,9 @@ def ground_effect_thrust_n(
 
 def drag_force_body_n(rpm: np.ndarray, velocity_body_mps: np.ndarray, aero: AeroParams = DEFAULT_AERO) -> np.ndarray:
     """(n, 3) body-frame drag force from (n, 4) rotor rpm and (n, 3) body-frame velocity."""
-    rotor_speed_rad_s = np.sum(np.asarray(rpm, float), axis=1) * RPM_TO_RAD_S
-    coeff = np.array([aero.drag_xy_n_per_mps_rads, aero.drag_xy_n_per_mps_rads, aero.drag_z_n_per_mps_rads])
-    return -coeff[None, :] * rotor_speed_rad_s[:, None] * np.asarray(velocity_body_mps, float)
+    rotor_speed_rad_s = np.add.reduce(np.asarray(rpm, float), axis=1) * RPM_TO_RAD_S
+    coeff = (-aero.drag_xy_n_per_mps_rads, -aero.drag_xy_n_per_mps_rads, -aero.drag_z_n_per_mps_rads)
+    return np.multiply(coeff, rotor_speed_rad_s[:, None]) * velocity_body_mps
 
 
 def downwash_pairs(position_m: np.ndarray, velocity_mps: np.ndarray, horizon_s: float,

@@ -316,12 +316,13 @@ class PhysicsWorld:
         forces: list = []
         torques: list = []
         wake_pairs = None
+        add = np.add.reduce  # (ufunc calls: numpy's Python wrappers cost more than the sums of 4-64 rows)
         for substep in range(int(n_substeps)):
             if self._bodies and (looped or self.aero or substep == 0):
                 kinematics = self._kinematics() if looped or self.aero else None
                 if looped:
                     self._run_attitude_loops(kinematics)
-                rpm2 = self._rpm**2
+                rpm2 = self._rpm * self._rpm
                 thrust = kf * rpm2  # (n, 4) N per motor
                 force = np.zeros((len(self._bodies), 3))
                 if self.aero:
@@ -329,8 +330,8 @@ class PhysicsWorld:
                         wake_pairs = aero_model.downwash_pairs(kinematics[0], kinematics[1], n_substeps * self.dt_s,
                                                                self.aero_params)
                     thrust, extra_world = self._aero_terms(thrust, kinematics, wake_pairs)
-                    force += np.einsum("nji,nj->ni", kinematics[3], extra_world)  # R^T f: in the body frame
-                force[:, 2] += thrust.sum(axis=1)
+                    force += np.matmul(extra_world[:, None, :], kinematics[3])[:, 0]  # R^T f: in the body frame
+                force[:, 2] += add(thrust, axis=1)
                 torque = np.empty_like(force)
                 torque[:, 0] = thrust @ self._motor_xy[:, 1]  # sum of r_i x (0, 0, f_i)
                 torque[:, 1] = -(thrust @ self._motor_xy[:, 0])
@@ -360,16 +361,21 @@ class PhysicsWorld:
 
     def _run_attitude_loops(self, kinematics) -> None:
         """Set the rpm of every drone on its attitude loop from its attitude now."""
-        rows = self._loop_rows
         _, _, omega, rot = kinematics
-        rot = rot[rows]
-        body_rates = np.einsum("nji,nj->ni", rot, omega[rows])  # R^T w
+        every = len(self._loop_rows) == len(self._bodies)
+        if not every:
+            rows = self._loop_rows
+            rot, omega = rot[rows], omega[rows]
+        body_rates = np.matmul(omega[:, None, :], rot)[:, 0]  # R^T w
         # Z-Y-X Euler angles from R (as PyBullet's getEulerFromQuaternion gives them)
-        euler = np.empty((len(rows), 3))
+        euler = np.empty((len(rot), 3))
         euler[:, 0] = np.arctan2(rot[:, 2, 1], rot[:, 2, 2])
-        euler[:, 1] = np.arcsin(np.clip(-rot[:, 2, 0], -1.0, 1.0))
+        euler[:, 1] = np.arcsin(np.minimum(np.maximum(-rot[:, 2, 0], -1.0), 1.0))
         euler[:, 2] = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
-        self._rpm[rows] = self.attitude_loop.rpm(euler, body_rates, self._setpoints[rows])
+        if every:
+            self._rpm[:] = self.attitude_loop.rpm(euler, body_rates, self._setpoints)
+        else:
+            self._rpm[rows] = self.attitude_loop.rpm(euler, body_rates, self._setpoints[rows])
 
     def _aero_terms(self, thrust: np.ndarray, kinematics, wake_pairs) -> tuple[np.ndarray, np.ndarray]:
         """(per-motor thrust incl. ground effect (n, 4), extra world force (n, 3): drag and downwash
@@ -379,11 +385,11 @@ class PhysicsWorld:
         motor_thrust = thrust
         if self._ground_body is not None:
             # Height of each rotor above the ground plane: z + (R [x_i, y_i, 0])_z.
-            prop_z = pos[:, 2:3] + np.einsum("nk,mk->nm", rot[:, 2, :2], self._motor_xy)
+            prop_z = pos[:, 2:3] + rot[:, 2, :2] @ self._motor_xy.T
             upright = rot[:, 2, 2] > 0.0
             motor_thrust = thrust + aero_model.ground_effect_thrust_n(thrust, prop_z, upright, a)
-        vel_body = np.einsum("nji,nj->ni", rot, vel)
-        drag_world = np.einsum("nij,nj->ni", rot, aero_model.drag_force_body_n(self._rpm, vel_body, a))
+        vel_body = np.matmul(vel[:, None, :], rot)[:, 0]  # R^T v
+        drag_world = np.matmul(rot, aero_model.drag_force_body_n(self._rpm, vel_body, a)[:, :, None])[:, :, 0]
         downwash = aero_model.downwash_force_world_n(pos, thrust.sum(axis=1), aero=a, pairs=wake_pairs)
         return motor_thrust, drag_world + downwash
 

@@ -86,7 +86,7 @@ class AttitudeLoop:
 
     def wrench(self, euler_rad: np.ndarray, body_rates_radps: np.ndarray, setpoints: np.ndarray) -> np.ndarray:
         """(n, 4) [T, tau_x, tau_y, tau_z] asked of the motors for (n, 4) setpoints (clipped to the limits)."""
-        sp = np.clip(setpoints, self.lower, self.upper)
+        sp = np.minimum(np.maximum(setpoints, self.lower), self.upper)
         out = np.empty_like(sp)
         out[:, 0] = sp[:, 0]
         out[:, 1:3] = self._tilt_angle_gain * (sp[:, 1:3] - euler_rad[:, :2]) - self._tilt_rate_gain * body_rates_radps[:, :2]

@@ -136,8 +136,9 @@ class Mixer:
         many = np.atleast_2d(w)
         f_max = self.params.max_motor_thrust_n
         exact = many @ self.wrench_to_thrust.T  # what the motors must do: where they can, they do it
-        can = (exact.min(axis=1) >= 0.0) & (exact.max(axis=1) <= f_max)
-        if not can.all():
+        # (ufunc reductions: numpy's min/max/all wrappers cost more than the work, 240 times a second)
+        can = (np.minimum.reduce(exact, axis=1) >= 0.0) & (np.maximum.reduce(exact, axis=1) <= f_max)
+        if not np.logical_and.reduce(can):
             exact[~can] = self._attitude_first(many[~can])
         return exact if w.ndim == 2 else exact[0]
 
