@@ -14,6 +14,7 @@ The drag coefficients are per rad/s of rotor speed (at hover, sum of the four ro
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,6 +50,15 @@ class AeroParams:
 
 
 DEFAULT_AERO = AeroParams()
+
+
+def aero_params(wake_strength: float = 1.0) -> AeroParams:
+    """The world's coefficients with its wakes pushing `wake_strength` times what the model says
+    ([world] wake_strength: the agents keep predicting with the model, a mismatch on purpose)."""
+    if wake_strength == 1.0:
+        return DEFAULT_AERO
+    wake = dataclasses.replace(DEFAULT_AERO.wake, wake_drag_coefficient=DEFAULT_AERO.wake.wake_drag_coefficient * wake_strength)
+    return dataclasses.replace(DEFAULT_AERO, wake=wake)
 
 
 def ground_effect_gain(prop_height_m: np.ndarray, aero: AeroParams = DEFAULT_AERO) -> np.ndarray:

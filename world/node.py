@@ -29,6 +29,7 @@ from swarm.protocol import auth, keys, wire
 from swarm.protocol.bus import Bus, BusError
 from swarm.shell.process import ProcessShell, router_config, run_profiled, service_parser
 from swarm.shell.runtime import OncePerKind, write_json_atomic
+from world.aero import aero_params
 from world.arbiter import HANG_TIMEOUT_S, Arbiter, HoverAt, Report
 from world.link_faults import DelayLine, LinkFaults
 from world.physics import PhysicsWorld
@@ -70,7 +71,8 @@ class WorldNode:
                                join_clearance_m=scenario.mpc.safety_radius_m,
                                scenario_starts={d.id: np.array(d.start, float) for d in scenario.drones})
         self._positions: tuple[np.ndarray, np.ndarray] = (np.zeros(0, np.int64), np.zeros((0, 3)))  # last states
-        self.physics = PhysicsWorld(physics_hz=w.physics_hz, bounds=w.bounds, aero=w.aero)
+        self.physics = PhysicsWorld(physics_hz=w.physics_hz, bounds=w.bounds, aero=w.aero,
+                                    aero_params=aero_params(w.wake_strength))
         self.obstacle_bodies = {}
         for ob in w.obstacles:
             self.obstacle_bodies[self.physics.add_obstacle(ob.kind, ob.center, ob.size)] = ob

@@ -268,8 +268,11 @@ DOWNWASH_HOVER_M = (0.0, 0.0, 1.5)
 DOWNWASH_PASS_SPEED_MPS = 0.5
 DOWNWASH_PASS_HALF_LENGTH_M = 1.5
 DOWNWASH_NEAR_M = 0.6  # the dip is measured while the lower drone is this close (in x-y) under the other
-# (the world's wake model, the agents' prediction of it): with it, without the prediction, and no wake at all
-DOWNWASH_CASES = ((True, True), (True, False), (False, False))
+# (the world's wake model, the agents' prediction of it, how hard the world's wakes push against the model
+# the agents predict with): with it, without the prediction, no wake at all; then a world whose wakes push
+# half as hard again as the agents expect (a turbulent wake matches no mean model), with and without
+DOWNWASH_CASES = ((True, True, 1.0), (True, False, 1.0), (False, False, 1.0), (True, True, 1.5), (True, False, 1.5))
+DOWNWASH_QUICK_CASES = DOWNWASH_CASES[:3]
 # the planes a ball: stretched out of the wakes (the default with aero) they would keep the lower drone
 # 0.30 m below, and the study is of the pass at the depth it names
 DOWNWASH_VERTICAL_SCALE = 1.0
@@ -277,18 +280,21 @@ DOWNWASH_VERTICAL_SCALE = 1.0
 
 def downwash_study(out_dir: Path, quick: bool) -> Study:
     """A drone passing DOWNWASH_DEPTHS_M below a hovering one, with the wake model on and off."""
-    study = Study("downwash", "crossing-soft", None, ("depth_m", "aero", "predict_wakes"),
-                  derived_columns=("dip_m", "lowest_z_m"))
+    study = Study("downwash", "crossing-soft", None, ("depth_m", "aero", "predict_wakes", "wake_strength"),
+                  derived_columns=("dip_m", "rise_m", "lowest_z_m"))
     hx, hy, hz = DOWNWASH_HOVER_M
     duration_s = 2 * DOWNWASH_PASS_HALF_LENGTH_M / DOWNWASH_PASS_SPEED_MPS + 3.0
     for depth in DOWNWASH_DEPTHS_M[-1:] if quick else DOWNWASH_DEPTHS_M:
-        for aero, predict in DOWNWASH_CASES:
+        for aero, predict, strength in DOWNWASH_QUICK_CASES if quick else DOWNWASH_CASES:
             drones = [{"id": 0, "start": [hx, hy, hz], "goal": [hx, hy, hz]},
                       {"id": 1, "start": [hx - DOWNWASH_PASS_HALF_LENGTH_M, hy, hz - depth],
                        "goal": [hx + DOWNWASH_PASS_HALF_LENGTH_M, hy, hz - depth]}]
-            label = f"depth={depth:g},aero={'on' if aero else 'off'}" + (",predicted" if predict else "")
-            _case(study, out_dir, label, {"depth_m": depth, "aero": aero, "predict_wakes": predict},
-                  drones=drones, aero=aero, predict_wakes=predict, max_speed_mps=DOWNWASH_PASS_SPEED_MPS,
+            label = (f"depth={depth:g},aero={'on' if aero else 'off'}" + (",predicted" if predict else "")
+                     + (f",wake x{strength:g}" if strength != 1.0 else ""))
+            _case(study, out_dir, label, {"depth_m": depth, "aero": aero, "predict_wakes": predict,
+                                          "wake_strength": strength},
+                  drones=drones, aero=aero, predict_wakes=predict, wake_strength=strength,
+                  max_speed_mps=DOWNWASH_PASS_SPEED_MPS,
                   duration_s=duration_s, interface=ControlInterface.ATTITUDE, control_hz=24,
                   vertical_scale=DOWNWASH_VERTICAL_SCALE)
     return study
@@ -296,18 +302,21 @@ def downwash_study(out_dir: Path, quick: bool) -> Study:
 
 def downwash_dips(rows: list[dict]) -> list[dict]:
     """Each row with the lower drone's worst dip below its flight level while it passes under the
-    other (dip_m) and its lowest height there."""
+    other (dip_m), its worst rise above it (rise_m: a wake made up for twice, or too early, lifts it)
+    and its lowest height there."""
     out = []
     for row in rows:
         run = report.load_run(Path(row["run_dir"]))
         track = run.tracks.get(1)
         if track is None:
-            out.append({**row, "dip_m": None, "lowest_z_m": None})
+            out.append({**row, "dip_m": None, "rise_m": None, "lowest_z_m": None})
             continue
         level = DOWNWASH_HOVER_M[2] - row["depth_m"]
         near = np.linalg.norm(track.position_m[:, :2] - np.asarray(DOWNWASH_HOVER_M[:2]), axis=1) < DOWNWASH_NEAR_M
         lowest = float(track.position_m[near, 2].min()) if np.any(near) else None
-        out.append({**row, "lowest_z_m": lowest, "dip_m": None if lowest is None else max(0.0, level - lowest)})
+        highest = float(track.position_m[near, 2].max()) if np.any(near) else None
+        out.append({**row, "lowest_z_m": lowest, "dip_m": None if lowest is None else max(0.0, level - lowest),
+                    "rise_m": None if highest is None else max(0.0, highest - level)})
     return out
 
 
@@ -565,7 +574,8 @@ CONTROLLERS_COLUMNS = [("scenario", "scenario", 0), ("controller", "controller",
                        ("solve_p50_ms", "solve p50 [ms]", 2), ("solve_p99_ms", "solve p99 [ms]", 2),
                        ("qp_failures", "QP failures", 0)]
 DOWNWASH_COLUMNS = [("depth_m", "below by [m]", 2), ("aero", "wake model", 0), ("predict_wakes", "predicted", 0),
-                    ("dip_m", "worst dip [m]", 4),
+                    ("wake_strength", "world's wakes [x model]", 1),
+                    ("dip_m", "worst dip [m]", 4), ("rise_m", "worst rise [m]", 4),
                     ("lowest_z_m", "lowest height [m]", 3), ("success", "success", 0), ("collisions", "collisions", 0),
                     ("min_separation_m", "min separation [m]", 3), ("solve_p50_ms", "solve p50 [ms]", 2)]
 TABLE_COLUMNS = {"horizon": HORIZON_COLUMNS, "weights": WEIGHTS_COLUMNS, "penalty": PENALTY_COLUMNS,
@@ -602,10 +612,13 @@ NOTES = {
                     "plan or an LQR hold); soft: with slack; none: no neighbour constraints at all."],
     "downwash": ["One drone hovers at 1.5 m; another flies 3 m straight under it at 0.5 m/s, the given depth "
                  "lower (attitude setpoints at 24 Hz). worst dip: how far below its flight level the lower drone "
-                 "sank while within 0.6 m (x-y) of the hovering one. wake model off: no aerodynamics at all (the "
+                 "sank while within 0.6 m (x-y) of the hovering one, worst rise: how far above it rose there. "
+                 "wake model off: no aerodynamics at all (the "
                  "floor: what the controller does by itself). predicted: each agent predicts its neighbours' "
                  "wakes over its horizon from their shared plans and gives them to its MPC as a known "
-                 "disturbance (`[mpc] predict_wakes`); without it, only the disturbance observer fights the wake."],
+                 "disturbance (`[mpc] predict_wakes`); without it, only the disturbance observer fights the wake. "
+                 "world's wakes: how hard the world's wakes push against the model the agents predict with "
+                 "(`[world] wake_strength`; at 1.5 the prediction misses a third of the push)."],
     "controllers": ["output: the output MPC with optimal target selection following the planner's path "
                     "(speed-limited), with its disturbance observer (and without it: `[mpc] observer = false`); "
                     "regular: the paper's fixed-target MPC straight to the goal (no path, no observer), without "
@@ -908,10 +921,13 @@ def plot_downwash(rows: list[dict], out_dir: Path) -> list[Path]:
         if track is None:
             continue
         colour = f"C{DOWNWASH_DEPTHS_M.index(row['depth_m']) if row['depth_m'] in DOWNWASH_DEPTHS_M else k}"
+        strength = row.get("wake_strength", 1.0)
         ax.plot(track.position_m[:, 0], track.position_m[:, 2] - (DOWNWASH_HOVER_M[2] - row["depth_m"]),
                 "-" if row["predict_wakes"] else ("--" if row["aero"] else ":"), color=colour,
+                linewidth=2.5 if strength != 1.0 else 1.2,
                 label=f"{row['depth_m']:g} m below, " + ("wake predicted" if row["predict_wakes"] else
-                                                        "wake not predicted" if row["aero"] else "no wake"))
+                                                        "wake not predicted" if row["aero"] else "no wake")
+                + (f", world's wakes x{strength:g}" if strength != 1.0 else ""))
     ax.axvspan(DOWNWASH_HOVER_M[0] - DOWNWASH_NEAR_M, DOWNWASH_HOVER_M[0] + DOWNWASH_NEAR_M, color="0.9", label="under it")
     ax.set(xlabel="x [m]", ylabel="height above the flight level [m]", title="passing under a hovering drone")
     ax.grid(True, alpha=0.3)

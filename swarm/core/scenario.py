@@ -75,6 +75,9 @@ class WorldConfig:
     obstacles: tuple[Obstacle, ...] = ()
     # ground effect, rotor drag and the drones' wakes (world.aero); off, the plant the paper flew
     aero: bool = True
+    # the world's wakes push this many times what the wake model (swarm.core.wake) says, while the
+    # agents still predict them with the model: a real wake is turbulent and matches no mean model
+    wake_strength: float = 1.0
 
     @property
     def physics_dt_s(self) -> float:
@@ -423,6 +426,7 @@ def _parse_world(raw: Any) -> WorldConfig:
         bounds=_parse_bounds(t.get("bounds"), t.key("bounds")),
         obstacles=tuple(_parse_obstacle(o, f"{t.key('obstacles')}[{i}]") for i, o in enumerate(obstacles)),
         aero=_check_bool(t.get("aero"), t.key("aero")),
+        wake_strength=t.num("wake_strength", _Range(0, 10)),
     )
 
 

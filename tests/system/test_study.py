@@ -92,6 +92,8 @@ def test_quick_downwash_study_shows_the_lower_drone_dipping_only_with_the_wake(t
     no_wake, unpredicted, predicted = dips[("False", "False")], dips[("True", "False")], dips[("True", "True")]
     assert no_wake < 0.002 < unpredicted < 0.1, dips  # a wake 0.4 m below pushes it down; none without
     assert predicted < 0.5 * unpredicted, dips  # seen coming, it is met
+    rises = {(r["aero"], r["predict_wakes"]): float(r["rise_m"]) for r in rows}
+    assert rises[("True", "True")] < 0.5 * unpredicted, rises  # and not made up for twice (no lift past it)
     data = (out / "downwash.png").read_bytes()
     assert data[:8] == PNG_MAGIC and len(data) > 5_000
     assert "| worst dip [m] |" in done.stdout

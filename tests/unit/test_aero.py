@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -131,3 +133,15 @@ def test_pairs_screened_once_for_a_control_tick_give_the_same_downwash_as_every_
         np.testing.assert_array_equal(screened, every)
         felt += int(np.sum(every[:, 2] < 0))
     assert felt >= 10  # pairs in each other's wake were there to find
+
+
+def test_a_world_whose_wakes_push_harder_than_the_model_pushes_that_many_times_harder_and_nothing_else_changes():
+    pos = np.array([[0.0, 0.0, 1.0], [0.05, 0.0, 1.3]])
+    thrust = np.full(2, HOVER_THRUST_N)
+    base = aero.downwash_force_world_n(pos, thrust)
+    strong_params = aero.aero_params(1.5)
+    strong = aero.downwash_force_world_n(pos, thrust, aero=strong_params)
+    assert base[0, 2] < -0.1 * HOVER_THRUST_N and base[1, 2] == 0.0
+    np.testing.assert_allclose(strong, 1.5 * base, rtol=1e-12)
+    assert aero.aero_params(1.0) is aero.DEFAULT_AERO
+    assert dataclasses.replace(strong_params, wake=aero.DEFAULT_AERO.wake) == aero.DEFAULT_AERO  # the wake alone

@@ -83,6 +83,8 @@ BAD_INPUTS = [
     ("predict-wakes-not-bool", _edit("horizon = 20", 'predict_wakes = "on"'), ["mpc.predict_wakes:", "true or false"]),
     ("bad-algorithm", _edit('algorithm = "straight"', 'algorithm = "dijkstra"'), ["planner.algorithm:"]),
     ("aero-not-bool", _edit("control_hz = 48", "control_hz = 48\naero = 1"), ["world.aero:"]),
+    ("wake-strength-negative", _edit("control_hz = 48", "control_hz = 48\nwake_strength = -0.5"),
+     ["world.wake_strength:", "-0.5"]),
     ("bad-kind", _edit('kind = "box"', 'kind = "cone"'), ["world.obstacles[0].kind:", 'unknown kind "cone"']),
     ("box-size-length", _edit("size = [0.4, 0.4, 2.0]", "size = [0.4, 0.4]"), ["world.obstacles[0].size:", "3 numbers"]),
     ("sphere-size-length", _edit('kind = "box"', 'kind = "sphere"'), ["world.obstacles[0].size:", "[radius]"]),
@@ -266,13 +268,13 @@ def test_with_overrides_drone_count() -> None:
 
 def test_to_toml_writes_optional_fields_and_escapes_strings() -> None:
     scenario = with_overrides(
-        load_scenario("mass-mismatch"), description='quote " backslash \\ tab \t', aero=True,
+        load_scenario("mass-mismatch"), description='quote " backslash \\ tab \t', aero=True, wake_strength=1.5,
         obstacles=[
             Obstacle("sphere", (1.0, 1.0, 1.0), (0.3,)),
             Obstacle("cylinder", (-1.0, 1.0, 1.0), (0.2, 2.0)),
         ],
     )
     text = to_toml(scenario)
-    assert "mass_kg = 0.0324" in text and "aero = true" in text
+    assert "mass_kg = 0.0324" in text and "aero = true" in text and "wake_strength = 1.5" in text
     assert scenario_from_dict(tomllib.loads(text), "x") == scenario
     assert "duration_s" not in to_toml(circle_swap(2))

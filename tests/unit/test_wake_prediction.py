@@ -60,3 +60,38 @@ def test_the_run_s_planes_stretch_out_of_the_wakes_only_where_there_are_wakes_an
     assert pilot_config(scenario).planes.vertical_scale == wake_vertical_scale(radius, CF2X.weight_n) > 1.2
     assert pilot_config(with_overrides(scenario, aero=False)).planes.vertical_scale == 1.0
     assert pilot_config(with_overrides(scenario, vertical_scale=1.2)).planes.vertical_scale == 1.2
+
+
+def _pass_under(predict: bool) -> np.ndarray:
+    """Height error (m) per tick of a pilot hovering 0.25 m under a neighbour that passes over it at
+    0.5 m/s, on the pilot's own linear model plus the wake's push; the pilot is told what was flown
+    (as the world tells an agent), so its observer judges the step by what really went in."""
+    scenario = with_overrides(load_scenario("hover"), aero=True, vertical_scale=1.0)
+    config = dataclasses.replace(pilot_config(scenario), predict_wakes=predict)
+    start = np.array([0.0, 0.0, 1.25])
+    pilot = Pilot(1, start, start, config)
+    model, dt_s, n = pilot.model, config.dt_s, config.mpc.horizon
+    x = np.zeros(12)
+    x[:3] = start
+    flown, errors = None, []
+    for tick in range(150):
+        above_x = -1.5 + 0.5 * tick * dt_s
+        plan = np.array([[above_x + 0.5 * k * dt_s, 0.0, 1.5] for k in range(n + 1)])
+        track = NeighbourTrack(0, plan[0], np.array([0.5, 0.0, 0.0]), tick, plan, tick - 1)
+        command = pilot.step(tick, x, [track], flown_wrench=flown).command
+        flown = command.copy()
+        offsets_m = np.abs(above_x + 0.5 * dt_s * np.linspace(0.0, 1.0, 11))  # through the step
+        push_n = wake_force_n(wake_velocity_mps(np.full(11, 1.5 - x[2]), offsets_m, np.full(11, CF2X.weight_n))).mean()
+        wake = model.disturbance_b @ np.array([0.0, 0.0, -push_n / CF2X.mass_kg])
+        x = model.a @ x + model.b @ (command - model.params.hover_input) + wake
+        errors.append(x[2] - start[2])
+    return np.array(errors)
+
+
+def test_a_pilot_told_what_was_flown_does_not_count_the_predicted_wake_twice():
+    # The observer once judged the flown step without the wake it expected: it learnt the wake the
+    # MPC was told of too, and the pilot rose by as much as it would have sunk (0.5 mm down, 17 up).
+    predicted, unpredicted = _pass_under(True), _pass_under(False)
+    assert unpredicted.min() < -0.015  # the wake is felt: ~2 cm down without the prediction
+    assert np.abs(predicted).max() < 0.3 * np.abs(unpredicted).max()
+    assert predicted.max() < 0.006  # no lift past it
