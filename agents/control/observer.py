@@ -25,6 +25,7 @@ class DisturbanceObserver:
         self.max_accel_mps2 = max_accel_mps2
         self.estimate_mps2 = np.zeros(3)
         self._predicted: np.ndarray | None = None
+        self._from: tuple[np.ndarray, np.ndarray | None] | None = None  # (state, known step) of that prediction
 
     def update(self, state: np.ndarray) -> np.ndarray:
         """Correct d from the state just measured; returns the (3,) estimate."""
@@ -37,6 +38,7 @@ class DisturbanceObserver:
     def forget(self) -> None:
         """Drop the last prediction (the next state is not one step after it): no correction then."""
         self._predicted = None
+        self._from = None
 
     def predict(self, state: np.ndarray, du_applied: np.ndarray, known_step: np.ndarray | None = None) -> None:
         """Remember where the model expects the drone one step after applying du (deviation input);
@@ -45,6 +47,15 @@ class DisturbanceObserver:
         self._predicted = self.a @ state + self.b @ du_applied + self.bd @ self.estimate_mps2
         if known_step is not None:
             self._predicted = self._predicted + known_step
+        self._from = (np.array(state, float), None if known_step is None else np.array(known_step, float))
+
+    def flown(self, du_flown: np.ndarray) -> None:
+        """The plant says the last step flew du_flown, not the input predicted with (a late command, a
+        hold): predict that step again from the same state, with the same known disturbance (left out,
+        the estimate would learn a wake the MPC is told of as well, and the two would lift the drone
+        as far as the wake pushed it)."""
+        if self._from is not None:
+            self.predict(self._from[0], du_flown, self._from[1])
 
     @property
     def step_term(self) -> np.ndarray:

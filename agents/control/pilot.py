@@ -90,9 +90,7 @@ class Pilot:
         self._trajectory = np.zeros((self.n + 1, 3))
         self._du_plan = np.zeros((self.n, 4))
         self._last_aim_tick: int | None = None
-        self._prev_state = np.zeros(N_STATES)
         self._prev_tick = -2
-        self._prev_wake: np.ndarray | None = None  # (12,) the wake the last step expected (None: none)
         self.set_path(np.vstack([np.asarray(start_m, float), self.goal_m]))
 
     def set_path(self, waypoints_m: np.ndarray) -> None:
@@ -144,9 +142,7 @@ class Pilot:
             if self._prev_tick != tick - 1:
                 self.observer.forget()  # ticks were skipped: its one-step prediction is not for this one
             elif flown_wrench is not None:
-                # with the wake that step expected: else the estimate learns the wake the MPC is
-                # already told of, and the two together lift the drone by as much as the wake pushed
-                self.observer.predict(self._prev_state, flown_wrench - self.model.params.hover_input, self._prev_wake)
+                self.observer.flown(flown_wrench - self.model.params.hover_input)
             self.observer.update(state)
             disturbance = self.observer.step_term
         y_all, v_all = self.tracker.window(state[POS], self.n + d)
@@ -175,9 +171,7 @@ class Pilot:
         if self.observer is not None:
             # unless the plant says otherwise; the wake it expects is not for the estimate to learn
             self.observer.predict(state, self.schedule.at(tick), None if wakes is None else wakes[0])
-            self._prev_state[:] = state
             self._prev_tick = tick
-            self._prev_wake = None if wakes is None else wakes[0].copy()
         # a failed solve has no plan worth flying open loop: the world's own hold bridges its gaps
         k = min(self.config.commands_ahead_ticks, self.n - 1) if result.ok else 0
         if self.model.interface is ControlInterface.MOTORS:

@@ -43,3 +43,19 @@ def test_a_nominal_plant_gives_no_disturbance_and_bad_gains_are_refused():
     assert np.abs(pilot.observer.estimate_mps2).max() < 1e-3
     with pytest.raises(ValueError):
         DisturbanceObserver(LinearModel.hover(DT), gain=0.0)
+
+
+def test_a_step_flown_otherwise_is_judged_from_the_same_state_with_the_same_known_disturbance():
+    model = LinearModel.hover(1.0 / 48.0)
+    state, wake = np.zeros(12), np.zeros(12)
+    state[2], wake[5] = 1.0, -0.05  # a wake pushing down this step
+    observer = DisturbanceObserver(model, gain=1.0)
+    observer.predict(state, np.array([0.01, 0.0, 0.0, 0.0]), wake)
+    flown = np.zeros(4)  # the world flew hover instead (a hold)
+    observer.flown(flown)
+    observer.update(model.a @ state + model.b @ flown + wake)  # what that step, wake and all, gives
+    np.testing.assert_allclose(observer.estimate_mps2, 0.0, atol=1e-12)  # nothing left to learn
+    observer.forget()
+    observer.flown(flown)  # nothing to judge again after a gap
+    observer.update(state)
+    np.testing.assert_allclose(observer.estimate_mps2, 0.0, atol=1e-12)
