@@ -156,7 +156,7 @@ class AgentNode:
         except ValueError:
             raise RuntimeError(f"the world's join reply has no usable drone key ({reply.drone_key_hex[:8]!r}...)") from None
         self.scenario = scenario_from_toml_text(reply.scenario_toml, source=f"run {self.run_id}")
-        self.clock = reply.clock
+        self.clock = Clock(reply.clock)
         config = pilot_config(self.scenario, self.clock)
         if self.scenario.mpc.terminal_set:
             config = dataclasses.replace(config, terminal_set=cached_terminal_set(config))
@@ -247,9 +247,9 @@ class AgentNode:
         has been more than REPLAN_LAG_M from where its reference schedules it for REPLAN_AFTER_S.
 
         The schedule is the reference sampled at the ticks flown since it was set (the tracker itself
-        holds its progress back while the drone lags, so its own point never runs far ahead). Lockstep:
-        the query blocks (sim time stands still, the run stays deterministic); realtime: it runs in a
-        thread and the path is taken up at a later tick."""
+        holds its progress back while the drone lags, so its own point never runs far ahead). Lockstep
+        and pipelined: the query blocks (sim time stands still, the run stays deterministic); realtime:
+        it runs in a thread and the path is taken up at a later tick."""
         if getattr(self, "_path_lock", None) is None:
             return  # no path was ever requested (not joined through request_path)
         self._take_replan_reply()
@@ -269,7 +269,7 @@ class AgentNode:
         start = np.array(state[POS], float)
         log.info("drone %d is %.2f m off its reference schedule for %.1f s: replanning from %s", self.drone_id,
                  float(np.linalg.norm(start - scheduled)), self.REPLAN_AFTER_S, np.round(start, 2).tolist())
-        if self.clock == Clock.LOCKSTEP:
+        if self.clock.stepped:
             reply = self._query_path(start, self.REPLAN_QUERY_TIMEOUT_S)
             if reply is not None:
                 self._follow_path(reply, start)
@@ -351,7 +351,7 @@ class AgentNode:
             x0 = states.state_vector(self.drone_id)
             t0 = time.perf_counter()
             neighbours = self._neighbours(states)
-            delay_ticks = 0
+            delay_ticks = self.clock.answer_lead_ticks
             if self.clock == Clock.REALTIME and len(states.command_lag_ticks):
                 self.latency.observe(int(states.command_lag_ticks[rows[0]]), skipped_ticks=skipped_ticks)
                 delay_ticks = self.latency.ticks

@@ -620,7 +620,8 @@ class Arbiter:
             velocity = None
             if flown:  # a gap in its commands: follow its plan closed loop, else stop
                 if slot.gap_hold_m is None:
-                    if slot.interface is ControlInterface.ATTITUDE and slot.command_tick >= 0:
+                    # (one never commanded yet, e.g. at its first tick in pipelined, just hovers)
+                    if slot.interface is ControlInterface.ATTITUDE and slot.answers > 0:
                         self.counts.watchdog += 1
                         self.watchdog_reports.append(Report(
                             EventKind.WATCHDOG, slot.drone_id, f"no setpoint for drone {slot.drone_id} for "

@@ -63,7 +63,7 @@ class WorldNode:
         w = scenario.world
         self.control_dt_s = w.control_dt_s
         self.substeps = w.physics_steps_per_control
-        self.clock = w.clock
+        self.clock = Clock(w.clock)
         self.duration_s = w.duration_s
         self.wait_for = wait_for
         self.command_deadline_s = command_deadline_s
@@ -353,8 +353,9 @@ class WorldNode:
         self._states_pub.put(payload, attachment=auth.tags(drone_keys, payload))
         return st.state12
 
-    def _collect_commands(self, tick_start_wall: float) -> None:
-        """Lockstep: wait for this tick's command of every live agent.
+    def _collect_commands(self, tick: int, tick_start_wall: float) -> None:
+        """Lockstep and pipelined: wait for every live agent's answer to the states of `tick` (sent at
+        tick_start_wall): this tick's, or in pipelined the previous one's.
 
         A missing agent whose last command is older than the hang timeout (and that has had at least
         the answer grace of this tick to answer) goes to hover-hold at once and is no longer waited
@@ -363,7 +364,7 @@ class WorldNode:
         with self.lock:
             while not self.stop.is_set():
                 now = time.monotonic()
-                awaited = self.arbiter.hold_silent(self.tick, now, tick_start_wall, self._state_of)
+                awaited = self.arbiter.hold_silent(tick, now, tick_start_wall, self._state_of)
                 self._report(awaited.reports)
                 if not awaited.drone_ids:
                     return
@@ -373,7 +374,7 @@ class WorldNode:
                 first_silent_s = 0.05 if awaited.silent_at is None else awaited.silent_at - now
                 self.commands_changed.wait(timeout=max(0.001, min(remaining, first_silent_s, 0.05)))
             if not self.stop.is_set():  # a shutdown is no miss of anybody's
-                self._report(self.arbiter.miss_deadline(self.tick, time.monotonic(), self._state_of))
+                self._report(self.arbiter.miss_deadline(tick, time.monotonic(), self._state_of))
 
     def _apply_commands(self, state12: np.ndarray, ids: np.ndarray) -> None:
         with self.lock:
@@ -423,17 +424,25 @@ class WorldNode:
         self._event(EventKind.WORLD_STARTED, -1, f"world up: {self.clock} clock, {self.scenario.world.physics_hz} Hz physics")
         self._wait_for_agents()
         wall_start = time.monotonic()
+        asked_wall = 0.0  # when the states of the tick last asked went out
         while not self.stop.is_set():
-            tick_wall = time.monotonic()
             self._admit_pending()
-            if self.clock == Clock.LOCKSTEP:
+            if self.clock is Clock.PIPELINED and self.tick > 0:
+                # the answers to the previous tick, solved while the world stepped: they fly now, and
+                # the trajectories they bring go out with this tick's states (the same every run)
+                self._collect_commands(self.tick - 1, asked_wall)
+                if self.stop.is_set():
+                    break
+            tick_wall = time.monotonic()
+            if self.clock.stepped:
+                asked_wall = tick_wall
                 with self.lock:
                     self.arbiter.asked(self.tick, tick_wall)
             state12 = self._publish_states()
             ids = np.array(self.physics.drone_ids, dtype=np.int64)
-            if self.clock == Clock.LOCKSTEP:
-                self._collect_commands(tick_wall)
-            else:
+            if self.clock is Clock.LOCKSTEP:
+                self._collect_commands(self.tick, tick_wall)
+            elif self.clock is Clock.REALTIME:
                 target = wall_start + (self.tick + 1) * self.control_dt_s
                 with self.lock:
                     self.commands_changed.wait_for(self.stop.is_set, timeout=max(0.0, target - time.monotonic()))

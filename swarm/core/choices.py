@@ -11,7 +11,20 @@ import enum
 
 class Clock(enum.StrEnum):
     LOCKSTEP = "lockstep"  # the world waits for every live agent's command each tick (deterministic)
+    # lockstep one tick deep: the world steps tick t while the agents solve, from t's states, the
+    # commands it flies at t + 1 (deterministic; every command flies one tick after its state)
+    PIPELINED = "pipelined"
     REALTIME = "realtime"  # the world paces to the wall clock
+
+    @property
+    def stepped(self) -> bool:
+        """The world waits for the agents' answers: the run is the same every time."""
+        return self is not Clock.REALTIME
+
+    @property
+    def answer_lead_ticks(self) -> int:
+        """How many ticks after its state an answer flies, when the clock fixes it (realtime: measured)."""
+        return 1 if self is Clock.PIPELINED else 0
 
 
 class ConstraintMode(enum.StrEnum):

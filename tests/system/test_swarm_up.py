@@ -42,11 +42,14 @@ def test_four_drones_swap_until_done_and_the_recording_holds_everything(swarm_ru
     assert (run_dir / "scenario.toml").exists() and (run_dir / "logs" / "world.log").exists()
 
 
-def test_lockstep_runs_of_the_same_scenario_fly_the_same_trajectories(swarm_run, tmp_path):
+@pytest.mark.parametrize("clock", ["lockstep", "pipelined"])
+def test_runs_of_the_same_scenario_on_a_stepped_clock_fly_the_same_trajectories(swarm_run, tmp_path, clock):
+    """Either stepped clock: lockstep, and pipelined, where the world steps while the agents solve
+    and every command flies one tick after the states it answers."""
     runs = []
     for name in ("a", "b"):
         run_dir = tmp_path / name
-        proc = swarm_run("--scenario", "crossing-soft", "--duration", "4", "--run-dir", str(run_dir))
+        proc = swarm_run("--scenario", "crossing-soft", "--duration", "4", "--clock", clock, "--run-dir", str(run_dir))
         # crossing-soft for 4 s: both drones give way, pass and are at their goals after about 3.3 s (in
         # lockstep every run is this run), so the run succeeds: exit 0 (success = every goal reached, no
         # contact) and no collision. Trajectories of a failed run would prove nothing about determinism.
@@ -55,6 +58,9 @@ def test_lockstep_runs_of_the_same_scenario_fly_the_same_trajectories(swarm_run,
         assert s["success"] is True and s["reason"] == "duration reached", s["reason"]
         assert s["collisions"] == 0 and s["contacts"] == [], s["contacts"]
         assert all(s["reached_goal"].values()) and len(s["reached_goal"]) == 2, s["reached_goal"]
+        lead = 1 if clock == "pipelined" else 0  # how far past its state every plan started
+        assert s["planned_ahead_ticks"] == {"0": {"mean": lead, "max": lead}, "1": {"mean": lead, "max": lead}}
+        assert s["deadline_misses"] == 0 and s["watchdog_trips"] == 0 and s["faults"] == [], s["faults"]
         runs.append(load_states(run_dir))
     a, b = runs
     assert a.ids == b.ids == [0, 1]

@@ -721,6 +721,22 @@ def test_the_watchdog_keeps_the_last_setpoint_for_a_while_then_levels_and_holds_
     assert arbiter.watchdog_reports == []
 
 
+def test_a_drone_no_command_has_reached_yet_hovers_where_it_is_without_a_watchdog_fault():
+    """Pipelined clock: a drone flown from tick 5 is first answered from tick 5's states, for tick 6;
+    at tick 5 it hovers at its start, and that is no gap in its commands."""
+    arbiter = Arbiter(inside, DT_S, warm_up_answers=0, interface=ControlInterface.ATTITUDE)
+    assert arbiter.join(1, start(1), GOAL, pid=101, host="h", now=0.0).changed and arbiter.ready(1).changed
+    arbiter.admit(5, 0.0)
+    first = flight(arbiter, 5)
+    assert isinstance(first, HoverAt) and first.interface is ControlInterface.ATTITUDE
+    np.testing.assert_array_equal(first.position_m, start(1))
+    assert arbiter.counts.watchdog == 0 and arbiter.watchdog_reports == []
+    assert arbiter.accept_command(attitude_command(1, 5, aim_tick=6), tick=5, now=0.1).changed
+    fly = flight(arbiter, 6)
+    assert isinstance(fly, FlyRow)
+    np.testing.assert_array_equal(fly.values, SETPOINT)
+
+
 def test_motor_commands_keep_their_one_tick_rule_after_an_agent_switched_from_setpoints():
     arbiter = flown(1)
     arbiter.accept_command(attitude_command(1, 0), tick=0, now=0.1)
