@@ -22,11 +22,13 @@ def _csv_rows(path) -> tuple[list[str], list[dict]]:
     return comments, rows
 
 
-def _quick_study(kind: str, tmp_path):
-    """`swarm study KIND --quick` into tmp_path/KIND: (that folder, the finished process)."""
+def _quick_study(kind: str, tmp_path, jobs: int = 1):
+    """`swarm study KIND --quick --jobs JOBS` into tmp_path/KIND: (that folder, the finished process).
+    Lockstep runs fly the same whatever else runs beside them, so a study that measures no time can
+    fly two at once."""
     out = tmp_path / kind
     try:
-        done = subprocess.run(swarm_cmd("study", kind, "--quick", "--out", str(out)), cwd=tmp_path,
+        done = subprocess.run(swarm_cmd("study", kind, "--quick", "--jobs", str(jobs), "--out", str(out)), cwd=tmp_path,
                               capture_output=True, text=True, timeout=240, stdin=subprocess.DEVNULL)
     finally:
         kill_run_processes(tmp_path)
@@ -55,7 +57,7 @@ def test_quick_horizon_study_writes_one_row_per_horizon_and_pngs(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_quick_controllers_study_flies_each_controller_with_and_without_a_mass_error(tmp_path):
-    out, done = _quick_study("controllers", tmp_path)
+    out, done = _quick_study("controllers", tmp_path, jobs=2)
     _comments, rows = _csv_rows(out / "controllers.csv")
     assert [(r["scenario"], r["controller"], float(r["mass_error"])) for r in rows] == [
         ("hover", setting.name, m) for setting in study.CONTROLLERS for m in study.MASS_ERRORS]
@@ -84,7 +86,7 @@ def test_bad_out_is_a_usage_error(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_quick_downwash_study_shows_the_lower_drone_dipping_only_with_the_wake(tmp_path):
-    out, done = _quick_study("downwash", tmp_path)
+    out, done = _quick_study("downwash", tmp_path, jobs=2)
     _comments, rows = _csv_rows(out / "downwash.csv")
     dips = {(r["aero"], r["predict_wakes"]): float(r["dip_m"]) for r in rows}
     assert set(dips) == {("True", "True"), ("True", "False"), ("False", "False")}, rows
