@@ -152,6 +152,7 @@ class Slot:
     flown_since_tick: int = 0
     trajectory_tick: int = -1
     answers: int = 0  # commands its agent has sent since it (re)joined
+    first_command_tick: int = -1  # the tick its first flown command since it (re)joined aims at
     key: bytes = b""  # its agent's key (swarm.protocol.auth): what it sends carries this key's tag
     guard_since_s: float = 0.0  # when the ground guard caught it
 
@@ -301,6 +302,7 @@ class Arbiter:
         slot.in_time_ticks.fill(-1)
         slot.command_lag_ticks = -1
         slot.answers = 0
+        slot.first_command_tick = -1
         return Outcome(True, [Report(EventKind.REJOIN, drone_id, f"agent pid {pid} on {host} took drone {drone_id} back")])
 
     def _slot(self, drone_id: int, start_m: np.ndarray, goal_m: np.ndarray, pid: int, host: str) -> Slot:
@@ -396,6 +398,8 @@ class Arbiter:
                 if cmd.INTERFACE is not slot.interface:  # an agent that changes what it sends
                     self._fly_by(slot, cmd.INTERFACE)
                 slot.plans.add(first_tick, cmd.rows())
+                if slot.first_command_tick < 0:
+                    slot.first_command_tick = first_tick
             else:
                 self.counts.too_late += 1
         if take_trajectory and len(cmd.trajectory_m):
@@ -620,8 +624,8 @@ class Arbiter:
             velocity = None
             if flown:  # a gap in its commands: follow its plan closed loop, else stop
                 if slot.gap_hold_m is None:
-                    # (one never commanded yet, e.g. at its first tick in pipelined, just hovers)
-                    if slot.interface is ControlInterface.ATTITUDE and slot.answers > 0:
+                    # (one whose commands start later, e.g. at its first tick in pipelined, just hovers)
+                    if slot.interface is ControlInterface.ATTITUDE and 0 <= slot.first_command_tick < tick:
                         self.counts.watchdog += 1
                         self.watchdog_reports.append(Report(
                             EventKind.WATCHDOG, slot.drone_id, f"no setpoint for drone {slot.drone_id} for "

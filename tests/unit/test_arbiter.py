@@ -727,11 +727,12 @@ def test_a_drone_no_command_has_reached_yet_hovers_where_it_is_without_a_watchdo
     arbiter = Arbiter(inside, DT_S, warm_up_answers=0, interface=ControlInterface.ATTITUDE)
     assert arbiter.join(1, start(1), GOAL, pid=101, host="h", now=0.0).changed and arbiter.ready(1).changed
     arbiter.admit(5, 0.0)
+    # its answer to tick 5, for tick 6, may come in before the world flies tick 5
+    assert arbiter.accept_command(attitude_command(1, 5, aim_tick=6), tick=5, now=0.1).changed
     first = flight(arbiter, 5)
     assert isinstance(first, HoverAt) and first.interface is ControlInterface.ATTITUDE
     np.testing.assert_array_equal(first.position_m, start(1))
     assert arbiter.counts.watchdog == 0 and arbiter.watchdog_reports == []
-    assert arbiter.accept_command(attitude_command(1, 5, aim_tick=6), tick=5, now=0.1).changed
     fly = flight(arbiter, 6)
     assert isinstance(fly, FlyRow)
     np.testing.assert_array_equal(fly.values, SETPOINT)
