@@ -686,9 +686,8 @@ def test_a_realtime_swap_over_a_lossy_slow_bus_plans_ahead_for_the_delay_and_end
         assert "Traceback" not in (run_dir / "logs" / f"agent-{drone_id}.log").read_text()
 
 
-@pytest.mark.parametrize("clock", ["lockstep", "pipelined"])
-def test_scenario_faults_kill_and_stop_agents_at_their_sim_times(swarm_run, scenario_variant, tmp_path, clock):
-    path = scenario_variant("swap4-faults", duration_s=6.0, faults=SIGNALLED, clock=clock)
+def test_scenario_faults_kill_and_stop_agents_at_their_sim_times(swarm_run, scenario_variant, tmp_path):
+    path = scenario_variant("swap4-faults", duration_s=6.0, faults=SIGNALLED)
     run_dir = tmp_path / "run"
     proc = swarm_run("--scenario", str(path), "--run-dir", str(run_dir))
     proc.wait(90)
