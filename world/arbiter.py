@@ -62,11 +62,14 @@ LATE_HOLD_FRACTION = 0.5
 LATE_RESUME_FRACTION = 0.8
 
 # The world's firmware keeps a flown drone off the ground, whoever commands it: one lower than
-# GUARD_HEIGHT_M above the floor of the bounds, or that would be at its present descent rate within
-# GUARD_LOOKAHEAD_S, is held (hover-hold, at least at the flight floor) until it has hovered there for
-# GUARD_HOLD_S. (Late motor commands on a loaded machine flew a drone down at 2.5 m/s into the ground.)
+# GUARD_HEIGHT_M above the floor of the bounds, or that could not stop above it (GUARD_LOOKAHEAD_S at its
+# present descent rate, to level out, then braking at GUARD_BRAKE_MPS2), is held (hover-hold, at least at
+# the flight floor) until it has hovered there for GUARD_HOLD_S. (Late motor commands on a loaded machine
+# flew a drone down at 2.5 m/s into the ground; one caught at 0.58 m, falling at 1.7 m/s while it flew
+# 3 m/s across, still touched it: the hold levels it out before it can brake the fall.)
 GUARD_HEIGHT_M = 0.1
 GUARD_LOOKAHEAD_S = 0.3
+GUARD_BRAKE_MPS2 = 4.0  # PyBullet, motors at 48 Hz: the hold stops 1.7 m/s in 0.14-0.45 m (level to tilted at 3 m/s)
 GUARD_HOLD_S = 0.5
 GUARD_SETTLED_MPS = 0.3
 
@@ -390,11 +393,13 @@ class Arbiter:
         if cmd.tick < slot.command_tick:
             return Outcome()  # older than what we have: out of order
         first_tick = cmd.first_tick
+        flyable = False
         if take_values:
             slot.command_lag_ticks = max(self.open_tick - cmd.tick, 0)
             # one that came later than an agent can plan ahead for is not flown: an overloaded
             # machine or a slow link is better served by the hover-hold than by stale plans
-            if slot.command_lag_ticks <= MAX_DELAY_TICKS:
+            flyable = slot.command_lag_ticks <= MAX_DELAY_TICKS
+            if flyable:
                 if cmd.INTERFACE is not slot.interface:  # an agent that changes what it sends
                     self._fly_by(slot, cmd.INTERFACE)
                 slot.plans.add(first_tick, cmd.rows())
@@ -413,11 +418,13 @@ class Arbiter:
             ring = cmd.tick % SLOW_ANSWER_WINDOW_TICKS
             self._slowest_answer_s[ring] = max(self._slowest_answer_s[ring], now - self._asked[1])
         # flown at all: in time for its tick, or the one after (a command covers that one too)
-        if take_values and self.open_tick <= first_tick + 1 and slot.command_lag_ticks <= MAX_DELAY_TICKS:
+        if flyable and self.open_tick <= first_tick + 1:
             slot.in_time_ticks[first_tick % LATE_WINDOW_TICKS] = first_tick
-        # a hung agent that speaks again takes its drone back (a late one must be in time again, one
-        # caught by the ground guard must have settled)
-        if slot.state is SlotState.HELD and slot.hold_reason not in (HoldReason.AGENT_LATE, HoldReason.GROUND_GUARD):
+        # a hung agent that speaks again takes its drone back with a command it can fly: not with the
+        # answer it was solving when it stopped, to a tick long gone (a late one must be in time
+        # again, one caught by the ground guard must have settled)
+        if slot.state is SlotState.HELD and flyable \
+                and slot.hold_reason not in (HoldReason.AGENT_LATE, HoldReason.GROUND_GUARD):
             return Outcome(True, [self._resume(slot, tick, f"agent of drone {slot.drone_id} answers again")])
         return Outcome(changed=True)
 
@@ -583,7 +590,8 @@ class Arbiter:
         reports = []
         height = state12[:, 2] - floor_m
         descent = np.minimum(state12[:, 5], 0.0)
-        falling = (height < GUARD_HEIGHT_M) | (height + descent * GUARD_LOOKAHEAD_S < GUARD_HEIGHT_M)
+        stopping_m = -descent * GUARD_LOOKAHEAD_S + descent * descent / (2.0 * GUARD_BRAKE_MPS2)
+        falling = height - stopping_m < GUARD_HEIGHT_M
         settled = (state12[:, 2] >= flight_floor_m - 0.05) & (np.abs(state12[:, 3:6]).max(axis=1) < GUARD_SETTLED_MPS)
         # per tick and drone: only the rows falling, and those of drones the guard holds (rarely any)
         guarded = [s.drone_id for s in self.slots.values() if s.hold_reason is HoldReason.GROUND_GUARD]

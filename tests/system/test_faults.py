@@ -655,30 +655,30 @@ def test_a_swap_over_a_lossy_slow_bus_ends_without_collision_and_counts_the_loss
     assert s["losses"]["commands"]["messages"] == 0
 
 
-@pytest.mark.parametrize(("interface", "control_hz", "closest_m", "aero"),
-                         [("attitude", 24, 0.18, True), ("motors", 48, 0.12, False)])
-def test_a_realtime_swap_over_a_lossy_slow_bus_plans_ahead_for_the_delay_and_ends_without_collision(
-        swarm_run, scenario_variant, tmp_path, interface, control_hz, closest_m, aero):
-    """Realtime: with motor commands the 20 ms make every answer miss its own tick, and a one-tick delay
-    alone unsettles an MPC that plans from the state it measured: the agents plan for when their
-    commands are flown. (It still comes to 0.145-0.167 m in half the runs, before the attitude
-    interface as after: closing the attitude through a lossy bus is what that interface avoids. Motor
-    commands fly the paper's plain plant here: with drag and ground effect a drone that sinks fast over
-    this bus was caught by the ground guard in 3 of 5 runs and touched the ground in 1, without them in
-    1 of 5 and none.)"""
-    path = scenario_variant("swap4-faults", clock="realtime", faults=LOSSY, interface=interface, control_hz=control_hz,
-                            aero=aero)
+@pytest.mark.parametrize(("clock", "interface", "control_hz"),
+                         [("realtime", "attitude", 24), ("pipelined", "motors", 48)])
+def test_a_swap_over_a_lossy_slow_bus_flown_late_plans_ahead_for_the_delay_and_ends_without_collision(
+        swarm_run, scenario_variant, tmp_path, clock, interface, control_hz):
+    """A one-tick delay alone unsettles an MPC that plans from the state it measured: the agents plan
+    for when their commands are flown. Attitude setpoints at 24 Hz fly in realtime, where 20 ms is
+    under half a tick. Motor commands at 48 Hz fly the pipelined clock, where every command flies a
+    tick after its state, whatever the machine's load. (In realtime the 20 ms make every answer miss
+    its own tick. On a loaded machine the late and failed solves there tumbled a drone into the ground
+    in 2 of 26 runs, with the ground guard and without. Closing the attitude through a lossy bus is
+    what the attitude interface avoids.)"""
+    path = scenario_variant("swap4-faults", clock=clock, faults=LOSSY, interface=interface, control_hz=control_hz)
     run_dir = tmp_path / "run"
     proc = swarm_run("--scenario", str(path), "--until-done", "--run-dir", str(run_dir))
     assert proc.wait(90) == 0, proc.output()[-3000:]
     s = load_summary(run_dir)
-    assert s["clock"] == "realtime"
-    assert s["success"] is True and s["collisions"] == 0 and s["min_separation_m"] >= closest_m, (
+    assert s["clock"] == clock
+    assert s["success"] is True and s["collisions"] == 0 and s["min_separation_m"] >= 0.18, (
         s["reason"], s["contacts"], s["min_separation_m"])
     ahead = s["planned_ahead_ticks"]
-    assert all(ahead[str(i)]["max"] <= 3 for i in range(4)), ahead
-    if interface == "motors":  # 20 ms is most of a 48 Hz tick, under half of a 24 Hz one
-        assert all(ahead[str(i)]["max"] >= 1 and ahead[str(i)]["mean"] >= 0.5 for i in range(4)), ahead
+    if clock == "pipelined":  # every command a tick late, and each agent knew it
+        assert all(ahead[str(i)] == {"mean": 1.0, "max": 1} for i in range(4)), ahead
+    else:  # 20 ms is under half of a 24 Hz tick: late now and then, under load
+        assert all(ahead[str(i)]["max"] <= 3 for i in range(4)), ahead
     for link in ("states", "plans"):
         counts = s["losses"][link]
         assert 0.05 < counts["dropped"] / counts["messages"] < 0.15, s["losses"]

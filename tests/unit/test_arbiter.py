@@ -562,6 +562,23 @@ def test_a_silent_agent_that_answers_again_takes_its_drone_back():
     assert isinstance(flight(arbiter, 1), FlyRow)
 
 
+def test_a_stopped_agent_takes_its_drone_back_with_a_command_it_can_fly_not_with_its_answer_to_a_tick_long_gone():
+    """SIGCONT: an agent stopped mid-solve first sends its answer to the tick it was solving then."""
+    arbiter = flown(1, 2)
+    arbiter.accept_command(command(1, 0), tick=0, now=0.0)
+    for tick in range(5):
+        arbiter.accept_command(command(2, tick), tick=tick, now=0.02 * tick)
+        arbiter.decide(tick, *physics(arbiter))
+    arbiter.accept_command(command(2, 5), tick=5, now=0.6)
+    arbiter.hold_silent(5, 1.0, 0.5, state_of(arbiter))
+    assert arbiter.slots[1].state is SlotState.HELD
+    stale = arbiter.accept_command(command(1, 1), tick=5, now=1.1)
+    assert arbiter.slots[1].command_lag_ticks > MAX_DELAY_TICKS  # too late to fly
+    assert stale.reports == [] and arbiter.slots[1].state is SlotState.HELD
+    fresh = arbiter.accept_command(command(1, 5), tick=5, now=1.12)
+    assert [r.kind for r in fresh.reports] == [EventKind.RESUME] and arbiter.slots[1].state is SlotState.FLOWN
+
+
 def test_nobody_else_takes_a_held_drone_while_its_agent_is_alive():
     arbiter = flown(1, 2)
     arbiter.slots[1].key = b"k1"
@@ -673,6 +690,18 @@ def test_a_drone_flown_into_the_ground_is_caught_and_given_back_once_it_hovers_a
     assert arbiter.guard_ground(6, ids, state12, 0.0, 0.25, now=10.1) == []  # settled, but not for long enough
     back = arbiter.guard_ground(7, ids, state12, 0.0, 0.25, now=10.0 + GUARD_HOLD_S)
     assert [(r.kind, r.drone_id) for r in back] == [(EventKind.RESUME, 1)] and slot.state is SlotState.FLOWN
+
+
+def test_the_guard_holds_a_drone_that_could_not_stop_above_the_ground_and_lets_a_slow_descent_be():
+    """At 2 m/s from 0.9 m it would reach the ground after 0.45 s, but it needs 0.6 m to level out
+    and another 0.5 m to brake: held. At 1 m/s from 1 m it can stop 0.45 m up: flown on."""
+    arbiter = flown(1, 2)
+    ids, state12 = physics(arbiter)
+    state12[:, 2] = [0.9, 1.0]
+    state12[:, 5] = [-2.0, -1.0]
+    reports = arbiter.guard_ground(5, ids, state12, floor_m=0.0, flight_floor_m=0.25, now=10.0)
+    assert [(r.kind, r.drone_id) for r in reports] == [(EventKind.GROUND_GUARD, 1)]
+    assert arbiter.slots[2].state is SlotState.FLOWN
 
 
 def test_a_drone_below_the_guard_height_is_held_at_the_flight_floor():
