@@ -663,9 +663,9 @@ def test_a_swap_over_a_lossy_slow_bus_flown_late_plans_ahead_for_the_delay_and_e
     for when their commands are flown. Attitude setpoints at 24 Hz fly in realtime, where 20 ms is
     under half a tick. Motor commands at 48 Hz fly the pipelined clock, where every command flies a
     tick after its state, whatever the machine's load. (In realtime the 20 ms make every answer miss
-    its own tick. On a loaded machine its late and failed solves flew a drone into the ground in 2 of 35
-    runs: once caught too late by the guard before it judged stopping distances, once tumbling. Closing the attitude through a lossy bus is
-    what the attitude interface avoids.)"""
+    its own tick. On a loaded machine its late and failed solves flew a drone into the ground in 2 of
+    35 runs: once caught too late by the guard before it judged stopping distances, once tumbling.
+    Closing the attitude through a lossy bus is what the attitude interface avoids.)"""
     path = scenario_variant("swap4-faults", clock=clock, faults=LOSSY, interface=interface, control_hz=control_hz)
     run_dir = tmp_path / "run"
     proc = swarm_run("--scenario", str(path), "--until-done", "--run-dir", str(run_dir))
