@@ -127,6 +127,9 @@ class Supervisor:
         self.bus: Bus | None = None
         self.wall_start = time.monotonic()
         self.world_stopped = threading.Event()
+        # the last tick whose states the world published before it stopped by itself: they belong to
+        # the run even when they arrive after its world_stopped event (another key, another thread)
+        self._world_final_tick = -1
         self._world_lost = False
         self._world_lost_fault: dict | None = None
         self.restarts: list[dict] = []
@@ -261,7 +264,7 @@ class Supervisor:
         if self._first_states is None:
             self._first_states = (now, msg.sim_time_s)
         self._last_states = (now, msg.sim_time_s)
-        if self.stop.is_set():
+        if self.stop.is_set() and msg.tick > self._world_final_tick:
             return  # the run is judged as it was when it stopped, not as its drones wind down after
         with self._metrics_lock:
             self.metrics.add_states(msg.tick, msg.sim_time_s, msg.ids, msg.position_m, msg.velocity_mps, msg.mode)
@@ -346,6 +349,8 @@ class Supervisor:
                 (self._gone_agents.add if ev.kind == EventKind.LEAVE else self._gone_agents.discard)(ev.drone_id)
         if ev.kind == EventKind.WORLD_STOPPED:
             # why it stopped is in its statistics (world_stats.json): the verdict reads it from there
+            if not self.stop.is_set():
+                self._world_final_tick = ev.tick - 1  # it stops after stepping: tick `ev.tick` was not published
             self.world_stopped.set()
             self.finish(StopReason.WORLD_STOPPED)
 
@@ -493,12 +498,15 @@ class Supervisor:
 
     def _await_world_stats(self, timeout_s: float = WORLD_STATS_WAIT_S) -> None:
         """The world stopped by itself and is writing its statistics, whose stop reason the verdict takes:
-        our shutdown message must not reach it first (the world takes that message's reason for its own)."""
+        our shutdown message must not reach it first (the world takes that message's reason for its own).
+        And for the states it published last, which may come after its world_stopped event."""
         world = next((c for c in self.children if c.name == "world"), None)
         deadline = time.monotonic() + timeout_s
         while (world is not None and world.popen.poll() is None and not self.run_dir.world_stats.exists()
                and time.monotonic() < deadline):
             time.sleep(0.005)
+        while self.metrics.last_tick < self._world_final_tick and time.monotonic() < deadline:
+            time.sleep(0.005)  # its last states, still on their way
 
     def _check_world_exit(self) -> bool:
         """Before we stop anything: did the world process die by itself? Then that is the run's failure."""

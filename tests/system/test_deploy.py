@@ -61,7 +61,9 @@ def _realtime_run(swarm_run, tmp_path: Path):
 def test_launch_agents_starts_each_line_s_agent_and_they_fly(swarm_run, tmp_path):
     proc, run_dir, _run_id, endpoint = _realtime_run(swarm_run, tmp_path)
     agents = tmp_path / "agents.txt"
-    agents.write_text("# two drones from 'other hosts'\nhost-a 10 0,1.2,1.2 0,-1.2,1.2\n\nhost-b 11 1.2,0,0.8 -1.2,0,0.8\n")
+    # (drone 11 neither starts nor ends 0.2 m under drone 0, which flies 1,0,1 to -1,0,1: 0.28 m apart, in
+    # its wake, the two still jostled at the end of a CI run)
+    agents.write_text("# two drones from 'other hosts'\nhost-a 10 0,1.2,1.2 0,-1.2,1.2\n\nhost-b 11 1.2,0.8,0.8 -1.2,-0.8,0.8\n")
     env = dict(os.environ, SWARM_SSH="local", SWARM_REMOTE_CMD=f"{sys.executable} -m swarm.cli",
                SWARM_LOG_DIR=str(tmp_path / "agent-logs"))
     launched = subprocess.run([str(DEPLOY / "launch-agents.sh"), endpoint, str(run_dir), str(agents)], env=env,
