@@ -12,10 +12,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linprog
 
 from swarm.core.lqr import Lqr
 from swarm.core.vehicle import ANG, N_STATES, VEL, LinearModel
+
+
+def linprog(*args, **kwargs):
+    """scipy.optimize.linprog, imported on first use: scipy.optimize is a third of an agent's start-up
+    (0.37 s of 1.2 s), and an agent flying from a cached set, or without one, never solves an LP."""
+    from scipy.optimize import linprog as scipy_linprog
+
+    return scipy_linprog(*args, **kwargs)
+
 
 OUTLINE_CAP = 100.0  # a slice's outline along a direction the set does not bound is drawn this far out
 
