@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
-from swarm.core.vehicle import LinearModel
+if TYPE_CHECKING:  # scenario.py takes the paper's weights from here: the services need no scipy for them
+    from swarm.core.vehicle import LinearModel
 
 # The paper's weights (eq. 17): positions 150, all other states 8; every input 10.
 PAPER_Q_POSITION, PAPER_Q_OTHER, PAPER_R_INPUT = 150.0, 8.0, 10.0
@@ -26,6 +27,8 @@ class Lqr:
 
     @classmethod
     def from_model(cls, model: LinearModel, q: np.ndarray, r: np.ndarray) -> Lqr:
+        from scipy.linalg import solve_discrete_are  # (0.3 s to import; see TYPE_CHECKING above)
+
         q = np.diag(q) if np.ndim(q) == 1 else np.asarray(q, float)
         r = np.diag(r) if np.ndim(r) == 1 else np.asarray(r, float)
         p = solve_discrete_are(model.a, model.b, q, r)
