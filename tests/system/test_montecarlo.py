@@ -48,15 +48,16 @@ def _nothing_left(out) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_two_settings_fly_the_same_transitions_on_a_local_cluster_and_again_the_same_in_runner_processes(tmp_path):
-    flags = ("--drones", "2", "--count", "2", "--seed", "3", "--set", "mpc.constraints=soft",
+    # one transition per setting: what is compared is the same transition flown under both settings and
+    # then again by the other executor (a second one doubled the test's minute and showed nothing more)
+    flags = ("--drones", "2", "--count", "1", "--seed", "3", "--set", "mpc.constraints=soft",
              "--set", "mpc.constraints=hard mpc.horizon=15")
     out, done = _montecarlo(tmp_path, "dask", *flags)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     assert "local dask cluster" in done.stdout
     rows = _rows(out)
     assert sorted((r["setting"], r["run"]) for r in rows) == [
-        ("mpc.constraints=hard mpc.horizon=15", "0"), ("mpc.constraints=hard mpc.horizon=15", "1"),
-        ("mpc.constraints=soft", "0"), ("mpc.constraints=soft", "1")]
+        ("mpc.constraints=hard mpc.horizon=15", "0"), ("mpc.constraints=soft", "0")]
     # the same run is the same transition in both settings, flown with each setting's keys
     soft, hard = (json.loads((out / "runs" / f"s{k}-run0000" / "case.json").read_text()) for k in (0, 1))
     soft_toml, hard_toml = ((out / "scenarios" / f"s{k}-run0000.toml").read_text() for k in (0, 1))
