@@ -443,10 +443,12 @@ class Intruder:
         self.sent_states += 2
 
     def flood(self) -> None:
-        """Start the flooder (tests/system/flooder.py): another program, logged in as an agent."""
+        """Start the flooder (tests/system/flooder.py): another program, logged in as an agent. It stands
+        in for one on another host, so it floods the bus, not the cores: at nice 19 (at 0 it took one of
+        the 2 cores, and an agent starved of CPU for 0.78 s was held as silent in a CI run)."""
         self._flooder = subprocess.Popen([sys.executable, str(Path(__file__).with_name("flooder.py")),
                                           str(self.watch.run_dir / "agent-client.json5"), self.watch.run_id],
-                                         stdout=subprocess.PIPE, text=True)
+                                         stdout=subprocess.PIPE, text=True, preexec_fn=lambda: os.nice(19))
         assert self._flooder.stdout is not None and self._flooder.stdout.readline().strip() == "flooding"
 
     @staticmethod
