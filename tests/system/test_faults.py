@@ -448,7 +448,10 @@ class Intruder:
         the 2 cores, and an agent starved of CPU for 0.78 s was held as silent in a CI run)."""
         self._flooder = subprocess.Popen([sys.executable, str(Path(__file__).with_name("flooder.py")),
                                           str(self.watch.run_dir / "agent-client.json5"), self.watch.run_id],
-                                         stdout=subprocess.PIPE, text=True, preexec_fn=lambda: os.nice(19))
+                                         stdout=subprocess.PIPE, text=True)
+        # (set from here, not in a preexec_fn: this process runs zenoh's threads, and a fork that runs
+        # Python before exec is not safe with threads; the flood starts only once its session is up)
+        os.setpriority(os.PRIO_PROCESS, self._flooder.pid, 19)
         assert self._flooder.stdout is not None and self._flooder.stdout.readline().strip() == "flooding"
 
     @staticmethod
