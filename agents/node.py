@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.control.config import pilot_config
+from agents.control.config import PLANES_SHOWN_WITHIN_M, pilot_config
 from agents.control.delay import LatencyEstimator
 from agents.control.pilot import Pilot
 from agents.control.planes import Neighbours
@@ -416,7 +416,7 @@ class AgentNode:
         result = step.result
         tick, dt_s = int(states.tick), self.pilot.config.dt_s
         positions = result.states[:, POS]  # from the aimed tick on
-        stage, slot, coef, offsets = self.pilot.controller.mpc.plane_rows(step.planes)
+        stage, slot, coef, offsets = self.pilot.controller.mpc.plane_rows(step.planes, result.states, PLANES_SHOWN_WITHIN_M)
         norms = np.linalg.norm(coef, axis=1) if len(coef) else np.zeros(0)
         norms = np.where(norms > 0, norms, 1.0)
         status = result.status if result.ok else f"{result.fallback}:{result.status}"

@@ -24,6 +24,12 @@ from swarm.core.wake import wake_vertical_scale
 # at 24 Hz (stages twice as far apart) 1.05 came to 0.178 m and 1.10 to 0.194 m.
 PLANE_RADIUS_FACTOR = 1.10
 
+# A plan carries (for the recorder and the supervisor) each neighbour's plane at the stage the plan comes
+# nearest to it, when that is within this distance, and every plane it leans into: the ones a viewer
+# needs to see. With every plane of every stage (and longer trails) a 16-drone recording took 84 KB per
+# drone and sim second; with these, 9.2.
+PLANES_SHOWN_WITHIN_M = 0.5
+
 # Realtime: the share of the control period (wall clock) one solve may take. The command is due within
 # the period, and the world, the bus and every other agent on the machine need their part of it.
 REALTIME_SOLVE_SHARE = 0.4
@@ -97,5 +103,6 @@ def terminal_set_report(config: PilotConfig, tset: TerminalSet) -> StabilityRepo
     return check_stability(model, lqr, tset, **limits)
 
 
-__all__ = ["COMMANDS_AHEAD_TICKS", "REALTIME_SOLVE_SHARE", "pilot_config", "pilot_terminal_set", "plane_vertical_scale",
+__all__ = ["COMMANDS_AHEAD_TICKS", "PLANES_SHOWN_WITHIN_M", "REALTIME_SOLVE_SHARE",
+           "pilot_config", "pilot_terminal_set", "plane_vertical_scale",
            "terminal_set_key", "terminal_set_report"]

@@ -1,15 +1,17 @@
 """Linear MPC of one quadrotor on OSQP, built once with a fixed sparsity pattern and updated every step.
 
-Decision vector z = [x_0 .. x_N (12 each), du_0 .. du_{N-1} (4 each), slack (N*K)], inputs in deviation
-coordinates du = u - u_hover. Cost (halved, as OSQP writes it):
+Decision vector z = [x_0 .. x_N (12 each), du_0 .. du_{N-1} (4 each), slack (K), box slack (N)], inputs
+in deviation coordinates du = u - u_hover. Cost (halved, as OSQP writes it):
     sum_k (x_k - xr_k)ᵀQ(x_k - xr_k) + (du_k - dur_k)ᵀR(du_k - dur_k) + (x_N - xr_N)ᵀP(x_N - xr_N)
     + sum slack_weight * s² + slack_linear_weight * s
 Constraint rows, in this order:
     dynamics    x_0 = x_init;  A x_k + B du_k - x_{k+1} = 0
     states      position (optional box), |v| <= v_max, |angles| <= angle_max, stages 1..N
     inputs      0 <= F_i <= F_max per motor (through the mixer), T in [T_min, T_max]
-    planes      a_kjᵀ p_k + s_kj >= b_kj, stages 1..N, K neighbour slots (unused: lower bound -inf)
-    slacks      0 <= s <= inf (soft) or s = 0 (hard, and "none")
+    planes      a_kjᵀ p_k + s_j >= b_kj, on the plane stages k (`plane_stages`: every one of the first
+                stages, thinner later), K neighbour slots (unused: lower bound -inf)
+    slacks      0 <= s_j <= inf (soft) or s_j = 0 (hard, and "none"): one per slot, its largest
+                violation over the horizon
     terminal    H_f (x_N - xr_N) <= h_f (optional terminal set)
 Per step only q, l, u change; plane normals are rewritten (one refactorisation) only when one of them
 has turned by more than `normal_refresh_rad`, otherwise only the plane offsets move.
@@ -110,12 +112,20 @@ class MpcSettings:
     box_slack_weight: float = 1e5
     box_slack_linear_weight: float = 1e4
     normal_refresh_rad: float = 0.1
+    # ... but only for a plane that the ego drone's guess comes this close to (metres): a plane further
+    # off does not bind, and its older normal still keeps the drone on its side of the neighbour
+    normal_refresh_clearance_m: float = np.inf
+    # planes on every one of the first dense_plane_stages stages, then on every 2nd, 3rd...
+    # (`plane_stages`); 0: on every stage
+    dense_plane_stages: int = 6
+    # the plane stages (ranks) at which a new block of slacks begins: one slack per block and slot
+    slack_block_starts: tuple[int, ...] = (1, 3, 6, 9)
     # Measured on head-on swaps: with eps_rel 1e-4 the close encounters took up to 2000 ADMM
     # iterations; eps_rel 1e-3 with rho 1 keeps them under ~200 with no loss of separation.
     eps_abs: float = 1e-4
     eps_rel: float = 1e-3
     rho: float = 1.0
-    check_termination: int = 10
+    check_termination: int = 5
     adaptive_rho_interval: int = 25
     # A real-time budget: the hardest close encounters stop here as "solved inaccurate" with primal
     # residuals of a few mm (measured <= 6e-3), which the next step corrects; it bounds the p99 time.
@@ -141,6 +151,33 @@ class MpcSettings:
             raise ValueError("q_diag needs 12 entries and r_diag 4")
         if self.max_neighbours < 0:
             raise ValueError("max_neighbours must be >= 0")
+        if self.dense_plane_stages < 0:
+            raise ValueError("dense_plane_stages must be >= 0")
+
+
+def slack_blocks(n_plane_stages: int, starts: tuple[int, ...]) -> np.ndarray:
+    """(S,) the slack block of each plane stage: a new block begins at each of `starts` (ranks among the
+    plane stages). A slack is the largest violation of its block, so once the first stage must lean into
+    a plane (a drone already inside a neighbour's margin) the later blocks still cost if they do not get out."""
+    return np.searchsorted(np.array(sorted(b for b in starts if 0 < b < n_plane_stages), dtype=int),
+                           np.arange(n_plane_stages), side="right")
+
+
+def plane_stages(horizon: int, dense: int) -> np.ndarray:
+    """The stages (1..horizon) that carry plane rows: every one of the first `dense`, then gaps of 2, 3...
+    growing each time the stage reaches `dense` times the gap, and the last stage. Only the first stages
+    are flown before the next solve; the later ones give the foresight, and a plane there binds the
+    stages between through the dynamics (dense <= 0: every stage)."""
+    if dense <= 0 or dense >= horizon:
+        return np.arange(1, horizon + 1)
+    out, stage, gap = list(range(1, dense + 1)), dense, 2
+    while stage + gap < horizon:
+        stage += gap
+        out.append(stage)
+        if stage >= dense * gap:
+            gap += 1
+    out.append(horizon)
+    return np.array(out)
 
 
 @dataclass
@@ -155,7 +192,7 @@ class MpcResult:
     wrench: np.ndarray
     states: np.ndarray  # (N+1, 12) predicted (the fallback's guess when not ok)
     inputs: np.ndarray  # (N, 4) deviation inputs
-    slack: np.ndarray  # (N, K) metres
+    slack: np.ndarray  # (N, K) metres: how far each stage's position leans into its plane (0 where it keeps it)
     solve_ms: float
     iterations: int
     refactored: bool = False
@@ -192,10 +229,14 @@ class Mpc:
         n, k = self.n, self.k_slots
         self.nx = N_STATES * (n + 1)
         self.nu = N_INPUTS * n
-        self.ns = n * k
+        self.plane_stages = plane_stages(n, settings.dense_plane_stages)  # 1..N
+        self._plane_stage_idx = self.plane_stages - 1  # into a PlaneSet's (N, K) arrays
+        self._slack_block = slack_blocks(len(self.plane_stages), settings.slack_block_starts)  # of each plane stage
+        self.n_blocks = int(self._slack_block[-1]) + 1
+        self.ns = self.n_blocks * k  # a plane slack per block of stages and neighbour slot
         self.n_var = self.nx + self.nu + self.ns + n  # + one state-box slack per stage 1..N
         self._build()
-        self._plane_normals = np.zeros((n, k, 3))
+        self._plane_normals = np.zeros((len(self.plane_stages), k, 3))
         self._plane_normals[..., 0] = 1.0
         self._plane_ids = np.full(k, -1)
         self._cos_refresh = np.cos(settings.normal_refresh_rad)
@@ -222,8 +263,8 @@ class Mpc:
         nx, nu = self.nx, self.nu
         x_of = lambda i: N_STATES * i  # noqa: E731
         u_of = lambda i: nx + N_INPUTS * i  # noqa: E731
-        s_of = lambda i, j: nx + nu + i * k + j  # noqa: E731
-        box_of = lambda i: nx + nu + n * k + i  # noqa: E731  (the box slack of stage i + 1)
+        s_of = lambda b, j: nx + nu + b * k + j  # noqa: E731
+        box_of = lambda i: nx + nu + self.ns + i  # noqa: E731  (the box slack of stage i + 1)
 
         q = np.array(s.q_diag)
         # The QP works in scaled inputs v = du / input_scale (each of order 1), which keeps OSQP well
@@ -297,23 +338,23 @@ class Mpc:
         # planes: coefficient placeholders 1.0 keep the entries structural
         start = row
         plane_entries = []
-        for i in range(n):
+        for stage, block in zip(self.plane_stages, self._slack_block, strict=True):
             for j in range(k):
                 for d in range(3):
                     rows.append(row)
-                    cols.append(x_of(i + 1) + d)
+                    cols.append(x_of(stage) + d)
                     vals.append(1.0)
-                    plane_entries.append((row, x_of(i + 1) + d))
+                    plane_entries.append((row, x_of(stage) + d))
                 rows.append(row)
-                cols.append(s_of(i, j))
+                cols.append(s_of(block, j))
                 vals.append(self.slack_scale_m)
                 row += 1
         self._rows_plane = slice(start, row)
         start = row
-        for i in range(n):
+        for b in range(self.n_blocks):
             for j in range(k):
                 rows.append(row)
-                cols.append(s_of(i, j))
+                cols.append(s_of(b, j))
                 vals.append(1.0)
                 row += 1
         self._rows_slack = slice(start, row)
@@ -329,7 +370,8 @@ class Mpc:
         self.A = a_mat
         self._plane_data_idx = np.array([self._csc_index(a_mat, rr, cc) for rr, cc in plane_entries], dtype=np.int64)
 
-        # the stage-indexed blocks of the variables: (slice, entries per stage, indexed by neighbour slot)
+        # the stage-indexed blocks of the variables: (slice, entries per stage, indexed by neighbour slot);
+        # the plane slacks are one row of K, repeated as it is
         self._var_blocks = [(slice(0, nx), N_STATES, False), (slice(nx, nx + nu), N_INPUTS, False),
                             (slice(nx + nu, nx + nu + self.ns), k, True), (slice(nx + nu + self.ns, self.n_var), 1, False)]
 
@@ -415,8 +457,13 @@ class Mpc:
         if not active.any():
             return False
         tol = INSIDE_MARGIN_TOLERANCE_M if tolerance_m is None else tolerance_m
-        reach = planes.world_coefficients(self._plane_normals)[0] @ x0[POS]
-        return bool(np.any(active & (reach < planes.offsets(self._plane_normals)[0] - tol)))
+        reach = (self._plane_normals[0] * planes.scale) @ x0[POS]  # plane stage 0 is stage 1
+        return bool(np.any(active & (reach < self._stage_offsets(planes)[0] - tol)))
+
+    def _stage_offsets(self, planes: PlaneSet) -> np.ndarray:
+        """(S, K) the offsets b of the plane stages for the normals in the QP (which may be older ones)."""
+        idx = self._plane_stage_idx
+        return np.einsum("nkd,nkd->nk", self._plane_normals, planes.anchors_scaled[idx]) + planes.margins_m[idx]
 
     def _set_planes(self, planes: PlaneSet | None) -> bool:
         """Write plane offsets into l (and normals into A when they turned). Returns True if refactored."""
@@ -425,19 +472,36 @@ class Mpc:
             lower[:] = -np.inf
             return False
         refactor = False
-        active = planes.active
+        idx = self._plane_stage_idx
+        active = planes.active[idx]
         if active.any():
-            cos = np.einsum("nkd,nkd->nk", planes.normals_scaled, self._plane_normals)
-            if np.any(active & (cos < self._cos_refresh)):
-                self._plane_normals[:] = planes.normals_scaled
-                coef = planes.world_coefficients(self._plane_normals)
+            normals = planes.normals_scaled[idx]
+            cos = np.einsum("nkd,nkd->nk", normals, self._plane_normals)
+            turned = active & (cos < self._cos_refresh)
+            if planes.ego_scaled is not None and np.isfinite(self.settings.normal_refresh_clearance_m) and turned.any():
+                # how far the guess keeps off each plane as the QP has it (its normal maybe an older one)
+                clearance = np.einsum("nkd,nd->nk", self._plane_normals, planes.ego_scaled[idx]) - self._stage_offsets(planes)
+                turned &= clearance < self.settings.normal_refresh_clearance_m
+            if turned.any():
+                self._plane_normals[:] = normals
+                coef = self._plane_normals * planes.scale
                 self.solver.update(Ax=coef.reshape(-1), Ax_idx=self._plane_data_idx)
                 self.counters.refactorisations += 1
                 refactor = True
         self._plane_ids[:] = planes.neighbour_ids
-        offsets = planes.offsets(self._plane_normals)
-        lower[:] = np.where(active, offsets, -np.inf).reshape(-1)
+        lower[:] = np.where(active, self._stage_offsets(planes), -np.inf).reshape(-1)
         return refactor
+
+    def _plane_violation(self, planes: PlaneSet | None, states: np.ndarray) -> np.ndarray:
+        """(N, K) how far each plane stage's predicted position lies inside its plane (metres, >= 0)."""
+        out = np.zeros((self.n, self.k_slots))
+        if planes is None or self.k_slots == 0 or self.settings.constraints == "none":
+            return out
+        idx = self._plane_stage_idx
+        reach = np.einsum("nkd,nd->nk", self._plane_normals * planes.scale, states[self.plane_stages][:, POS])
+        gap = np.where(planes.active[idx], self._stage_offsets(planes) - reach, 0.0)
+        out[idx] = np.maximum(gap, 0.0)
+        return out
 
     def solve(
         self,
@@ -525,7 +589,7 @@ class Mpc:
             self.counters.terminal_outside += not bool(
                 self.terminal_set.contains(states[n] - x_ref[n], tol=TERMINAL_SET_TOLERANCE)[0])
         inputs = z[nx : nx + self.nu].reshape(n, N_INPUTS) * self.input_scale
-        slack = z[nx + self.nu : nx + self.nu + self.ns].reshape(n, self.k_slots) * self.slack_scale_m
+        slack = self._plane_violation(planes, states)
         box_slack = np.maximum(z[nx + self.nu + self.ns :], 0.0)
         self._last_states, self._last_inputs = states, inputs
         self._last_solution = (z, self._plane_ids.copy())
@@ -538,7 +602,7 @@ class Mpc:
             wrench=wrench,
             states=states,
             inputs=inputs,
-            slack=np.maximum(slack, 0.0),
+            slack=slack,
             solve_ms=(time.perf_counter() - t0) * 1e3,
             iterations=iterations,
             refactored=refactored,
@@ -562,8 +626,9 @@ class Mpc:
                 continue
             src = z[rows].reshape(-1, per)
             dst = warm[rows].reshape(-1, per)
-            if by_slot:
-                src = np.where(source[None, :] >= 0, src[:, source], 0.0)
+            if by_slot:  # the plane slacks: matched by slot, and not shifted (a block spans stages)
+                dst[:] = np.where(source[None, :] >= 0, src[:, source], 0.0)
+                continue
             dst[: len(dst) - a] = src[a:]
             dst[len(dst) - a :] = src[-1]
         # a plan that hardly moves gains nothing from the shift, and a warm start replaces OSQP's own
@@ -663,12 +728,25 @@ class Mpc:
             refactored=refactored,
         )
 
-    def plane_rows(self, planes: PlaneSet) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The planes the last solve used, for publishing: (stage (M,), slot (M,), coefficients (M,3), b (M,))."""
-        stage, slot = np.nonzero(planes.active)
-        coef = planes.world_coefficients(self._plane_normals)[stage, slot]
-        b = planes.offsets(self._plane_normals)[stage, slot]
-        return stage + 1, slot, coef, b
+    def plane_rows(self, planes: PlaneSet, states: np.ndarray | None = None, within_m: float | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The planes the last solve used, for publishing: (stage (M,), slot (M,), coefficients (M,3), b (M,)).
+        With the solve's predicted states (N+1, 12) and within_m: only the planes the plan comes within
+        within_m of (each slot's nearest stage) and every one it leans into, the ones worth drawing."""
+        row, slot = np.nonzero(planes.active[self._plane_stage_idx])
+        coef = (self._plane_normals * planes.scale)[row, slot]
+        b = self._stage_offsets(planes)[row, slot]
+        stage = self.plane_stages[row]
+        if states is not None and within_m is not None and len(row):
+            clearance = np.einsum("md,md->m", coef, states[stage][:, POS]) - b
+            by_slot = np.lexsort((clearance, slot))  # each slot's rows, nearest first
+            first = np.ones(len(by_slot), bool)
+            first[1:] = slot[by_slot][1:] != slot[by_slot][:-1]
+            nearest = np.zeros(len(row), bool)
+            nearest[by_slot[first]] = True
+            keep = (nearest & (clearance < within_m)) | (clearance < 0.0)
+            return stage[keep], slot[keep], coef[keep], b[keep]
+        return stage, slot, coef, b
 
 
 def steady_reference(n: int, position_m: np.ndarray) -> np.ndarray:

@@ -67,8 +67,10 @@ TERMINAL_SETS_ENTITY = f"{WORLD_ENTITY}/terminal_sets"  # drawn when the set is 
 LABELLED_DRONES_MAX = 16  # more drones than this: ids on hover only (their labels would hide them)
 # Implicit transform frame of the `world` entity; children that carry world-frame data declare it.
 
-DEFAULT_TRAIL_LENGTH = 200
-DEFAULT_TRAIL_EVERY_TICKS = 4
+# 5 s of a 24 Hz run, redrawn every half second: the whole trail goes out each time (a strip per drone;
+# 200 positions every 4 ticks were 14 KB per drone and second before compression)
+DEFAULT_TRAIL_LENGTH = 120
+DEFAULT_TRAIL_EVERY_TICKS = 12
 DEFAULT_BODY_HALF_SIZE_M = (0.05, 0.05, 0.015)  # ~cf2x: 92 mm motor to motor, flat body
 DEFAULT_FLUSH_TIMEOUT_S = 10.0
 DEFAULT_BATCH_TICKS = 25  # 0.5 s at a 50 Hz control rate; ~one rerun batcher chunk worth of rows

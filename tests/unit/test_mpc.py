@@ -246,8 +246,10 @@ def test_the_warm_start_is_the_last_solution_one_stage_on_with_its_neighbour_slo
     np.testing.assert_array_equal(states[:-1], last_states[1:])
     np.testing.assert_array_equal(states[-1], last_states[-1])
     np.testing.assert_array_equal(warm[nx : nx + nu].reshape(n, 4)[:-1], z[nx : nx + nu].reshape(n, 4)[1:])
-    slack, last_slack = warm[nx + nu : nx + nu + ctl.ns].reshape(n, 2), z[nx + nu : nx + nu + ctl.ns].reshape(n, 2)
-    np.testing.assert_array_equal(slack[:-1], last_slack[1:, ::-1])
+    # the plane slacks, one per block of stages and slot: matched by slot, not shifted
+    blocks = (ctl.n_blocks, 2)
+    slack, last_slack = warm[nx + nu : nx + nu + ctl.ns].reshape(blocks), z[nx + nu : nx + nu + ctl.ns].reshape(blocks)
+    np.testing.assert_array_equal(slack, last_slack[:, ::-1])
 
 
 def test_a_still_plan_keeps_the_solvers_own_warm_start():

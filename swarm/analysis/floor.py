@@ -1,0 +1,95 @@
+"""The floor under `swarm bench swarm`: the same drones' pilots and the world's physics in one process,
+with no bus, no world process and no services (`swarm bench swarm --floor`).
+
+Each tick every pilot gets what a lockstep agent gets: the states of this tick and the others' predicted
+trajectories of the tick before (`agents.node` builds the same `Neighbours` from a states message); its
+command then flies for one control period of PyBullet steps. The ratio of the swarm's real-time factor
+to this one's is what one process per drone, the bus and the services cost.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.control.config import pilot_config
+from agents.control.pilot import Pilot
+from agents.control.planes import Neighbours
+from swarm.core.choices import ControlInterface
+from swarm.core.geometry import min_pairwise_distance
+from swarm.core.scenario import Scenario
+from world.aero import aero_params
+from world.physics import PhysicsWorld
+
+
+@dataclass
+class FloorRun:
+    sim_time_s: float
+    wall_time_s: float
+    min_separation_m: float
+    final_positions_m: np.ndarray  # (n, 3) in the scenario's drone order
+    solve_ms_p50: float
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
+
+
+def pin_to_one_core() -> None:
+    """Run this process on one core only (the floor's rule: one process, one core)."""
+    if hasattr(os, "sched_setaffinity"):
+        cores = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cores[0]})
+
+
+def fly_floor(scenario: Scenario, duration_s: float) -> FloorRun:
+    """Fly `scenario`'s drones for duration_s of sim time in this process (lockstep, no faults)."""
+    w = scenario.world
+    config = pilot_config(scenario)
+    physics = PhysicsWorld(physics_hz=w.physics_hz, bounds=w.bounds, aero=w.aero, aero_params=aero_params(w.wake_strength))
+    try:
+        for ob in w.obstacles:
+            physics.add_obstacle(ob.kind, ob.center, ob.size)
+        drones = sorted(scenario.drones, key=lambda d: d.id)
+        for d in drones:
+            physics.add_drone(d.id, d.start, mass_kg=d.mass_kg)
+        pilots = [Pilot(d.id, d.start, d.goal, config) for d in drones]
+        ids = np.array([d.id for d in drones], dtype=np.int64)
+        n, stages = len(drones), config.mpc.horizon + 1
+        trajectories = np.zeros((n, stages, 3))
+        plan_ticks = np.full(n, -1, dtype=np.int64)
+        attitude = config.interface is ControlInterface.ATTITUDE
+        ticks = int(round(duration_s / w.control_dt_s))
+        solve_ms = np.zeros(ticks * n)
+        min_sep = np.inf
+        flown = None
+        started = time.perf_counter()
+        for tick in range(ticks):
+            st = physics.states()
+            x = st.state12
+            min_sep = min(min_sep, min_pairwise_distance(st.position))
+            for i, pilot in enumerate(pilots):
+                others = np.arange(n) != i
+                neighbours = Neighbours(ids=ids[others], positions_m=st.position[others], velocities_mps=st.velocity[others],
+                                        state_ticks=np.full(n - 1, tick, dtype=np.int64), plans_m=trajectories[others],
+                                        plan_ticks=plan_ticks[others])
+                step = pilot.step(tick, x[i], neighbours, 0, None if flown is None else flown[i])
+                solve_ms[tick * n + i] = step.result.solve_ms
+                if attitude:
+                    physics.set_setpoint(int(ids[i]), step.command)
+                else:
+                    physics.set_rpm(int(ids[i]), step.command)
+                trajectories[i, : len(step.trajectory_m)] = step.trajectory_m
+            plan_ticks[:] = tick
+            flown = physics.all_setpoints() if attitude else np.array([pilot.model.mixer.wrench_from_rpm(r)
+                                                                        for pilot, r in zip(pilots, physics.all_rpm())])
+            physics.step(w.physics_steps_per_control)
+        wall = time.perf_counter() - started
+        final = physics.states().position.copy()
+    finally:
+        physics.close()
+    return FloorRun(sim_time_s=ticks * w.control_dt_s, wall_time_s=wall, min_separation_m=float(min_sep),
+                    final_positions_m=final, solve_ms_p50=float(np.median(solve_ms)) if len(solve_ms) else 0.0)
