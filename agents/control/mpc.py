@@ -112,9 +112,6 @@ class MpcSettings:
     box_slack_weight: float = 1e5
     box_slack_linear_weight: float = 1e4
     normal_refresh_rad: float = 0.1
-    # ... but only for a plane that the ego drone's guess comes this close to (metres): a plane further
-    # off does not bind, and its older normal still keeps the drone on its side of the neighbour
-    normal_refresh_clearance_m: float = np.inf
     # planes on every one of the first dense_plane_stages stages, then on every 2nd, 3rd...
     # (`plane_stages`); 0: on every stage
     dense_plane_stages: int = 6
@@ -477,12 +474,7 @@ class Mpc:
         if active.any():
             normals = planes.normals_scaled[idx]
             cos = np.einsum("nkd,nkd->nk", normals, self._plane_normals)
-            turned = active & (cos < self._cos_refresh)
-            if planes.ego_scaled is not None and np.isfinite(self.settings.normal_refresh_clearance_m) and turned.any():
-                # how far the guess keeps off each plane as the QP has it (its normal maybe an older one)
-                clearance = np.einsum("nkd,nd->nk", self._plane_normals, planes.ego_scaled[idx]) - self._stage_offsets(planes)
-                turned &= clearance < self.settings.normal_refresh_clearance_m
-            if turned.any():
+            if np.any(active & (cos < self._cos_refresh)):
                 self._plane_normals[:] = normals
                 coef = self._plane_normals * planes.scale
                 self.solver.update(Ax=coef.reshape(-1), Ax_idx=self._plane_data_idx)

@@ -142,9 +142,6 @@ class PlaneSet:
     active: np.ndarray
     neighbour_ids: np.ndarray  # (K,) id in each slot, -1 if empty
     scale: np.ndarray = field(default_factory=lambda: np.ones(3))
-    # (N, 3) the ego drone's guess of its positions at stages 1..N in scaled space (what the planes were
-    # built around), or None
-    ego_scaled: np.ndarray | None = None
 
     @classmethod
     def empty(cls, n_stages: int, n_slots: int, scale: np.ndarray) -> PlaneSet:
@@ -238,7 +235,6 @@ class PlaneBuilder:
         margin = np.where(cooperative, 0.5 * st.safety_radius_m, st.safety_radius_m)
         planes.margins_m[:, :k] = (margin + st.max_speed_mps * age_s)[None, :]
         planes.active[:, :k] = True
-        planes.ego_scaled = ego[:, 0, :]
         return planes
 
     def _sees_us(self, ego_now: np.ndarray, others_now: np.ndarray, chosen: np.ndarray) -> np.ndarray:
