@@ -234,6 +234,8 @@ class Mpc:
         self.n_var = self.nx + self.nu + self.ns + n  # + one state-box slack per stage 1..N
         self._build()
         self._plane_normals = np.zeros((len(self.plane_stages), k, 3))
+        self._no_slack = np.zeros((n, k))
+        self._no_slack.setflags(write=False)
         self._plane_normals[..., 0] = 1.0
         self._plane_ids = np.full(k, -1)
         self._cos_refresh = np.cos(settings.normal_refresh_rad)
@@ -581,7 +583,9 @@ class Mpc:
             self.counters.terminal_outside += not bool(
                 self.terminal_set.contains(states[n] - x_ref[n], tol=TERMINAL_SET_TOLERANCE)[0])
         inputs = z[nx : nx + self.nu].reshape(n, N_INPUTS) * self.input_scale
-        slack = self._plane_violation(planes, states)
+        # a stage leans into its plane by at most its block's slack: none of them, no plane to look at
+        slack = (self._plane_violation(planes, states) if z[nx + self.nu : nx + self.nu + self.ns].max(initial=0.0) > 1e-6
+                 else self._no_slack)
         box_slack = np.maximum(z[nx + self.nu + self.ns :], 0.0)
         self._last_states, self._last_inputs = states, inputs
         self._last_solution = (z, self._plane_ids.copy())

@@ -181,6 +181,23 @@ class PlaneBuilder:
         # reads them: agents.control.pilot), and whether that build looked at all of the neighbours
         self.paths_m = self._no_paths
         self.saw_every_neighbour = True
+        self._slot_ids = np.full(n_slots, -1, dtype=np.int64)  # the neighbour in each slot at the last build
+
+    def _slots_for(self, ids: np.ndarray) -> np.ndarray:
+        """(k,) a slot for each of these neighbour ids: the one it had at the last build if it had one,
+        else the lowest free one. A slot that keeps its neighbour keeps its normals nearly as they were,
+        so the QP needs no new factorisation for it (slots in distance order changed hands all the time)."""
+        match = self._slot_ids[None, :] == ids[:, None]
+        kept = match.any(axis=1)
+        slots = match.argmax(axis=1)
+        new = ~kept
+        if new.any():
+            taken = np.zeros(self.n_slots, bool)
+            taken[slots[kept]] = True
+            slots[new] = np.flatnonzero(~taken)[: np.count_nonzero(new)]
+        self._slot_ids[:] = -1
+        self._slot_ids[slots] = ids
+        return slots
 
     def build(
         self,
@@ -199,6 +216,7 @@ class PlaneBuilder:
         self.paths_m = self._no_paths
         self.saw_every_neighbour = self.n_slots > 0
         if len(neighbours) == 0 or self.n_slots == 0:
+            self._slot_ids[:] = -1
             return planes
         ego_now = ego_predicted_m[0]
         now = neighbours.positions_m
@@ -209,6 +227,7 @@ class PlaneBuilder:
         order = order[: self.n_slots]
         k = len(order)
         if k == 0:
+            self._slot_ids[:] = -1
             return planes
         # every chosen neighbour's predicted path, then all planes at once: (N+1, k, 3)
         paths, has_plan, plan_ticks = neighbours.predicted_paths(order, tick_now, self.n_stages, self.dt_s, lead_ticks)
@@ -216,25 +235,26 @@ class PlaneBuilder:
         state_ticks = neighbours.state_ticks[order]
         cooperative = has_plan & self._sees_us(ego_now, now, order)
         age_ticks = tick_now - lead_ticks - np.where(cooperative, plan_ticks, state_ticks)
-        planes.neighbour_ids[:k] = neighbours.ids[order]
+        slots = self._slots_for(neighbours.ids[order])
+        planes.neighbour_ids[slots] = neighbours.ids[order]
         others = paths[1:] * self.scale
         ego = (ego_predicted_m[1:] * self.scale)[:, None, :]
         diff = ego - others
         norm = np.linalg.norm(diff, axis=2)
         degenerate = norm < 1e-6
         if degenerate.any():  # coincident predictions: split by id so the two pick opposite sides
-            side = np.where(ego_id > planes.neighbour_ids[:k], 1.0, -1.0)
+            side = np.where(ego_id > neighbours.ids[order], 1.0, -1.0)
             stage_idx, slot_idx = np.nonzero(degenerate)
             diff[stage_idx, slot_idx] = 0.0
             diff[stage_idx, slot_idx, 0] = side[slot_idx]
             norm[degenerate] = 1.0
-        planes.normals_scaled[:, :k] = (diff / norm[..., None]) @ self._turn.T
+        planes.normals_scaled[:, slots] = (diff / norm[..., None]) @ self._turn.T
         coop = cooperative[None, :, None]
-        planes.anchors_scaled[:, :k] = np.where(coop, 0.5 * (ego + others), others)
+        planes.anchors_scaled[:, slots] = np.where(coop, 0.5 * (ego + others), others)
         age_s = np.maximum(0.0, age_ticks - st.expected_lag_ticks) * self.dt_s
         margin = np.where(cooperative, 0.5 * st.safety_radius_m, st.safety_radius_m)
-        planes.margins_m[:, :k] = (margin + st.max_speed_mps * age_s)[None, :]
-        planes.active[:, :k] = True
+        planes.margins_m[:, slots] = (margin + st.max_speed_mps * age_s)[None, :]
+        planes.active[:, slots] = True
         return planes
 
     def _sees_us(self, ego_now: np.ndarray, others_now: np.ndarray, chosen: np.ndarray) -> np.ndarray:
@@ -245,8 +265,9 @@ class PlaneBuilder:
         decide from the same positions, so in a dense crowd the split stays consistent.
         """
         points = np.vstack([ego_now[None, :], others_now])
-        d = np.linalg.norm(points[None, :, :] - others_now[chosen][:, None, :], axis=2)  # (k, m+1)
-        d_us = d[:, 0].copy()
-        d[np.arange(len(chosen)), chosen + 1] = np.inf  # itself
-        closer = np.count_nonzero(d < d_us[:, None], axis=1)
-        return (closer < self.n_slots) & (d_us <= self.settings.interaction_range_m)
+        diff = points[None, :, :] - others_now[chosen][:, None, :]
+        d2 = np.add.reduce(diff * diff, axis=2)  # (k, m+1) squared distances: the same order, no roots
+        d2_us = d2[:, 0].copy()
+        d2[np.arange(len(chosen)), chosen + 1] = np.inf  # itself
+        closer = np.count_nonzero(d2 < d2_us[:, None], axis=1)
+        return (closer < self.n_slots) & (d2_us <= self.settings.interaction_range_m**2)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from agents.control.mpc import Mpc, MpcSettings, OutputMpc, RegularMpc, steady_reference
+from agents.control.mpc import Mpc, MpcSettings, OutputMpc, RegularMpc, plane_stages, slack_blocks, steady_reference
 from agents.control.planes import NeighbourTrack, PlaneBuilder
 from agents.planning.reference import polyline_reference
 from swarm.core.vehicle import CF2X, POS, VEL, LinearModel, NonlinearQuadrotor
@@ -235,11 +235,12 @@ def test_the_warm_start_is_the_last_solution_one_stage_on_with_its_neighbour_slo
     z = ctl._last_solution[0].copy()
     started = {}
     ctl.solver.warm_start = lambda x=None, y=None: started.setdefault("x", x.copy())
-    # the two swap places in distance order, so in their slots
+    # the two swap places in distance order; a new builder (it keeps a neighbour in its slot) puts them
+    # in each other's slots
     near.position_m, far.position_m = np.array([0.5, 0.0, 1.0]), np.array([0.0, 0.3, 1.0])
     near.state_tick = far.state_tick = 1
     x1 = first.states[1]
-    ctl.solve(x1, moving_reference(ctl, 1), planes=builder.build(0, ctl.ego_guess(x1), 1, [near, far]))
+    ctl.solve(x1, moving_reference(ctl, 1), planes=PlaneBuilder(ctl.n, 2, DT).build(0, ctl.ego_guess(x1), 1, [near, far]))
     assert list(ctl._plane_ids) == [2, 1]
     warm, n, nx, nu = started["x"], ctl.n, ctl.nx, ctl.nu
     states, last_states = warm[:nx].reshape(n + 1, 12), z[:nx].reshape(n + 1, 12)
@@ -287,3 +288,42 @@ def test_the_first_solve_is_not_cut_by_the_time_limit_which_would_count_the_solv
     first = ctl.solve(x0, steady_reference(ctl.n, [0.5, 0.0, 1.0]))
     assert first.ok and first.iterations > 0
     assert ctl.solve(hover_state([0.0, 0.4, 1.0]), steady_reference(ctl.n, [0.5, 0.0, 1.0])).status == "run time limit reached"
+
+
+def test_the_planes_lie_on_every_one_of_the_first_stages_and_thinner_later_always_on_the_last():
+    assert list(plane_stages(20, 6)) == [1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 18, 20]
+    assert list(plane_stages(10, 6)) == [1, 2, 3, 4, 5, 6, 8, 10]
+    assert list(plane_stages(5, 6)) == [1, 2, 3, 4, 5]
+    assert list(plane_stages(20, 0)) == list(range(1, 21))
+    for horizon in range(1, 40):
+        stages = plane_stages(horizon, 6)
+        assert stages[0] == 1 and stages[-1] == horizon and np.all(np.diff(stages) > 0)
+    ctl = Mpc(LinearModel.hover(DT), MpcSettings(max_neighbours=3))
+    assert ctl._rows_plane.stop - ctl._rows_plane.start == 12 * 3  # 12 plane stages of 20, 3 slots
+
+
+def test_slack_blocks_start_where_asked_and_cover_every_plane_stage():
+    assert list(slack_blocks(12, (1, 3, 6, 9))) == [0, 1, 1, 2, 2, 2, 3, 3, 3, 4, 4, 4]
+    assert list(slack_blocks(3, (1, 3, 6, 9))) == [0, 1, 1]
+    assert list(slack_blocks(4, ())) == [0, 0, 0, 0]
+    ctl = Mpc(LinearModel.hover(DT), MpcSettings(max_neighbours=2))
+    assert ctl.ns == ctl.n_blocks * 2 == 10  # a slack per block and slot, not per stage and slot (40)
+
+
+def test_a_soft_plane_leaned_into_is_reported_per_stage_and_published_with_the_near_planes_only():
+    ctl = Mpc(LinearModel.hover(DT), MpcSettings(constraints="soft", max_neighbours=2))
+    x0 = hover_state([0, 0, 1.0])
+    builder = PlaneBuilder(ctl.n, 2, DT)
+    near = NeighbourTrack(1, x0[POS] + [0.05, 0, 0], np.zeros(3), state_tick=0)  # inside the margin
+    far = NeighbourTrack(2, x0[POS] + [0, 2.0, 0], np.zeros(3), state_tick=0)
+    planes = builder.build(0, ctl.ego_guess(x0), 0, [near, far])
+    r = ctl.solve(x0, steady_reference(ctl.n, x0[POS]), planes=planes)
+    assert r.ok
+    # the violation of each stage's own plane (what the drone leans into), falling as it gets out
+    assert r.slack[0, 0] > 0.1 and r.slack[0, 0] > r.slack[5, 0] and np.all(r.slack[:, 1] == 0.0)
+    stage, slot, coef, b = ctl.plane_rows(planes)
+    assert len(stage) == 12 * 2  # all of them
+    stage, slot, coef, b = ctl.plane_rows(planes, r.states, within_m=0.5)
+    assert set(slot.tolist()) == {0}  # the far neighbour's planes are not worth drawing
+    leaning = np.einsum("md,md->m", coef, r.states[stage][:, POS]) - b < 0
+    assert leaning.all() and len(stage) == np.count_nonzero(r.slack[:, 0] > 0)

@@ -114,6 +114,23 @@ def test_far_neighbours_are_ignored_and_the_nearest_fill_the_slots():
     assert list(planes.neighbour_ids) == [2, 4]
 
 
+def test_a_neighbour_keeps_its_slot_while_it_stays_among_the_nearest():
+    """Slots in distance order changed hands whenever two neighbours swapped ranks, and a slot that
+    changes hands turns its normals: a new factorisation of the QP."""
+    builder = PlaneBuilder(2, 2, DT, PlaneSettings(interaction_range_m=2.0))
+    ego = np.tile([0.0, 0.0, 1.0], (3, 1))
+
+    def at(*placed):
+        return [NeighbourTrack(i, np.array([d, 0, 1.0]), np.zeros(3), 0) for i, d in placed]
+
+    assert list(builder.build(0, ego, 0, at((1, 0.5), (2, 1.0))).neighbour_ids) == [1, 2]
+    assert list(builder.build(0, ego, 0, at((1, 1.0), (2, 0.5))).neighbour_ids) == [1, 2]  # swapped ranks
+    # a third comes nearer than 1: it takes the slot 1 leaves, 2 stays where it was
+    assert list(builder.build(0, ego, 0, at((1, 1.5), (2, 0.5), (3, 0.4))).neighbour_ids) == [3, 2]
+    assert list(builder.build(0, ego, 0, []).neighbour_ids) == [-1, -1]
+    assert list(builder.build(0, ego, 0, at((2, 0.5), (1, 0.4))).neighbour_ids) == [1, 2]  # afresh: distance order
+
+
 def _crowd(seed: int, m: int, horizon: int):
     rng = np.random.default_rng(seed)
     positions = rng.uniform([-1.5, -1.5, 0.5], [1.5, 1.5, 1.5], (m, 3))
