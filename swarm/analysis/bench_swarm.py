@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.analysis.floor import measure_in_own_process
 from swarm.core.choices import ControlInterface
-from swarm.core.scenario import circle_swap, with_overrides
+from swarm.core.scenario import circle_swap, to_toml, with_overrides
 from swarm.recording.reader import entity_paths
 from swarm.services.supervisor import Supervisor, new_run_id
 from swarm.shell.runtime import RunDir
@@ -142,8 +143,9 @@ def parse_aero(text: str) -> list[bool | None]:
 
 
 def run_one(n_drones: int, duration_s: float, clock: str, root: Path, flight: Flight = DEFAULT_FLIGHTS[0],
-            aero: bool | None = None) -> dict:
-    """aero: the world's aerodynamics on or off (None: the scenario's default)."""
+            aero: bool | None = None, floor: bool = False) -> dict:
+    """aero: the world's aerodynamics on or off (None: the scenario's default); floor: also fly the same
+    drones in one process on one core (swarm.analysis.floor) and add floor_* and distribution_overhead."""
     scenario = with_overrides(circle_swap(n_drones), clock=clock, duration_s=duration_s,
                               interface=flight.interface, control_hz=flight.control_hz, aero=aero)
     run_id = new_run_id()
@@ -169,7 +171,7 @@ def run_one(n_drones: int, duration_s: float, clock: str, root: Path, flight: Fl
     ticks = max(1, round(s["sim_time_s"] * scenario.world.control_hz))
     parts = run_dir.recording_parts()
     recording_bytes = sum(p.stat().st_size for p in parts if p.exists())
-    return {
+    row = {
         "drones": n_drones,
         "interface": str(flight.interface),
         "control_hz": flight.control_hz,
@@ -198,10 +200,17 @@ def run_one(n_drones: int, duration_s: float, clock: str, root: Path, flight: Fl
             "agents_max": round(max(a["rss_mb"] for a in agents), 1) if agents else None,
         },
     }
+    if floor:
+        row.update(measure_in_own_process(to_toml(scenario), duration_s))
+        rtf = row["real_time_factor"]
+        # what one process per drone, the bus and the services cost: under 1, the swarm beats the floor
+        row["distribution_overhead"] = round(row["floor_rtf"] / rtf, 3) if rtf else None
+    return row
 
 
 def run(counts: list[int], duration_s: float, clock: str = "lockstep", progress=None,
-        flights: tuple[Flight, ...] | list[Flight] = DEFAULT_FLIGHTS, aero: list[bool | None] | None = None) -> dict:
+        flights: tuple[Flight, ...] | list[Flight] = DEFAULT_FLIGHTS, aero: list[bool | None] | None = None,
+        floor: bool = False) -> dict:
     results = []
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as tmp:
         for flight in flights:
@@ -210,7 +219,7 @@ def run(counts: list[int], duration_s: float, clock: str = "lockstep", progress=
                     if progress:
                         said = "" if with_aero is None else f", aero {'on' if with_aero else 'off'}"
                         progress(f"{n} drones, {flight.label}{said}, {duration_s:g} s simulated, {clock}")
-                    results.append(run_one(n, duration_s, clock, Path(tmp), flight, with_aero))
+                    results.append(run_one(n, duration_s, clock, Path(tmp), flight, with_aero, floor))
     return {"results": results}
 
 

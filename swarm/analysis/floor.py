@@ -9,7 +9,11 @@ to this one's is what one process per drone, the bus and the services cost.
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
+import subprocess
+import sys
 import time
 from dataclasses import dataclass
 
@@ -20,7 +24,7 @@ from agents.control.pilot import Pilot
 from agents.control.planes import Neighbours
 from swarm.core.choices import ControlInterface
 from swarm.core.geometry import min_pairwise_distance
-from swarm.core.scenario import Scenario
+from swarm.core.scenario import Scenario, scenario_from_toml_text
 from world.aero import aero_params
 from world.physics import PhysicsWorld
 
@@ -32,6 +36,7 @@ class FloorRun:
     min_separation_m: float
     final_positions_m: np.ndarray  # (n, 3) in the scenario's drone order
     solve_ms_p50: float
+    ticks: int = 0
 
     @property
     def real_time_factor(self) -> float:
@@ -92,4 +97,37 @@ def fly_floor(scenario: Scenario, duration_s: float) -> FloorRun:
     finally:
         physics.close()
     return FloorRun(sim_time_s=ticks * w.control_dt_s, wall_time_s=wall, min_separation_m=float(min_sep),
-                    final_positions_m=final, solve_ms_p50=float(np.median(solve_ms)) if len(solve_ms) else 0.0)
+                    final_positions_m=final, solve_ms_p50=float(np.median(solve_ms)) if len(solve_ms) else 0.0,
+                    ticks=ticks)
+
+
+def floor_row(run: FloorRun) -> dict:
+    """What `swarm bench swarm --floor` adds to a row from this flight."""
+    return {"floor_rtf": round(run.real_time_factor, 3), "floor_min_separation_m": round(run.min_separation_m, 4),
+            "floor_solve_ms_p50": round(run.solve_ms_p50, 4),
+            "floor_ms_per_tick": round(run.wall_time_s * 1e3 / max(run.ticks, 1), 3)}
+
+
+def measure_in_own_process(scenario_toml: str, duration_s: float, timeout_s: float = 3600.0) -> dict:
+    """floor_row of the scenario (TOML text) flown by `python -m swarm.analysis.floor` pinned to one core:
+    a process of its own, so the pinning and its PyBullet client go with it."""
+    done = subprocess.run([sys.executable, "-m", "swarm.analysis.floor", "--duration", repr(duration_s)],
+                          input=scenario_toml, capture_output=True, text=True, timeout=timeout_s, check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"the floor flight failed: {done.stderr.strip()[-500:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The scenario (TOML) on stdin; one JSON line (floor_row) on stdout."""
+    parser = argparse.ArgumentParser(prog="python -m swarm.analysis.floor")
+    parser.add_argument("--duration", type=float, required=True)
+    args = parser.parse_args(argv)
+    scenario = scenario_from_toml_text(sys.stdin.read(), "<stdin>")
+    pin_to_one_core()
+    print(json.dumps(floor_row(fly_floor(scenario, args.duration))))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -142,6 +142,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--aero", default="", metavar="on,off",
                     help="the world's aerodynamics (ground effect, drag, wakes), each flown at every drone count "
                          "(default: the scenario's, on)")
+    sw.add_argument("--floor", action="store_true",
+                    help="also fly each row's drones in one process pinned to one core (pilots and physics, no bus "
+                         "or services): floor_rtf, and distribution_overhead = floor_rtf / real_time_factor")
     sw.add_argument("--json", action="store_true")
     sw.add_argument("--plot", default=None, metavar="FILE.png",
                     help="also write a PNG: real-time factor and CPU ms per tick per process vs drone count")
@@ -214,7 +217,7 @@ def _bench_swarm(args) -> int:
         raise UsageError(f"swarm bench swarm: --aero: {err}") from None
     plot = _png_path("swarm", args.plot)
     progress = _progress(args)
-    result = bench_swarm.run(counts, args.duration, args.clock, progress, flights, aero)
+    result = bench_swarm.run(counts, args.duration, args.clock, progress, flights, aero, floor=args.floor)
     if plot is not None:
         bench_swarm.plot(result["results"], plot)
     _print_json(result, args)
