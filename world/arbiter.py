@@ -245,6 +245,8 @@ class Arbiter:
         self.max_answer_age_ticks = max(math.ceil(MAX_ANSWER_AGE_S / control_dt_s - 1e-9), MAX_DELAY_TICKS + 1)
         self.max_rpm = max_rpm  # the motor limit the world's physics flies (world.physics: CF2X)
         self.setpoint_lower, self.setpoint_upper = setpoint_limits(CF2X)
+        self._setpoint_floor = self.setpoint_lower - SETPOINT_TOLERANCE  # what a command may ask, per setpoint
+        self._setpoint_ceiling = self.setpoint_upper + SETPOINT_TOLERANCE
         self.watchdog_ticks = max(1, round(WATCHDOG_S / control_dt_s))
         self.interface = interface  # the run's: how a drone is held before its agent has said otherwise
         self.join_clearance_m = join_clearance_m  # a new drone keeps this far from every other (0: no rule)
@@ -387,7 +389,8 @@ class Arbiter:
         slot = self.slots.get(cmd.drone_id)
         if slot is None or not slot.agent_alive:
             return Outcome()  # nobody's
-        refusal = self.out_of_range(cmd, tick)
+        rows = cmd.rows()
+        refusal = self.out_of_range(cmd, tick, rows)
         if refusal:
             return Outcome(refusal=refusal)
         if cmd.tick < slot.command_tick:
@@ -402,7 +405,7 @@ class Arbiter:
             if flyable:
                 if cmd.INTERFACE is not slot.interface:  # an agent that changes what it sends
                     self._fly_by(slot, cmd.INTERFACE)
-                slot.plans.add(first_tick, cmd.rows())
+                slot.plans.add(first_tick, rows)
                 if slot.first_command_tick < 0:
                     slot.first_command_tick = first_tick
             else:
@@ -428,7 +431,7 @@ class Arbiter:
             return Outcome(True, [self._resume(slot, tick, f"agent of drone {slot.drone_id} answers again")])
         return Outcome(changed=True)
 
-    def out_of_range(self, cmd: Command, tick: int) -> str:
+    def out_of_range(self, cmd: Command, tick: int, rows: np.ndarray | None = None) -> str:
         """Why a well-formed command cannot be an agent's answer ("" if it can): it answers a tick the
         world (at `tick`) has not published, or one more than max_answer_age_ticks before the tick
         it is taken at; it aims more than MAX_DELAY_TICKS past its tick (no agent plans further
@@ -442,14 +445,14 @@ class Arbiter:
         lead = cmd.first_tick - cmd.tick
         if not 0 <= lead <= MAX_DELAY_TICKS:
             return f"command for tick {cmd.tick} aims at tick {cmd.first_tick}: more than {MAX_DELAY_TICKS} ticks ahead"
-        rows = cmd.rows()
+        rows = cmd.rows() if rows is None else rows
         if cmd.INTERFACE is ControlInterface.MOTORS:
-            fastest = float(np.max(rows))
+            fastest = float(rows.max())
             if not fastest <= self.max_rpm + RPM_TOLERANCE:
                 return f"command for tick {cmd.tick}: {fastest:.1f} rpm is above the motor limit {self.max_rpm:.1f} rpm"
             return ""
-        outside = (rows < self.setpoint_lower - SETPOINT_TOLERANCE) | (rows > self.setpoint_upper + SETPOINT_TOLERANCE)
-        if np.any(outside):
+        outside = (rows < self._setpoint_floor) | (rows > self._setpoint_ceiling)
+        if outside.any():
             row, col = (int(i[0]) for i in np.nonzero(outside))
             return (f"command for tick {cmd.tick}: {SETPOINT_NAMES[col]} {rows[row, col]:.3g} is outside the attitude "
                     f"loop's [{self.setpoint_lower[col]:.3g}, {self.setpoint_upper[col]:.3g}]")

@@ -1,6 +1,6 @@
 """Linear MPC of one quadrotor on OSQP, built once with a fixed sparsity pattern and updated every step.
 
-Decision vector z = [x_0 .. x_N (12 each), du_0 .. du_{N-1} (4 each), slack (K), box slack (N)], inputs
+Decision vector z = [x_0 .. x_N (12 each), du_0 .. du_{N-1} (4 each), slack (B x K), box slack (N)], inputs
 in deviation coordinates du = u - u_hover. Cost (halved, as OSQP writes it):
     sum_k (x_k - xr_k)ᵀQ(x_k - xr_k) + (du_k - dur_k)ᵀR(du_k - dur_k) + (x_N - xr_N)ᵀP(x_N - xr_N)
     + sum slack_weight * s² + slack_linear_weight * s
@@ -8,10 +8,10 @@ Constraint rows, in this order:
     dynamics    x_0 = x_init;  A x_k + B du_k - x_{k+1} = 0
     states      position (optional box), |v| <= v_max, |angles| <= angle_max, stages 1..N
     inputs      0 <= F_i <= F_max per motor (through the mixer), T in [T_min, T_max]
-    planes      a_kjᵀ p_k + s_j >= b_kj, on the plane stages k (`plane_stages`: every one of the first
+    planes      a_kjᵀ p_k + s_bj >= b_kj, on the plane stages k (`plane_stages`: every one of the first
                 stages, thinner later), K neighbour slots (unused: lower bound -inf)
-    slacks      0 <= s_j <= inf (soft) or s_j = 0 (hard, and "none"): one per slot, its largest
-                violation over the horizon
+    slacks      0 <= s_bj <= inf (soft) or s_bj = 0 (hard, and "none"): one per slot j and block b of
+                plane stages (`slack_blocks`), its largest violation in the block
     terminal    H_f (x_N - xr_N) <= h_f (optional terminal set)
 Per step only q, l, u change; plane normals are rewritten (one refactorisation) only when one of them
 has turned by more than `normal_refresh_rad`, otherwise only the plane offsets move.

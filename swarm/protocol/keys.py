@@ -19,6 +19,7 @@ Layout::
 
 from __future__ import annotations
 
+import functools
 import re
 
 __all__ = [
@@ -217,6 +218,7 @@ def parse_alive(key: str) -> tuple[str, int | None]:
     return role, drone_id
 
 
+@functools.lru_cache(maxsize=4096)  # the world parses every command's key: the same few keys, 64 a tick
 def parse_agent_key(key: str) -> int:
     """``swarm/<run>/agents/<id>/<anything>`` -> drone id; raises KeyFormatError otherwise."""
     _, rest = _split_run(key)

@@ -605,7 +605,8 @@ class MotorCommand(_AimedCommand, Message):
 
     def rows(self) -> np.ndarray:
         """(1 + K, 4) rpm for the first tick and the K after it."""
-        return np.vstack((self.rpm, self.rpm_ahead)) if len(self.rpm_ahead) else self.rpm[None, :]
+        # (concatenate, not vstack: the world calls this for every command, and vstack's wrappers cost more)
+        return np.concatenate((self.rpm[None, :], self.rpm_ahead)) if len(self.rpm_ahead) else self.rpm[None, :]
 
 
 @dataclass(frozen=True, eq=False)
@@ -638,7 +639,8 @@ class AttitudeCommand(_AimedCommand, Message):
 
     def rows(self) -> np.ndarray:
         """(1 + K, 4) setpoints for the first tick and the K after it."""
-        return np.vstack((self.setpoint, self.setpoints_ahead)) if len(self.setpoints_ahead) else self.setpoint[None, :]
+        first = self.setpoint[None, :]
+        return np.concatenate((first, self.setpoints_ahead)) if len(self.setpoints_ahead) else first
 
 
 COMMAND_TYPES: tuple[type[MotorCommand] | type[AttitudeCommand], ...] = (MotorCommand, AttitudeCommand)
