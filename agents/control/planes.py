@@ -21,6 +21,7 @@ import numpy as np
 from swarm.core.scenario import MpcConfig
 
 _RUN_DEFAULTS = MpcConfig()  # a scenario's [mpc] defaults: the library's too
+SLOT_RANKS = ("approach", "distance")  # PlaneSettings.slot_rank
 PLAN_FRESH_TICKS = 6  # a neighbour's plan older than this is not used (it is treated as uncooperative)
 
 
@@ -125,6 +126,16 @@ class PlaneSettings:
     traffic_angle_rad: float = 0.15  # turn of the normals about +z that breaks head-on symmetry
     interaction_range_m: float = 3.0  # neighbours farther than this (now) are ignored
     expected_lag_ticks: int = 1  # data this old is normal on the bus; shifting the plan accounts for it
+    # which neighbours get the slots: those whose predicted paths come nearest to the ego drone's over the
+    # horizon ("approach"), or the nearest now ("distance"). In-process (swarm.analysis.floor, attitude@24)
+    # a 32-drone swap kept 0.215 m with 8 slots by approach and 0.214 m with 32 by distance (12 by
+    # distance: 0.078 m), at 40 % less solver time; 64 drones kept 0.211 m with 8 by approach, and
+    # came to 0.086 m with 32 by distance.
+    slot_rank: str = "approach"
+
+    def __post_init__(self):
+        if self.slot_rank not in SLOT_RANKS:
+            raise ValueError(f"slot_rank must be one of {', '.join(SLOT_RANKS)}, got {self.slot_rank!r}")
 
 
 @dataclass
@@ -221,19 +232,24 @@ class PlaneBuilder:
         ego_now = ego_predicted_m[0]
         now = neighbours.positions_m
         distances = np.linalg.norm(now - ego_now, axis=1)
-        order = np.argsort(distances, kind="stable")
-        order = order[distances[order] <= st.interaction_range_m]
-        self.saw_every_neighbour = len(order) <= self.n_slots  # the rest are out of range
-        order = order[: self.n_slots]
+        if st.slot_rank == "approach":
+            order, paths, has_plan, plan_ticks, cooperative = self._by_approach(
+                ego_predicted_m, distances, neighbours, tick_now, lead_ticks)
+        else:
+            order = np.argsort(distances, kind="stable")
+            order = order[distances[order] <= st.interaction_range_m]
+            self.saw_every_neighbour = len(order) <= self.n_slots  # the rest are out of range
+            order = order[: self.n_slots]
         k = len(order)
         if k == 0:
             self._slot_ids[:] = -1
             return planes
-        # every chosen neighbour's predicted path, then all planes at once: (N+1, k, 3)
-        paths, has_plan, plan_ticks = neighbours.predicted_paths(order, tick_now, self.n_stages, self.dt_s, lead_ticks)
+        if st.slot_rank != "approach":
+            # every chosen neighbour's predicted path, then all planes at once: (N+1, k, 3)
+            paths, has_plan, plan_ticks = neighbours.predicted_paths(order, tick_now, self.n_stages, self.dt_s, lead_ticks)
+            cooperative = has_plan & self._sees_us(ego_now, now, order)
         self.paths_m = paths
         state_ticks = neighbours.state_ticks[order]
-        cooperative = has_plan & self._sees_us(ego_now, now, order)
         age_ticks = tick_now - lead_ticks - np.where(cooperative, plan_ticks, state_ticks)
         slots = self._slots_for(neighbours.ids[order])
         planes.neighbour_ids[slots] = neighbours.ids[order]
@@ -256,6 +272,31 @@ class PlaneBuilder:
         planes.margins_m[:, slots] = (margin + st.max_speed_mps * age_s)[None, :]
         planes.active[:, slots] = True
         return planes
+
+    def _by_approach(self, ego_m: np.ndarray, distances: np.ndarray, neighbours: Neighbours, tick_now: int,
+                     lead_ticks: int):
+        """(order, paths, has_plan, plan_ticks, cooperative) with the slots given to the neighbours in
+        range whose predicted paths come nearest to ego_m (N+1, 3) over the horizon (scaled space). A
+        chosen one is cooperative when it has a plan and would choose us by the same rule: fewer than
+        n_slots of the others (us included) come nearer to it than we do."""
+        st = self.settings
+        everyone = np.arange(len(neighbours))
+        paths, has_plan, plan_ticks = neighbours.predicted_paths(everyone, tick_now, self.n_stages, self.dt_s, lead_ticks)
+        scaled = np.concatenate((ego_m[:, None, :], paths), axis=1) * self.scale  # (N+1, m+1, 3), us first
+        gap = scaled[:, 1:] - scaled[:, :1]
+        approach = np.sqrt(np.add.reduce(gap * gap, axis=2).min(axis=0))  # (m,)
+        in_range = np.flatnonzero(distances <= st.interaction_range_m)
+        self.saw_every_neighbour = len(in_range) <= self.n_slots
+        order = in_range[np.argsort(approach[in_range], kind="stable")][: self.n_slots]
+        if len(order) == 0:
+            return order, paths[:, order], has_plan[order], plan_ticks[order], has_plan[order]
+        # the chosen ones' approaches to everyone, us included: (k, m+1)
+        rel = scaled[:, None, :, :] - scaled[:, order + 1][:, :, None, :]
+        near = np.sqrt(np.add.reduce(rel * rel, axis=3).min(axis=0))
+        near[np.arange(len(order)), order + 1] = np.inf  # itself
+        closer = np.count_nonzero(near < near[:, :1], axis=1)
+        cooperative = has_plan[order] & (closer < self.n_slots)
+        return order, paths[:, order], has_plan[order], plan_ticks[order], cooperative
 
     def _sees_us(self, ego_now: np.ndarray, others_now: np.ndarray, chosen: np.ndarray) -> np.ndarray:
         """(k,) whether each chosen neighbour (rows of others_now) also has us among *its* nearest

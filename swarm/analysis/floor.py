@@ -64,7 +64,8 @@ def fly_floor(scenario: Scenario, duration_s: float) -> FloorRun:
         pilots = [Pilot(d.id, d.start, d.goal, config) for d in drones]
         ids = np.array([d.id for d in drones], dtype=np.int64)
         n, stages = len(drones), config.mpc.horizon + 1
-        trajectories = np.zeros((n, stages, 3))
+        trajectories = np.zeros((n, stages, 3))  # the plans of the tick before, as relayed
+        planned = np.zeros((n, stages, 3))  # this tick's
         plan_ticks = np.full(n, -1, dtype=np.int64)
         attitude = config.interface is ControlInterface.ATTITUDE
         ticks = int(round(duration_s / w.control_dt_s))
@@ -87,7 +88,8 @@ def fly_floor(scenario: Scenario, duration_s: float) -> FloorRun:
                     physics.set_setpoint(int(ids[i]), step.command)
                 else:
                     physics.set_rpm(int(ids[i]), step.command)
-                trajectories[i, : len(step.trajectory_m)] = step.trajectory_m
+                planned[i, : len(step.trajectory_m)] = step.trajectory_m
+            trajectories, planned = planned, trajectories  # seen by all at the next tick, as the world relays them
             plan_ticks[:] = tick
             flown = physics.all_setpoints() if attitude else np.array([pilot.model.mixer.wrench_from_rpm(r)
                                                                         for pilot, r in zip(pilots, physics.all_rpm())])

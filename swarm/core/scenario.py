@@ -113,9 +113,10 @@ class MpcConfig:
     # aero (swarm.core.wake.wake_vertical_scale), else 1 (a ball)
     vertical_scale: float | None = None
     slack_weight: float = 5e4
-    # planes against up to this many nearest neighbours (slots cost solver time). 16 was measured too
-    # few where 32 drones cross one point (down to 0.13 m in-process, every plane honoured); 31 kept 0.187 m
-    max_neighbours: int = 32
+    # planes against up to this many neighbours, those whose predicted paths come nearest over the
+    # horizon (agents.control.planes; slots cost solver time): 8 kept a 32-drone and a 64-drone swap
+    # through one point 0.21 m apart in-process, where 32 slots by distance now kept 32 drones but not 64
+    max_neighbours: int = 8
     q_position: float = PAPER_Q_POSITION
     q_other: float = PAPER_Q_OTHER
     r_input: float = PAPER_R_INPUT

@@ -131,6 +131,39 @@ def test_a_neighbour_keeps_its_slot_while_it_stays_among_the_nearest():
     assert list(builder.build(0, ego, 0, at((2, 0.5), (1, 0.4))).neighbour_ids) == [1, 2]  # afresh: distance order
 
 
+def test_ranked_by_approach_the_slots_go_to_the_neighbours_whose_paths_come_nearest():
+    builder = PlaneBuilder(4, 2, DT)  # (ranked by approach is the default)
+    ego = np.tile([0.0, 0.0, 1.0], (5, 1))
+    away = NeighbourTrack(1, np.array([0.5, 0, 1.0]), np.array([10.0, 0, 0]), 0)  # near now, leaving fast
+    coming = NeighbourTrack(2, np.array([0, 0.8, 1.0]), np.array([0, -9.0, 0]), 0)  # further, straight at us
+    still = NeighbourTrack(3, np.array([0, -0.7, 1.0]), np.zeros(3), 0)
+    assert sorted(builder.build(0, ego, 0, [away, coming, still]).neighbour_ids) == [1, 2]
+    by_distance = PlaneBuilder(4, 2, DT, PlaneSettings(slot_rank="distance"))
+    assert sorted(by_distance.build(0, ego, 0, [away, coming, still]).neighbour_ids) == [1, 3]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_ranked_by_approach_a_neighbour_is_cooperative_exactly_when_it_ranks_us_too(seed):
+    """Both sides of a pair decide from the same shared plans, so they agree on who keeps half the margin."""
+    horizon, m, slots = 6, 10, 3
+    rng = np.random.default_rng(seed)
+    start = rng.uniform([-1, -1, 0.5], [1, 1, 1.5], (m, 3))
+    plans = start[:, None, :] + np.arange(horizon + 1)[None, :, None] * DT * rng.uniform(-2, 2, (m, 1, 3)) * 10
+    builders = [PlaneBuilder(horizon, slots, DT) for _ in range(m)]
+    chosen, cooperative = {}, {}
+    for i in range(m):
+        rows = np.arange(m) != i
+        nbs = Neighbours(ids=np.flatnonzero(rows), positions_m=start[rows], velocities_mps=np.zeros((m - 1, 3)),
+                         state_ticks=np.zeros(m - 1, dtype=np.int64), plans_m=plans[rows],
+                         plan_ticks=np.zeros(m - 1, dtype=np.int64))
+        planes = builders[i].build(i, plans[i], 0, nbs)
+        chosen[i] = set(planes.neighbour_ids[planes.active[0]].tolist())
+        half = planes.margins_m[0] < builders[i].settings.safety_radius_m - 1e-12
+        cooperative[i] = set(planes.neighbour_ids[planes.active[0] & half].tolist())
+    for i in range(m):
+        assert cooperative[i] == {j for j in chosen[i] if i in chosen[j]}
+
+
 def _crowd(seed: int, m: int, horizon: int):
     rng = np.random.default_rng(seed)
     positions = rng.uniform([-1.5, -1.5, 0.5], [1.5, 1.5, 1.5], (m, 3))
