@@ -456,13 +456,12 @@ class Mpc:
         if not active.any():
             return False
         tol = INSIDE_MARGIN_TOLERANCE_M if tolerance_m is None else tolerance_m
-        reach = (self._plane_normals[0] * planes.scale) @ x0[POS]  # plane stage 0 is stage 1
+        reach = planes.world_coefficients(self._plane_normals[0]) @ x0[POS]  # plane stage 0 is stage 1
         return bool(np.any(active & (reach < self._stage_offsets(planes)[0] - tol)))
 
     def _stage_offsets(self, planes: PlaneSet) -> np.ndarray:
         """(S, K) the offsets b of the plane stages for the normals in the QP (which may be older ones)."""
-        idx = self._plane_stage_idx
-        return np.einsum("nkd,nkd->nk", self._plane_normals, planes.anchors_scaled[idx]) + planes.margins_m[idx]
+        return planes.offsets(self._plane_normals, self._plane_stage_idx)
 
     def _set_planes(self, planes: PlaneSet | None) -> bool:
         """Write plane offsets into l (and normals into A when they turned). Returns True if refactored."""
@@ -478,7 +477,7 @@ class Mpc:
             cos = np.einsum("nkd,nkd->nk", normals, self._plane_normals)
             if np.any(active & (cos < self._cos_refresh)):
                 self._plane_normals[:] = normals
-                coef = self._plane_normals * planes.scale
+                coef = planes.world_coefficients(self._plane_normals)
                 self.solver.update(Ax=coef.reshape(-1), Ax_idx=self._plane_data_idx)
                 self.counters.refactorisations += 1
                 refactor = True
@@ -492,7 +491,7 @@ class Mpc:
         if planes is None or self.k_slots == 0 or self.settings.constraints == "none":
             return out
         idx = self._plane_stage_idx
-        reach = np.einsum("nkd,nd->nk", self._plane_normals * planes.scale, states[self.plane_stages][:, POS])
+        reach = np.einsum("nkd,nd->nk", planes.world_coefficients(self._plane_normals), states[self.plane_stages][:, POS])
         gap = np.where(planes.active[idx], self._stage_offsets(planes) - reach, 0.0)
         out[idx] = np.maximum(gap, 0.0)
         return out
@@ -730,7 +729,7 @@ class Mpc:
         With the solve's predicted states (N+1, 12) and within_m: only the planes the plan comes within
         within_m of (each slot's nearest stage) and every one it leans into, the ones worth drawing."""
         row, slot = np.nonzero(planes.active[self._plane_stage_idx])
-        coef = (self._plane_normals * planes.scale)[row, slot]
+        coef = planes.world_coefficients(self._plane_normals)[row, slot]
         b = self._stage_offsets(planes)[row, slot]
         stage = self.plane_stages[row]
         if states is not None and within_m is not None and len(row):

@@ -167,9 +167,12 @@ class PlaneSet:
             scale=scale,
         )
 
-    def offsets(self, normals_scaled: np.ndarray) -> np.ndarray:
-        """(N, K) offsets b for the given normals (which may be older ones still in the QP)."""
-        return np.einsum("nkd,nkd->nk", normals_scaled, self.anchors_scaled) + self.margins_m
+    def offsets(self, normals_scaled: np.ndarray, stages: np.ndarray | None = None) -> np.ndarray:
+        """(N, K) offsets b for the given normals (which may be older ones still in the QP); with stages
+        (indices into 0..N-1), (len(stages), K) for those stages only, normals_scaled given for them."""
+        if stages is None:
+            return np.einsum("nkd,nkd->nk", normals_scaled, self.anchors_scaled) + self.margins_m
+        return np.einsum("nkd,nkd->nk", normals_scaled, self.anchors_scaled[stages]) + self.margins_m[stages]
 
     def world_coefficients(self, normals_scaled: np.ndarray) -> np.ndarray:
         """(N, K, 3) row coefficients a = S n acting on world positions."""
@@ -232,22 +235,11 @@ class PlaneBuilder:
         ego_now = ego_predicted_m[0]
         now = neighbours.positions_m
         distances = np.linalg.norm(now - ego_now, axis=1)
-        if st.slot_rank == "approach":
-            order, paths, has_plan, plan_ticks, cooperative = self._by_approach(
-                ego_predicted_m, distances, neighbours, tick_now, lead_ticks)
-        else:
-            order = np.argsort(distances, kind="stable")
-            order = order[distances[order] <= st.interaction_range_m]
-            self.saw_every_neighbour = len(order) <= self.n_slots  # the rest are out of range
-            order = order[: self.n_slots]
-        k = len(order)
-        if k == 0:
+        rank = self._by_approach if st.slot_rank == "approach" else self._by_distance
+        order, paths, plan_ticks, cooperative = rank(ego_predicted_m, distances, neighbours, tick_now, lead_ticks)
+        if len(order) == 0:
             self._slot_ids[:] = -1
             return planes
-        if st.slot_rank != "approach":
-            # every chosen neighbour's predicted path, then all planes at once: (N+1, k, 3)
-            paths, has_plan, plan_ticks = neighbours.predicted_paths(order, tick_now, self.n_stages, self.dt_s, lead_ticks)
-            cooperative = has_plan & self._sees_us(ego_now, now, order)
         self.paths_m = paths
         state_ticks = neighbours.state_ticks[order]
         age_ticks = tick_now - lead_ticks - np.where(cooperative, plan_ticks, state_ticks)
@@ -273,9 +265,21 @@ class PlaneBuilder:
         planes.active[:, slots] = True
         return planes
 
+    def _by_distance(self, ego_m: np.ndarray, distances: np.ndarray, neighbours: Neighbours, tick_now: int,
+                     lead_ticks: int):
+        """(order, paths (N+1, k, 3), plan_ticks, cooperative) with the slots given to the nearest
+        neighbours in range now."""
+        order = np.argsort(distances, kind="stable")
+        order = order[distances[order] <= self.settings.interaction_range_m]
+        self.saw_every_neighbour = len(order) <= self.n_slots  # the rest are out of range
+        order = order[: self.n_slots]
+        paths, has_plan, plan_ticks = neighbours.predicted_paths(order, tick_now, self.n_stages, self.dt_s, lead_ticks)
+        cooperative = has_plan & self._sees_us(ego_m[0], neighbours.positions_m, order)
+        return order, paths, plan_ticks, cooperative
+
     def _by_approach(self, ego_m: np.ndarray, distances: np.ndarray, neighbours: Neighbours, tick_now: int,
                      lead_ticks: int):
-        """(order, paths, has_plan, plan_ticks, cooperative) with the slots given to the neighbours in
+        """(order, paths, plan_ticks, cooperative) with the slots given to the neighbours in
         range whose predicted paths come nearest to ego_m (N+1, 3) over the horizon (scaled space). A
         chosen one is cooperative when it has a plan and would choose us by the same rule: fewer than
         n_slots of the others (us included) come nearer to it than we do."""
@@ -289,14 +293,14 @@ class PlaneBuilder:
         self.saw_every_neighbour = len(in_range) <= self.n_slots
         order = in_range[np.argsort(approach[in_range], kind="stable")][: self.n_slots]
         if len(order) == 0:
-            return order, paths[:, order], has_plan[order], plan_ticks[order], has_plan[order]
+            return order, paths[:, order], plan_ticks[order], has_plan[order]
         # the chosen ones' approaches to everyone, us included: (k, m+1)
         rel = scaled[:, None, :, :] - scaled[:, order + 1][:, :, None, :]
         near = np.sqrt(np.add.reduce(rel * rel, axis=3).min(axis=0))
         near[np.arange(len(order)), order + 1] = np.inf  # itself
         closer = np.count_nonzero(near < near[:, :1], axis=1)
         cooperative = has_plan[order] & (closer < self.n_slots)
-        return order, paths[:, order], has_plan[order], plan_ticks[order], cooperative
+        return order, paths[:, order], plan_ticks[order], cooperative
 
     def _sees_us(self, ego_now: np.ndarray, others_now: np.ndarray, chosen: np.ndarray) -> np.ndarray:
         """(k,) whether each chosen neighbour (rows of others_now) also has us among *its* nearest

@@ -14,8 +14,10 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -24,7 +26,7 @@ from agents.control.pilot import Pilot
 from agents.control.planes import Neighbours
 from swarm.core.choices import ControlInterface
 from swarm.core.geometry import min_pairwise_distance
-from swarm.core.scenario import Scenario, scenario_from_toml_text
+from swarm.core.scenario import Scenario, load_scenario
 from world.aero import aero_params
 from world.physics import PhysicsWorld
 
@@ -112,22 +114,29 @@ def floor_row(run: FloorRun) -> dict:
 
 def measure_in_own_process(scenario_toml: str, duration_s: float, timeout_s: float = 3600.0) -> dict:
     """floor_row of the scenario (TOML text) flown by `python -m swarm.analysis.floor` pinned to one core:
-    a process of its own, so the pinning and its PyBullet client go with it."""
-    done = subprocess.run([sys.executable, "-m", "swarm.analysis.floor", "--duration", repr(duration_s)],
-                          input=scenario_toml, capture_output=True, text=True, timeout=timeout_s, check=False)
-    if done.returncode != 0:
-        raise RuntimeError(f"the floor flight failed: {done.stderr.strip()[-500:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    a process of its own, so the pinning and its PyBullet client go with it. The row comes back in a file,
+    as a study's runner hands back its row (swarm.analysis.runner)."""
+    with tempfile.TemporaryDirectory(prefix="swarm-floor-") as tmp:
+        scenario_path, row_path = Path(tmp) / "scenario.toml", Path(tmp) / "row.json"
+        scenario_path.write_text(scenario_toml)
+        done = subprocess.run([sys.executable, "-m", "swarm.analysis.floor", str(scenario_path), str(row_path),
+                               "--duration", repr(duration_s)],
+                              capture_output=True, text=True, timeout=timeout_s, check=False, stdin=subprocess.DEVNULL)
+        if done.returncode != 0 or not row_path.is_file():
+            raise RuntimeError(f"the floor flight failed ({done.returncode}): {done.stderr.strip()[-500:]}")
+        return json.loads(row_path.read_text())
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The scenario (TOML) on stdin; one JSON line (floor_row) on stdout."""
+    """Fly SCENARIO (TOML) for --duration s on one core; write its floor_row to ROW (JSON)."""
     parser = argparse.ArgumentParser(prog="python -m swarm.analysis.floor")
+    parser.add_argument("scenario", type=Path)
+    parser.add_argument("row", type=Path)
     parser.add_argument("--duration", type=float, required=True)
     args = parser.parse_args(argv)
-    scenario = scenario_from_toml_text(sys.stdin.read(), "<stdin>")
+    scenario = load_scenario(str(args.scenario))
     pin_to_one_core()
-    print(json.dumps(floor_row(fly_floor(scenario, args.duration))))
+    args.row.write_text(json.dumps(floor_row(fly_floor(scenario, args.duration))))
     return 0
 
 
