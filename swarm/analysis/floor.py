@@ -74,13 +74,14 @@ def fly_floor(scenario: Scenario, duration_s: float) -> FloorRun:
         solve_ms = np.zeros(ticks * n)
         min_sep = np.inf
         flown = None
+        others_of = ~np.eye(n, dtype=bool)  # row i: every drone but i
         started = time.perf_counter()
         for tick in range(ticks):
             st = physics.states()
             x = st.state12
             min_sep = min(min_sep, min_pairwise_distance(st.position))
             for i, pilot in enumerate(pilots):
-                others = np.arange(n) != i
+                others = others_of[i]
                 neighbours = Neighbours(ids=ids[others], positions_m=st.position[others], velocities_mps=st.velocity[others],
                                         state_ticks=np.full(n - 1, tick, dtype=np.int64), plans_m=trajectories[others],
                                         plan_ticks=plan_ticks[others])
