@@ -24,7 +24,10 @@ BROWSER_ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swif
 VIEWPORT = {"width": 1280, "height": 800}
 WORLD_VIEW = (slice(60, 640), slice(200, 660))  # rows, columns of the 3-D view in the default blueprint
 COLOUR_TOLERANCE = 40  # per channel: shading and blending move the drawn colours a little
-MIN_PIXELS = 150
+# each of the two drones' colour (its box, trail and plan) drawn on at least this many pixels: 118 and 127
+# at the end of the 2-drone run, where they are far apart and no plane is drawn (before issue 26 every
+# plane of every stage was, in the drone's colour, and 150 was the threshold); an empty view has none
+MIN_PIXELS = 80
 
 
 def _serve(tmp_path, *args: str) -> tuple[subprocess.Popen, str]:
