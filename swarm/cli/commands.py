@@ -282,7 +282,13 @@ def view(args) -> int:
 
 
 def _serve_web(paths: list[Path], listen: str | None, port: int | None) -> int:
-    """`swarm view --web`: rerun's web viewer of these recordings until Ctrl-C (then nothing is left)."""
+    """`swarm view --web`: rerun's web viewer of these recordings until Ctrl-C or SIGTERM (then nothing is
+    left: the server runs in a session of its own, which a signal to this process alone never reached)."""
+
+    def on_term(_signum, _frame):
+        raise KeyboardInterrupt
+
+    old_term = signal.signal(signal.SIGTERM, on_term)
     web = WebViewer(paths, bind=listen or "127.0.0.1", web_port=port)
     try:
         web.wait_ready()
@@ -293,9 +299,10 @@ def _serve_web(paths: list[Path], listen: str | None, port: int | None) -> int:
     except RuntimeError as err:
         raise UsageError(f"swarm view --web: {err}") from None
     except KeyboardInterrupt:
-        return 0  # Ctrl-C is how a server is stopped
+        return 0  # Ctrl-C (or a TERM) is how a server is stopped
     finally:
         web.stop()
+        signal.signal(signal.SIGTERM, old_term)
 
 
 def scenarios(args) -> int:

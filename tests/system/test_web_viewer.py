@@ -142,6 +142,28 @@ def test_a_live_run_streams_to_a_web_viewer_that_stops_with_the_run(tmp_path):
         kill_run_processes(tmp_path)
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_a_terminated_web_viewer_leaves_no_server_behind(tmp_path, flown_run):
+    """A TERM (kill, timeout, a service manager) stops `swarm view --web` like Ctrl-C: its rerun server runs
+    in a session of its own and was left serving, and spinning, after one."""
+    proc, url = _serve(tmp_path, str(flown_run))
+    port = int(url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1])
+    try:
+        assert _pids_serving(port)
+        proc.terminate()
+        assert proc.wait(30) == 0
+        deadline = time.monotonic() + 10
+        while _pids_serving(port) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _pids_serving(port)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in _pids_serving(port):
+            os.kill(pid, signal.SIGKILL)
+
+
 def test_view_flags_are_checked_before_anything_starts(tmp_path):
     for args, words in ((("view", "--web", "--port", "0", str(tmp_path)), "not a port number"),
                         (("view", "--web", "--listen", "somewhere", str(tmp_path)), "not an IPv4 address"),
