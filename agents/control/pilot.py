@@ -119,7 +119,9 @@ class Pilot:
             rows = near_rows(neighbours.positions_m, ego_m[0])
             if len(rows) == 0:
                 return None
-            paths, _, _ = neighbours.predicted_paths(rows, tick_now, self.n, self.config.dt_s, lead_ticks)
+            everyone = self.planes.everyone_paths_m  # predicted this tick by the planes' ranking
+            paths = (everyone[:, rows] if everyone is not None
+                     else neighbours.predicted_paths(rows, tick_now, self.n, self.config.dt_s, lead_ticks)[0])
         if paths.shape[1] == 0:
             return None
         params = self.model.params

@@ -179,6 +179,12 @@ class PlaneSet:
         return normals_scaled * self.scale
 
 
+def _norms(vectors: np.ndarray, axis: int) -> np.ndarray:
+    """Euclidean norms along axis: what np.linalg.norm computes for real arrays (the same sums, so the
+    same bits), without its checks and dispatch, which cost more than the sums at these sizes."""
+    return np.sqrt(np.add.reduce(vectors * vectors, axis=axis))
+
+
 class PlaneBuilder:
     """Builds a PlaneSet each control step; allocation happens once here, not per step."""
 
@@ -195,6 +201,9 @@ class PlaneBuilder:
         # reads them: agents.control.pilot), and whether that build looked at all of the neighbours
         self.paths_m = self._no_paths
         self.saw_every_neighbour = True
+        # every neighbour's predicted path (N+1, m, 3) when the last build's ranking predicted them all
+        # (by approach), else None: the wake prediction takes its rows from it instead of a second prediction
+        self.everyone_paths_m: np.ndarray | None = None
         self._slot_ids = np.full(n_slots, -1, dtype=np.int64)  # the neighbour in each slot at the last build
 
     def _slots_for(self, ids: np.ndarray) -> np.ndarray:
@@ -228,13 +237,14 @@ class PlaneBuilder:
         if not isinstance(neighbours, Neighbours):
             neighbours = Neighbours.from_tracks(neighbours)
         self.paths_m = self._no_paths
+        self.everyone_paths_m = None
         self.saw_every_neighbour = self.n_slots > 0
         if len(neighbours) == 0 or self.n_slots == 0:
             self._slot_ids[:] = -1
             return planes
         ego_now = ego_predicted_m[0]
         now = neighbours.positions_m
-        distances = np.linalg.norm(now - ego_now, axis=1)
+        distances = _norms(now - ego_now, axis=1)
         rank = self._by_approach if st.slot_rank == "approach" else self._by_distance
         order, paths, plan_ticks, cooperative = rank(ego_predicted_m, distances, neighbours, tick_now, lead_ticks)
         if len(order) == 0:
@@ -248,7 +258,7 @@ class PlaneBuilder:
         others = paths[1:] * self.scale
         ego = (ego_predicted_m[1:] * self.scale)[:, None, :]
         diff = ego - others
-        norm = np.linalg.norm(diff, axis=2)
+        norm = _norms(diff, axis=2)
         degenerate = norm < 1e-6
         if degenerate.any():  # coincident predictions: split by id so the two pick opposite sides
             side = np.where(ego_id > neighbours.ids[order], 1.0, -1.0)
@@ -286,6 +296,7 @@ class PlaneBuilder:
         st = self.settings
         everyone = np.arange(len(neighbours))
         paths, has_plan, plan_ticks = neighbours.predicted_paths(everyone, tick_now, self.n_stages, self.dt_s, lead_ticks)
+        self.everyone_paths_m = paths
         scaled = np.concatenate((ego_m[:, None, :], paths), axis=1) * self.scale  # (N+1, m+1, 3), us first
         gap = scaled[:, 1:] - scaled[:, :1]
         approach = np.sqrt(np.add.reduce(gap * gap, axis=2).min(axis=0))  # (m,)
