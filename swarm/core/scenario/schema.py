@@ -1,10 +1,10 @@
-"""Scenarios: the TOML files that describe one swarm experiment (world, MPC, planner, drones).
+"""The scenario schema: the frozen dataclasses a scenario file fills, and their validation.
 
-`load_scenario` reads a built-in name ("swap4") or a path into frozen dataclasses; every problem is a
+`scenario_from_dict` checks a dict shaped like the TOML file and builds a `Scenario`; every problem is a
 `ScenarioError` whose message is one line naming the source and the offending key path, e.g.
-``scenario swap4.toml: mpc.horizon: must be an integer in [1, 400], got 0``. `to_toml` writes a
-scenario back out; `circle_swap` builds the default N-drone swap; `with_overrides` applies changes
-(clock, duration, drone count, any section field) and re-validates.
+``scenario swap4.toml: mpc.horizon: must be an integer in [1, 400], got 0``. `scenario_to_dict` is its
+inverse and `validate_scenario` re-checks a hand-built Scenario. Reading and writing files lives in
+swarm.core.scenario.files, the built-in layouts and overrides in swarm.core.scenario.builders.
 
 Units: metres, seconds, radians. TOML keys are exactly the dataclass field names.
 """
@@ -16,11 +16,8 @@ import difflib
 import enum
 import json
 import math
-import os
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +40,6 @@ Bounds = tuple[Vec3, Vec3]
 DEFAULT_BOUNDS: Bounds = ((-2.0, -2.0, 0.0), (2.0, 2.0, 2.5))
 MAX_DRONE_ID = 999
 MAX_FAULT_DELAY_MS = 10_000.0
-START_SPACING_FACTOR = 2.5  # circle_swap: neighbours start >= this many safety radii apart
 # Every predicted position of a drone's MPC stays this far above the floor of world.bounds (the ground):
 # a dive to dodge a neighbour, flown late on a loaded machine, otherwise ends on the ground.
 FLOOR_CLEARANCE_M = 0.25
@@ -584,68 +580,7 @@ def scenario_from_dict(
 
 
 # ---------------------------------------------------------------------------------------------------
-# Loading files and built-ins
-# ---------------------------------------------------------------------------------------------------
-
-
-def _builtin_files() -> dict[str, Any]:
-    """Built-in scenario name -> package resource."""
-    folder = resources.files(__package__ or "swarm") / "scenarios"
-    if not folder.is_dir():
-        return {}
-    entries = (e for e in folder.iterdir() if e.name.endswith(".toml") and e.is_file())
-    return {e.name[: -len(".toml")]: e for e in sorted(entries, key=lambda e: e.name)}
-
-
-def _scenario_from_bytes(data: bytes, source: str, allow_no_drones: bool) -> Scenario:
-    try:
-        raw = tomllib.loads(data.decode("utf-8"))
-    except UnicodeDecodeError as err:
-        raise ScenarioError(source, "", f"not UTF-8 text (bad byte at offset {err.start})") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(source, "", f"invalid TOML: {err}") from None
-    return scenario_from_dict(raw, source, allow_no_drones=allow_no_drones)
-
-
-def scenario_from_toml_text(text: str, source: str = "<text>", *, allow_no_drones: bool = True) -> Scenario:
-    """Parse scenario TOML handed over as text (e.g. by the world to a joining agent)."""
-    return _scenario_from_bytes(text.encode("utf-8"), source, allow_no_drones)
-
-
-def _looks_like_name(text: str) -> bool:
-    return not text.endswith(".toml") and "/" not in text and os.sep not in text
-
-
-def load_scenario(name_or_path: str | os.PathLike[str], *, allow_no_drones: bool = False) -> Scenario:
-    """Load a built-in by name (no ".toml", e.g. "swap4") or a scenario file by path."""
-    text = os.fspath(name_or_path)
-    builtins = _builtin_files()
-    if _looks_like_name(text) and text in builtins:
-        return _scenario_from_bytes(builtins[text].read_bytes(), f"{text}.toml", allow_no_drones)
-    try:
-        data = Path(text).read_bytes()
-    except FileNotFoundError:
-        extra = ""
-        if _looks_like_name(text):
-            extra = f" and no built-in of that name (built-ins: {', '.join(builtins)})"
-        raise ScenarioError(text, "", f"file not found{extra}") from None
-    except OSError as err:
-        raise ScenarioError(text, "", f"cannot read file: {err.strerror or err}") from None
-    return _scenario_from_bytes(data, text, allow_no_drones)
-
-
-def builtin_scenarios() -> dict[str, str]:
-    """Built-in scenario name -> its one-line description, sorted by name."""
-    return {name: load_scenario(name).description for name in _builtin_files()}
-
-
-def validate_scenario(scenario: Scenario, *, allow_no_drones: bool = False) -> Scenario:
-    """Re-check a hand-built Scenario; returns the normalised, validated copy."""
-    return scenario_from_dict(scenario_to_dict(scenario), scenario.name, allow_no_drones=allow_no_drones)
-
-
-# ---------------------------------------------------------------------------------------------------
-# Writing: dataclasses -> dict -> TOML
+# Writing: dataclasses -> dict (the shape of the TOML file)
 # ---------------------------------------------------------------------------------------------------
 
 
@@ -665,203 +600,6 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     """The scenario as plain dicts/lists, shaped like the TOML file (optional None fields omitted)."""
     return _plain(scenario)
 
-
-def _toml_string(text: str) -> str:
-    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")
-
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ValueError(f"cannot write non-finite number {value!r}")
-        return repr(value)
-    if isinstance(value, str):
-        return _toml_string(value)
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {type(value).__name__} as TOML")
-
-
-def _toml_table(header: str, table: Mapping[str, Any]) -> list[str]:
-    return ["", header] + [f"{key} = {_toml_value(value)}" for key, value in table.items()]
-
-
-def to_toml(scenario: Scenario) -> str:
-    """The scenario as TOML text for this schema; `load_scenario` reads it back to an equal Scenario."""
-    d = scenario_to_dict(scenario)
-    world = dict(d["world"])
-    obstacles = world.pop("obstacles")
-    lines = [f"name = {_toml_string(d['name'])}", f"description = {_toml_string(d['description'])}"]
-    lines += _toml_table("[world]", world)
-    for obstacle in obstacles:
-        lines += _toml_table("[[world.obstacles]]", obstacle)
-    lines += _toml_table("[mpc]", d["mpc"]) + _toml_table("[planner]", d["planner"])
-    for drone in d["drones"]:
-        lines += _toml_table("[[drones]]", drone)
-    for fault in d.get("faults", []):
-        lines += _toml_table("[[faults]]", fault)
-    return "\n".join(lines) + "\n"
-
-
-# ---------------------------------------------------------------------------------------------------
-# Building: circle swaps and overrides
-# ---------------------------------------------------------------------------------------------------
-
-
-def _circle_radius_m(n_drones: int, radius_m: float, safety_radius_m: float) -> float:
-    """The smallest radius >= radius_m at which neighbours sit >= START_SPACING_FACTOR safety radii apart."""
-    if n_drones < 2:
-        return radius_m
-    needed_m = START_SPACING_FACTOR * safety_radius_m / (2.0 * math.sin(math.pi / n_drones))
-    return max(radius_m, needed_m * (1.0 + 1e-9))
-
-
-def _circle_drones(
-    n_drones: int, radius_m: float, height_m: float, center_xy_m: tuple[float, float]
-) -> list[dict[str, Any]]:
-    """Drones equally spaced on a horizontal circle, each flying to the antipodal point."""
-    cx, cy = center_xy_m
-    drones = []
-    for i in range(n_drones):
-        angle_rad = 2.0 * math.pi * i / n_drones
-        dx, dy = radius_m * math.cos(angle_rad), radius_m * math.sin(angle_rad)
-        drones.append({"id": i, "start": [cx + dx, cy + dy, height_m], "goal": [cx - dx, cy - dy, height_m]})
-    return drones
-
-
-def _circle_bounds(radius_m: float, height_m: float, center_xy_m: tuple[float, float]) -> list[list[float]]:
-    """Default bounds, grown in 0.5 m steps to keep >= 1 m of room around the circle."""
-    half_m = max(DEFAULT_BOUNDS[1][0], math.ceil((radius_m + 1.0) * 2.0) / 2.0)
-    top_m = max(DEFAULT_BOUNDS[1][2], math.ceil((height_m + 1.0) * 2.0) / 2.0)
-    cx, cy = center_xy_m
-    return [[cx - half_m, cy - half_m, 0.0], [cx + half_m, cy + half_m, top_m]]
-
-
-def _union_bounds(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
-    return [[min(x, y) for x, y in zip(a[0], b[0])], [max(x, y) for x, y in zip(a[1], b[1])]]
-
-
-def circle_swap(
-    n_drones: int,
-    radius_m: float = 1.0,
-    height_m: float = 1.0,
-    *,
-    safety_radius_m: float = MpcConfig.safety_radius_m,
-    center_xy_m: tuple[float, float] = (0.0, 0.0),
-    **overrides: Any,
-) -> Scenario:
-    """N drones equally spaced on a horizontal circle swapping to the antipodal points.
-
-    The radius grows with N so that neighbours start >= 2.5 safety radii apart; the bounds grow to fit.
-    `overrides` are applied as in `with_overrides` (e.g. clock="realtime", duration_s=20, horizon=30).
-    """
-    src = "circle_swap"
-    try:
-        n = _check_int(n_drones, "n_drones", _Range(1, MAX_DRONE_ID + 1))
-        radius = _check_float(radius_m, "radius_m", _Range(0, 1e3, True))
-        height = _check_float(height_m, "height_m", _Range(0, 1e3, True))
-        safety = _check_float(safety_radius_m, "safety_radius_m", _Range(0, 5, True))
-        center = _check_floats(center_xy_m, "center_xy_m", 2, "an [x, y] point in metres")
-    except _Invalid as err:
-        raise ScenarioError(src, err.key_path, err.reason) from None
-    radius = _circle_radius_m(n, radius, safety)
-    d = {
-        "name": f"circle{n}",
-        "description": f"{n} drones on a {radius:.2f} m circle swap to the antipodal points",
-        "world": {"bounds": _circle_bounds(radius, height, center)},  # type: ignore[arg-type]
-        "mpc": {"safety_radius_m": safety},
-        "drones": _circle_drones(n, radius, height, center),  # type: ignore[arg-type]
-    }
-    _apply_changes(d, overrides, src)
-    return scenario_from_dict(d, src)
-
-
-_OVERRIDE_ALIASES = {"duration": "duration_s", "drone_count": "n_drones", "drones_count": "n_drones"}
-_SECTION_OF_KEY = {
-    **{name: "world" for name in _field_names(WorldConfig)},
-    **{name: "mpc" for name in _field_names(MpcConfig)},
-    **{name: "planner" for name in _field_names(PlannerConfig)},
-}
-_TOP_LEVEL_KEYS = ("name", "description", "drones", "faults")
-
-
-def _apply_changes(d: dict[str, Any], changes: Mapping[str, Any], source: str) -> None:
-    """Set each change (a top-level key or any section field, by bare name) in the dict, in place."""
-    for key, value in changes.items():
-        key = _OVERRIDE_ALIASES.get(key, key)
-        if value is None or key == "n_drones":
-            continue
-        if key in _TOP_LEVEL_KEYS:
-            d[key] = _plain(value)
-        elif key in _SECTION_OF_KEY:
-            d.setdefault(_SECTION_OF_KEY[key], {})[key] = _plain(value)
-        else:
-            allowed = (*_TOP_LEVEL_KEYS, "n_drones", *_SECTION_OF_KEY)
-            raise ScenarioError(source, "overrides", _unknown_key_reason(key, allowed))
-
-
-def _resize_drones(d: dict[str, Any], n_drones: Any, source: str) -> None:
-    """Keep the first n drones; to add drones to an obstacle-free world, re-lay them out as a circle swap."""
-    try:
-        n = _check_int(n_drones, "n_drones", _Range(1, MAX_DRONE_ID + 1))
-    except _Invalid as err:
-        raise ScenarioError(source, err.key_path, err.reason) from None
-    drones, world = d.get("drones", []), d.setdefault("world", {})
-    if n <= len(drones):
-        d["drones"] = drones[:n]
-        return
-    if world.get("obstacles"):
-        counts = f"{len(drones)} defined, {n} wanted"
-        reason = f"cannot add drones to a world with obstacles automatically ({counts})"
-        raise ScenarioError(source, "n_drones", reason)
-    lower, upper = world.get("bounds", _plain(DEFAULT_BOUNDS))
-    center = ((lower[0] + upper[0]) / 2.0, (lower[1] + upper[1]) / 2.0)
-    height = sum(s["start"][2] for s in drones) / len(drones) if drones else 1.0
-    safety = d.get("mpc", {}).get("safety_radius_m", MpcConfig.safety_radius_m)
-    radius = _circle_radius_m(n, 1.0, safety)
-    d["drones"] = _circle_drones(n, radius, height, center)
-    world["bounds"] = _union_bounds([list(lower), list(upper)], _circle_bounds(radius, height, center))
-
-
-def with_overrides(scenario: Scenario, **changes: Any) -> Scenario:
-    """A new, re-validated Scenario with changes applied. A value of None leaves that field unchanged.
-
-    Keys: name, description, drones (DroneSpecs or dicts), n_drones (alias drone_count: keep the first
-    N drones, or re-lay out N drones as a circle swap if the world has no obstacles), duration (alias of
-    duration_s), and any field of [world], [mpc] or [planner] by its bare name (clock, horizon, ...).
-    """
-    source = f"{scenario.name} (overrides)"
-    d = scenario_to_dict(scenario)
-    _apply_changes(d, changes, source)
-    n_drones = next((v for k, v in changes.items() if _OVERRIDE_ALIASES.get(k, k) == "n_drones"), None)
-    if n_drones is not None:
-        _resize_drones(d, n_drones, source)
-    return scenario_from_dict(d, source, allow_no_drones=not scenario.drones and n_drones is None)
-
-
-__all__ = [
-    "DEFAULT_BOUNDS",
-    "FLOOR_CLEARANCE_M",
-    "Bounds",
-    "DroneSpec",
-    "FaultSpec",
-    "MpcConfig",
-    "Obstacle",
-    "PlannerConfig",
-    "Scenario",
-    "ScenarioError",
-    "Vec3",
-    "WorldConfig",
-    "builtin_scenarios",
-    "circle_swap",
-    "load_scenario",
-    "scenario_from_dict",
-    "scenario_to_dict",
-    "to_toml",
-    "validate_scenario",
-    "with_overrides",
-]
+def validate_scenario(scenario: Scenario, *, allow_no_drones: bool = False) -> Scenario:
+    """Re-check a hand-built Scenario; returns the normalised, validated copy."""
+    return scenario_from_dict(scenario_to_dict(scenario), scenario.name, allow_no_drones=allow_no_drones)
