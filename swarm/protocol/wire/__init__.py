@@ -1,0 +1,81 @@
+"""Wire format of every message on the swarm bus.
+
+Each message is a frozen dataclass with ``pack() -> bytes`` and ``Cls.unpack(bytes)``; ``decode(bytes)``
+dispatches on the type tag. The parts: `codec` (the field specs, the Message base, msgpack encoding and
+its limits; the only module of the project that imports msgpack) and `messages` (the message classes
+and their constants), which builds on the codec.
+"""
+
+from swarm.protocol.wire.codec import (
+    ERROR_KINDS,
+    MAX_MESSAGE_BYTES,
+    SCHEMA_VERSION,
+    Message,
+    WireError,
+    decode,
+    raw_pack,
+    raw_unpack,
+)
+from swarm.protocol.wire.messages import (
+    COMMAND_TYPES,
+    EARLIER_STATS_COLUMNS,
+    MAX_DRONES,
+    MAX_EARLIER_TICKS,
+    MAX_HORIZON,
+    MAX_LEAD_TICKS,
+    MAX_PLANES,
+    MAX_REFERENCE_POINTS,
+    MAX_SCENARIO_CHARS,
+    MAX_TEXT_CHARS,
+    MAX_WAYPOINTS,
+    MESSAGE_TYPES,
+    PATH_STATUSES,
+    PLANES_EVERY_TICKS,
+    AttitudeCommand,
+    Control,
+    DroneMode,
+    DroneStates,
+    Event,
+    JoinReply,
+    JoinRequest,
+    MotorCommand,
+    PathReply,
+    PathRequest,
+    Plan,
+)
+
+__all__ = [
+    "COMMAND_TYPES",
+    "EARLIER_STATS_COLUMNS",
+    "ERROR_KINDS",
+    "MAX_DRONES",
+    "MAX_EARLIER_TICKS",
+    "MAX_HORIZON",
+    "MAX_LEAD_TICKS",
+    "MAX_MESSAGE_BYTES",
+    "MAX_PLANES",
+    "MAX_REFERENCE_POINTS",
+    "MAX_SCENARIO_CHARS",
+    "MAX_TEXT_CHARS",
+    "MAX_WAYPOINTS",
+    "MESSAGE_TYPES",
+    "PATH_STATUSES",
+    "PLANES_EVERY_TICKS",
+    "SCHEMA_VERSION",
+    "AttitudeCommand",
+    "Control",
+    "DroneMode",
+    "DroneStates",
+    "Event",
+    "JoinReply",
+    "JoinRequest",
+    "Message",
+    "MotorCommand",
+    "PathReply",
+    "PathRequest",
+    "Plan",
+    "WireError",
+    "decode",
+    "raw_pack",
+    "raw_unpack",
+]
