@@ -33,7 +33,7 @@ from swarm.core.scenario import Scenario, scenario_from_toml_text
 from swarm.core.vehicle import POS
 from swarm.protocol import access, auth, keys, wire
 from swarm.protocol.bus import Bus, BusConfig, BusError
-from swarm.shell.process import login_config, run_profiled
+from swarm.shell.process import control_handler, login_config, run_profiled
 from swarm.shell.runtime import OncePerKind, RunDir, UsageError, process_name, setup_logging, stop_on_signals
 
 log = logging.getLogger("agent")
@@ -78,7 +78,9 @@ class AgentNode:
         self._events_pub = bus.publisher(keys.events(run_id), block_when_congested=True)
         bus.subscribe_attached(keys.states(run_id), self._on_states)
         # the run's shutdown comes relayed by the world, tagged for this agent alone
-        bus.subscribe_attached(keys.agent_control(run_id, drone_id), self._on_control)
+        bus.subscribe_attached(keys.agent_control(run_id, drone_id),
+                               control_handler(lambda: self._key, f"the world's tag for drone {drone_id}", self.rejected,
+                                               self._shut_down))
         bus.watch_alive(keys.alive(run_id, "world"), self._on_world_alive)
         self.scenario: Scenario | None = None
         self.pilot: Pilot | None = None
@@ -114,18 +116,11 @@ class AgentNode:
             with self._lock:
                 self._new_states.notify_all()
 
-    def _on_control(self, _key: str, payload: bytes, attachment: bytes | None = None) -> None:
-        msg = self.rejected.unpack(wire.Control, payload)
-        if msg is None:
-            return
-        if not auth.verify(self._key, payload, attachment):
-            self.rejected("forged", f"control {msg.command!r} without the world's tag for drone {self.drone_id}")
-            return
-        if msg.command == ControlCommand.SHUTDOWN:
-            self.exit_reason = ControlCommand.SHUTDOWN
-            self.stop.set()
-            with self._lock:
-                self._new_states.notify_all()
+    def _shut_down(self, _msg: wire.Control) -> None:
+        self.exit_reason = ControlCommand.SHUTDOWN
+        self.stop.set()
+        with self._lock:
+            self._new_states.notify_all()
 
     # ---- start-up ------------------------------------------------------------------------------
 

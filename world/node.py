@@ -27,12 +27,13 @@ from swarm.core.hold import HoverHold
 from swarm.core.scenario import MIN_CONTROL_HZ, Scenario, load_scenario, to_toml
 from swarm.protocol import auth, keys, wire
 from swarm.protocol.bus import Bus, BusError
-from swarm.shell.process import ProcessShell, router_config, run_profiled, service_parser
+from swarm.shell.process import ProcessShell, control_handler, router_config, run_profiled, service_parser
 from swarm.shell.runtime import OncePerKind, write_json_atomic
 from world.aero import aero_params
 from world.arbiter import HANG_TIMEOUT_S, Arbiter, HoverAt, Report
 from world.link_faults import DelayLine, LinkFaults
 from world.physics import PhysicsWorld
+from world.ticks import ContactEdges, Phase, describe_contact, due_wall_s, duration_reached, tick_phases
 
 log = logging.getLogger("world")
 
@@ -92,7 +93,12 @@ class WorldNode:
         self.rejected = OncePerKind(log, "message")
         self.link_faults = LinkFaults.from_scenario(scenario)
         self._delay_line = DelayLine("link-faults") if self.link_faults.faults else None
-        self._touching: set[tuple] = set()
+        self._contacts = ContactEdges()
+        # what the phases of one tick hand on to each other (world.ticks)
+        self._wall_start_s = 0.0  # realtime: when time started
+        self._asked_wall_s = 0.0  # when the states of the tick last asked went out
+        self._state12 = np.zeros((0, 12))
+        self._ids = np.zeros(0, dtype=np.int64)
         # every agent's prediction rides along with the states: one message per agent per tick
         # instead of a fan-out of n^2 trajectory messages, and lockstep gets exactly tick t-1's
         self._trajectory_len = scenario.mpc.horizon + 1
@@ -107,7 +113,8 @@ class WorldNode:
         self._own_key = service_key or auth.new_key()
         bus.queryable(keys.join(run_id), self._on_join)
         bus.subscribe_attached(keys.all_commands(run_id), self._on_command)
-        bus.subscribe_attached(keys.control(run_id), self._on_control)
+        bus.subscribe_attached(keys.control(run_id), control_handler(lambda: self._service_key, "the run's tag", self.rejected,
+                                                                            self._shut_down))
         bus.subscribe_attached(keys.events(run_id), self._on_event)
         self._agents_alive = bus.watch_alive(keys.alive_role(run_id, "agent"), self._on_agent_alive)
         self._token = bus.token(keys.alive(run_id, "world"))
@@ -219,16 +226,8 @@ class WorldNode:
                 if outcome.reports or self.arbiter.all_answered():
                     self.commands_changed.notify_all()
 
-    def _on_control(self, _key: str, payload: bytes, attachment: bytes | None = None) -> None:
-        msg = self.rejected.unpack(wire.Control, payload)
-        if msg is None:
-            return
-        if not auth.verify(self._service_key, payload, attachment):
-            self.rejected("forged", f"control {msg.command!r} without the run's tag")
-            return
-        if msg.command != ControlCommand.SHUTDOWN:
-            self.rejected("range", f"unknown control command {msg.command!r}")
-            return
+    def _shut_down(self, msg: wire.Control) -> None:
+        """The supervisor's shutdown: the agents are told, and the loop ends at its next look."""
         self.stop_reason = msg.reason or StopReason.SHUTDOWN
         self._tell_agents(msg)
         self.stop.set()
@@ -397,16 +396,10 @@ class WorldNode:
             self._report(self.arbiter.watchdog_reports)
 
     def _check_contacts(self) -> None:
-        touching = set()
-        for kind, a, b in self.physics.contacts():
-            pair = (kind, a, b)
-            touching.add(pair)
-            if pair not in self._touching:
-                what = f"obstacle {b}" if kind == "drone-obstacle" else ("the ground" if kind == "drone-ground" else f"drone {b}")
-                self.stats.collisions += 1
-                self.stats.contacts.append({"t": self.tick * self.control_dt_s, "kind": kind, "a": int(a), "b": int(b)})
-                self._event(EventKind.COLLISION, int(a), f"{kind}: drone {a} touches {what}")
-        self._touching = touching
+        for kind, a, b in self._contacts.update(self.physics.contacts()):
+            self.stats.collisions += 1
+            self.stats.contacts.append({"t": self.tick * self.control_dt_s, "kind": str(kind), "a": int(a), "b": int(b)})
+            self._event(EventKind.COLLISION, int(a), describe_contact(kind, a, b))
 
     def _wait_for_agents(self, timeout_s: float = 60.0) -> None:
         """Time does not start until the scenario's agents have joined (or the timeout passes)."""
@@ -420,41 +413,50 @@ class WorldNode:
             log.warning("starting with %d of %d agents ready after %.0f s",
                         self.arbiter.ready_count(), self.wait_for, timeout_s)
 
+    def _run_tick(self) -> bool:
+        """One tick's phases in the clock's order; False when a stop came while it waited (the tick
+        then ends there, unstepped)."""
+        for phase in tick_phases(self.clock, self.tick):
+            self._run_phase(phase)
+            if phase.waits and self.stop.is_set():
+                return False
+        return True
+
+    def _run_phase(self, phase: Phase) -> None:
+        """Carry out one phase of the tick (world.ticks says which, in which order)."""
+        if phase is Phase.ADMIT:
+            self._admit_pending()
+        elif phase is Phase.COLLECT_PREVIOUS:
+            self._collect_commands(self.tick - 1, self._asked_wall_s)
+        elif phase is Phase.MARK_ASKED:
+            self._asked_wall_s = time.monotonic()
+            with self.lock:
+                self.arbiter.asked(self.tick, self._asked_wall_s)
+        elif phase is Phase.PUBLISH_STATES:
+            self._state12 = self._publish_states()
+            self._ids = np.array(self.physics.drone_ids, dtype=np.int64)
+        elif phase is Phase.COLLECT:
+            self._collect_commands(self.tick, self._asked_wall_s)
+        elif phase is Phase.WAIT_DUE:
+            due_s = due_wall_s(self._wall_start_s, self.tick, self.control_dt_s)
+            with self.lock:
+                self.commands_changed.wait_for(self.stop.is_set, timeout=max(0.0, due_s - time.monotonic()))
+                self._report(self.arbiter.judge_realtime(self.tick, time.monotonic(), self._state_of))
+        elif phase is Phase.APPLY:
+            self._apply_commands(self._state12, self._ids)
+        elif phase is Phase.STEP_PHYSICS:
+            self.physics.step(self.substeps)
+        elif phase is Phase.CHECK_CONTACTS:
+            self._check_contacts()
+
     def run(self) -> None:
         self._event(EventKind.WORLD_STARTED, -1, f"world up: {self.clock} clock, {self.scenario.world.physics_hz} Hz physics")
         self._wait_for_agents()
-        wall_start = time.monotonic()
-        asked_wall = 0.0  # when the states of the tick last asked went out
-        while not self.stop.is_set():
-            self._admit_pending()
-            if self.clock is Clock.PIPELINED and self.tick > 0:
-                # the answers to the previous tick, solved while the world stepped: they fly now, and
-                # the trajectories they bring go out with this tick's states (the same every run)
-                self._collect_commands(self.tick - 1, asked_wall)
-                if self.stop.is_set():
-                    break
-            tick_wall = time.monotonic()
-            if self.clock.stepped:
-                asked_wall = tick_wall
-                with self.lock:
-                    self.arbiter.asked(self.tick, tick_wall)
-            state12 = self._publish_states()
-            ids = np.array(self.physics.drone_ids, dtype=np.int64)
-            if self.clock is Clock.LOCKSTEP:
-                self._collect_commands(self.tick, tick_wall)
-            elif self.clock is Clock.REALTIME:
-                target = wall_start + (self.tick + 1) * self.control_dt_s
-                with self.lock:
-                    self.commands_changed.wait_for(self.stop.is_set, timeout=max(0.0, target - time.monotonic()))
-                    self._report(self.arbiter.judge_realtime(self.tick, time.monotonic(), self._state_of))
-            if self.stop.is_set():
-                break
-            self._apply_commands(state12, ids)
-            self.physics.step(self.substeps)
-            self._check_contacts()
+        self._wall_start_s = time.monotonic()
+        while not self.stop.is_set() and self._run_tick():
             self.tick += 1
             self.stats.ticks = self.tick
-            if self.duration_s is not None and self.tick * self.control_dt_s >= self.duration_s - 1e-9:
+            if duration_reached(self.tick, self.control_dt_s, self.duration_s):
                 self.stop_reason = StopReason.DURATION
                 break
         self._event(EventKind.WORLD_STOPPED, -1, f"world stopped at tick {self.tick}: {self.stop_reason or 'stopped'}")

@@ -18,7 +18,7 @@ import numpy as np
 import pybullet as p
 
 from swarm.core.attitude import AttitudeLoop
-from swarm.core.choices import ObstacleKind
+from swarm.core.choices import ContactKind, ObstacleKind
 from swarm.core.vehicle import CF2X, DroneParams
 from world import aero as aero_model
 from world.urdf import default_urdf_path
@@ -458,13 +458,13 @@ class PhysicsWorld:
         )
 
     # ------------------------------------------------------------------ queries
-    def contacts(self) -> list[tuple[str, int, int]]:
+    def contacts(self) -> list[tuple[ContactKind, int, int]]:
         """Touching pairs after the last step, sorted and unique.
 
         ("drone-drone", a, b) drone ids a < b; ("drone-obstacle", drone id, obstacle body id);
         ("drone-ground", drone id, GROUND).
         """
-        found: set[tuple[str, int, int]] = set()
+        found: set[tuple[ContactKind, int, int]] = set()
         drone_of = self._drone_of
         for pt in p.getContactPoints(physicsClientId=self._cid):
             if pt[8] > CONTACT_TOLERANCE_M:
@@ -474,13 +474,13 @@ class PhysicsWorld:
             if da is None and db is None:
                 continue
             if da is not None and db is not None:
-                found.add(("drone-drone", min(da, db), max(da, db)))
+                found.add((ContactKind.DRONE_DRONE, min(da, db), max(da, db)))
                 continue
             drone, other = (da, b) if da is not None else (db, a)
             if other == self._ground_body:
-                found.add(("drone-ground", drone, GROUND))
+                found.add((ContactKind.DRONE_GROUND, drone, GROUND))
             elif other in self._obstacles:
-                found.add(("drone-obstacle", drone, other))
+                found.add((ContactKind.DRONE_OBSTACLE, drone, other))
         return sorted(found)
 
     def min_separation(self) -> float:

@@ -27,6 +27,14 @@ class Clock(enum.StrEnum):
         return 1 if self is Clock.PIPELINED else 0
 
 
+class ContactKind(enum.StrEnum):
+    """What a drone touched (world.physics reports them; the summary's contacts carry the word)."""
+
+    DRONE_DRONE = "drone-drone"
+    DRONE_OBSTACLE = "drone-obstacle"
+    DRONE_GROUND = "drone-ground"
+
+
 class ConstraintMode(enum.StrEnum):
     """How the separating planes enter the MPC."""
 

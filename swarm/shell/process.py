@@ -51,6 +51,27 @@ def service_parser(prog: str, *, hosts_router: bool = False) -> argparse.Argumen
     return parser
 
 
+def control_handler(key_of: Callable[[], bytes | None], whose_tag: str, rejected: OncePerKind,
+                    on_shutdown: Callable[[wire.Control], None]):
+    """The one handler of a control key (every process has one): a `shutdown` tagged with key_of()'s key
+    (swarm.protocol.auth) calls on_shutdown with it; an untagged message is counted as forged, another
+    command as out of range. key_of is asked each time: an agent's key comes with its join."""
+
+    def on_control(_key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        msg = rejected.unpack(wire.Control, payload)
+        if msg is None:
+            return
+        if not auth.verify(key_of(), payload, attachment):
+            rejected("forged", f"control {msg.command!r} without {whose_tag}")
+            return
+        if msg.command != ControlCommand.SHUTDOWN:
+            rejected("range", f"unknown control command {msg.command!r}")
+            return
+        on_shutdown(msg)
+
+    return on_control
+
+
 @dataclass
 class ProcessShell:
     """One process of a run: its name, run directory and stop event (set by signals or `shutdown`)."""
@@ -94,20 +115,12 @@ class ProcessShell:
 
         service_key = self.run_dir.service_key()
 
-        def on_control(_key: str, payload: bytes, attachment: bytes | None) -> None:
-            msg = rejected.unpack(wire.Control, payload)
-            if msg is None:
-                return
-            if not auth.verify(service_key, payload, attachment):
-                rejected("forged", f"control {msg.command!r} without the run's tag")
-                return
-            if msg.command == ControlCommand.SHUTDOWN:
-                self.stop.set()
-                if on_stop is not None:
-                    on_stop()
-            else:
-                rejected("range", f"unknown control command {msg.command!r}")
+        def stopped(_msg: wire.Control) -> None:
+            self.stop.set()
+            if on_stop is not None:
+                on_stop()
 
+        on_control = control_handler(lambda: service_key, "the run's tag", rejected, stopped)
         bus.subscribe_attached(keys.control(self.run_id), on_control)
 
     def serve_health(self, bus: Bus) -> None:
