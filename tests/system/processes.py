@@ -26,12 +26,16 @@ class SwarmProcess:
         self.popen = subprocess.Popen([*prefix, *swarm_cmd(*args)], cwd=cwd, stdout=self.out, stderr=subprocess.STDOUT,
                                       stdin=subprocess.DEVNULL, start_new_session=True)
 
-    def wait(self, timeout_s: float) -> int:
+    def wait(self, timeout_s: float, expect: int = 0) -> int:
+        """Wait for the exit and assert its status is `expect` (0, success, unless told otherwise), with the
+        tail of the output (where `swarm up` prints its summary) in the message; returns the status."""
         try:
-            return self.popen.wait(timeout=timeout_s)
+            code = self.popen.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             self.kill()
             raise AssertionError(f"swarm did not finish within {timeout_s} s:\n{self.output()[-3000:]}") from None
+        assert code == expect, f"swarm exited with status {code}, not {expect}:\n{self.output()[-3000:]}"
+        return code
 
     def output(self) -> str:
         self.out.flush()

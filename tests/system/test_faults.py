@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from swarm.core.attitude import setpoint_limits
+from swarm.core.choices import ExitCode
 from swarm.core.scenario import DroneSpec, load_scenario
 from swarm.protocol import access, auth, keys, wire
 from swarm.protocol.bus import Bus, BusConfig
@@ -266,9 +267,8 @@ def test_a_world_crash_stops_every_agent_at_once_and_the_run_fails_clearly(swarm
         os.kill(_pid_of(run_dir, "world"), signal.SIGKILL)
     finally:
         watch.close()
-    code = proc.wait(30)
+    proc.wait(30, expect=ExitCode.FAILURE)
     out = proc.output()
-    assert code != 0, out[-2000:]
     assert "the world process died" in out, out[-2000:]
     for drone_id, pid in agents.items():
         assert not _alive(pid)
@@ -544,6 +544,9 @@ def test_ctrl_c_stops_the_run_cleanly_and_leaves_nothing_behind(swarm_run, tmp_p
 @pytest.mark.parametrize("scenario, overlapping", [("crossing-hard", False), ("overlap", True)])
 def test_every_tick_gets_a_bounded_command_and_hard_constrained_drones_spawned_overlapping_are_pushed_apart(
         swarm_run, tmp_path, scenario, overlapping):
+    """Lockstep, so each run is the same run: head-on with hard planes, the two give way and are home well
+    within the 15 s without one failed solve; spawned 0.14 m apart, they are pushed out of each other's
+    margin and still home (at 2.2 s) within the 3 s."""
     if scenario == "overlap":  # tests/scenarios/overlap.toml: spawned inside each other's margin
         scenario = str(scenario_file("overlap"))
     run_dir = tmp_path / "run"
@@ -570,7 +573,8 @@ def test_every_tick_gets_a_bounded_command_and_hard_constrained_drones_spawned_o
     finally:
         watch.close()
     s = load_summary(run_dir)
-    assert s["reason"] in ("duration reached", "drone(s) 0, 1 did not reach their goal"), s["reason"]
+    assert s["success"] is True and s["reason"] == "duration reached", s["reason"]
+    assert s["reached_goal"] == {"0": True, "1": True} and s["collisions"] == 0, (s["reached_goal"], s["contacts"])
     ticks = round(s["sim_time_s"] * load_scenario(str(run_dir / "scenario.toml")).world.control_hz)
     # every tick answered (lockstep: the world counts a miss for any tick it had to stop waiting on);
     # plans reach the supervisor best-effort, each with the figures of the ticks since the last one: a few
@@ -585,8 +589,8 @@ def test_every_tick_gets_a_bounded_command_and_hard_constrained_drones_spawned_o
         assert separation[0, 1] < 0.15 and inside.any() and not inside[separation[:, 0] > 1.0].any(), separation[::12]
         assert s["qp_failures"] < 0.1 * s["plans"], s
         assert any("planes soft" in (run_dir / "logs" / f"agent-{i}.log").read_text() for i in (0, 1))
-    else:
-        assert s["qp_failures"] >= 0 and s["fallbacks"] >= 0 and s["collisions"] == 0, s
+    else:  # hard planes that can be kept: every solve keeps them, no command is a fallback
+        assert s["qp_failures"] == 0 and s["fallbacks"] == 0 and s["min_separation_m"] >= 0.18, s
     for drone_id in (0, 1):
         text = (run_dir / "logs" / f"agent-{drone_id}.log").read_text()
         assert "Traceback" not in text and "exits: shutdown" in text, text[-2000:]
@@ -695,8 +699,9 @@ def test_scenario_faults_kill_and_stop_agents_at_their_sim_times(swarm_run, scen
     path = scenario_variant("swap4-faults", duration_s=6.0, faults=SIGNALLED)
     run_dir = tmp_path / "run"
     proc = swarm_run("--scenario", str(path), "--run-dir", str(run_dir))
-    proc.wait(90)
+    proc.wait(90, expect=ExitCode.FAILURE)  # drone 2's agent is gone: its drone is held short of its goal
     s = load_summary(run_dir)
+    assert s["success"] is False and s["reason"] == "drone(s) 2 did not reach their goal", s["reason"]
     sent = [(f["kind"], f["id"], f["sent"]) for f in s["injected_faults"]]
     assert sent == [("stop", 1, True), ("kill", 2, True), ("resume", 1, True)], s["injected_faults"]
     assert [f["t"] >= f["at_s"] for f in s["injected_faults"]] == [True] * 3
