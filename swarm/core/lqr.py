@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:  # scenario.py takes the paper's weights from here: the services need no scipy for them
+if TYPE_CHECKING:  # scenario/schema.py takes the paper's weights from here: the services need no scipy for them
     from swarm.core.vehicle import LinearModel
 
 # The paper's weights (eq. 17): positions 150, all other states 8; every input 10.
