@@ -95,6 +95,8 @@ StateOf = Callable[[int], np.ndarray | None]  # a drone's current (12,) state, N
 
 
 class SlotState(enum.Enum):
+    """Where a drone's slot in the world stands: waiting for its agent, flown, held or leaving."""
+
     WAITING = "waiting"  # spawned, until its agent says "ready": held in place, not waited for
     FLOWN = "flown"  # flown by its agent's commands (the gaps between them bridged)
     HELD = "held"  # in hover-hold: its agent is lost, silent or late (see Slot.hold_reason)
@@ -225,6 +227,9 @@ Flight = FlyRow | HoverAt
 
 @dataclass
 class Counts:
+    """The arbiter's tallies for the world's statistics: deadline misses, late commands, watchdog trips,
+    joins and leaves."""
+
     deadline_misses: int = 0
     too_late: int = 0  # commands not flown: more than MAX_DELAY_TICKS late
     watchdog: int = 0  # attitude loops that ran out of setpoints

@@ -20,6 +20,9 @@ from swarm.core.vehicle import POS, VEL, NonlinearQuadrotor
 
 @dataclass
 class LocalRun:
+    """What an in-process flight (`fly`) gives back: every drone's positions, the closest approach, solve
+    times and failures."""
+
     positions_m: np.ndarray  # (T+1, n, 3)
     min_separation_m: float
     steps: list[list[PilotStep]] = field(default_factory=list)  # kept only when asked

@@ -15,6 +15,8 @@ from swarm.core.vehicle import LinearModel
 
 
 class DisturbanceObserver:
+    """Estimates a constant disturbance acceleration from what each one-step prediction missed."""
+
     def __init__(self, model: LinearModel, gain: float = 0.2, max_accel_mps2: float = 5.0):
         if not 0 < gain <= 1:
             raise ValueError(f"gain must be in (0, 1], got {gain}")

@@ -19,6 +19,8 @@ from swarm.core.vehicle import N_INPUTS, N_STATES, LinearModel
 
 
 class TargetSelector:
+    """Optimal target selection: the steady state and input whose output is nearest a position reference."""
+
     def __init__(
         self,
         model: LinearModel,

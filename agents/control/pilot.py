@@ -27,6 +27,9 @@ OBSERVER_GAIN = 0.2  # the disturbance observer's gain per control tick
 
 @dataclass(frozen=True)
 class PilotConfig:
+    """A pilot's settings: control period, interface, MPC and plane settings, cruise speed, observer,
+    controller, terminal set and wake prediction."""
+
     dt_s: float = 1.0 / 48.0
     interface: ControlInterface = ControlInterface.MOTORS
     physics_dt_s: float = 1.0 / 240.0  # the attitude loop's period (attitude interface)
@@ -54,6 +57,8 @@ def pilot_model(config: PilotConfig, params: DroneParams = CF2X) -> LinearModel:
 
 @dataclass
 class PilotStep:
+    """What a pilot computed for one tick: the MPC result, the command, the planes and the reference used."""
+
     result: MpcResult
     command: np.ndarray  # (4,) motor rpm, or [thrust N, roll rad, pitch rad, yaw rate rad/s] setpoints
     planes: PlaneSet
@@ -72,6 +77,9 @@ class PilotStep:
 
 
 class Pilot:
+    """One drone's agent without a transport: each tick, from its state and its neighbours, a reference
+    window, separating planes, the MPC solve and the command."""
+
     def __init__(self, drone_id: int, start_m, goal_m, config: PilotConfig = PilotConfig(), params: DroneParams = CF2X):
         self.drone_id = drone_id
         self.config = config

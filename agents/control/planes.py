@@ -62,6 +62,22 @@ class Neighbours:
     def __len__(self) -> int:
         return len(self.ids)
 
+    @classmethod
+    def at_tick(cls, tick: int, ids: np.ndarray, positions_m: np.ndarray, velocities_mps: np.ndarray,
+                plans_m: np.ndarray | None = None, plan_ticks: np.ndarray | None = None,
+                flown: np.ndarray | None = None) -> Neighbours:
+        """The others as one states message of `tick` shows them (every row measured at that tick). A
+        relayed plan counts (its neighbour is cooperative) only when it was made before this tick and its
+        drone is flown by its agent (flown (m,) bool): the world does not fly a held drone's plan."""
+        if plans_m is not None and plan_ticks is not None:
+            plan_ticks = plan_ticks.astype(np.int64)
+            usable = (plan_ticks >= 0) & (plan_ticks < tick)
+            if flown is not None:
+                usable &= flown
+            plan_ticks[~usable] = -1
+        return cls(ids=ids, positions_m=positions_m, velocities_mps=velocities_mps,
+                   state_ticks=np.full(len(ids), tick, dtype=np.int64), plans_m=plans_m, plan_ticks=plan_ticks)
+
     def predicted_paths(self, rows: np.ndarray, tick_now: int, n_stages: int, dt_s: float,
                         lead_ticks: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(paths (n_stages+1, k, 3), from_plan (k,), plan_ticks (k,)) of the neighbours in `rows`, at
@@ -120,6 +136,8 @@ class Neighbours:
 
 @dataclass(frozen=True)
 class PlaneSettings:
+    """How the separating planes are built: safety radius, vertical scale, traffic angle, range and slot ranking."""
+
     safety_radius_m: float = _RUN_DEFAULTS.safety_radius_m
     vertical_scale: float = 1.0  # a ball (a run's: agents.control.config.plane_vertical_scale)
     max_speed_mps: float = 2.0
@@ -177,6 +195,14 @@ class PlaneSet:
     def world_coefficients(self, normals_scaled: np.ndarray) -> np.ndarray:
         """(N, K, 3) row coefficients a = S n acting on world positions."""
         return normals_scaled * self.scale
+
+
+def as_upper_bounds(coefficients: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Plane rows a . p >= b (k, 3), (k,) — the MPC's convention — as unit normals n and offsets c with
+    n . p <= c, the plan message's convention (swarm.protocol.wire.Plan). A zero row stays zero."""
+    norms = _norms(coefficients, axis=1) if len(coefficients) else np.zeros(0)
+    norms = np.where(norms > 0, norms, 1.0)
+    return -coefficients / norms[:, None], -offsets / norms
 
 
 def _norms(vectors: np.ndarray, axis: int) -> np.ndarray:

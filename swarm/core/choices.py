@@ -10,6 +10,8 @@ import enum
 
 
 class Clock(enum.StrEnum):
+    """How the world paces its ticks against the agents' answers (`[world] clock`, `swarm up --clock`)."""
+
     LOCKSTEP = "lockstep"  # the world waits for every live agent's command each tick (deterministic)
     # lockstep one tick deep: the world steps tick t while the agents solve, from t's states, the
     # commands it flies at t + 1 (deterministic; every command flies one tick after its state)
@@ -58,12 +60,16 @@ class ControlInterface(enum.StrEnum):
 
 
 class ObstacleKind(enum.StrEnum):
+    """The shape of a scenario's obstacle (`[[world.obstacles]] kind`)."""
+
     BOX = "box"  # size: [x, y, z] full extents
     SPHERE = "sphere"  # size: [radius]
     CYLINDER = "cylinder"  # size: [radius, height], axis along z
 
 
 class PlannerAlgorithm(enum.StrEnum):
+    """The planner's algorithm for a drone's global path (`[planner] algorithm`)."""
+
     ASTAR = "astar"
     RRTSTAR = "rrtstar"
     SPACETIME_ASTAR = "spacetime-astar"
@@ -140,6 +146,8 @@ class FaultLink(enum.StrEnum):
 
 
 class ControlCommand(enum.StrEnum):
+    """A `control` message's command (shutdown is the only one)."""
+
     SHUTDOWN = "shutdown"
 
 

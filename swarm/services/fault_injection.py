@@ -27,6 +27,8 @@ SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "resume": signal.SIGC
 
 @dataclass(frozen=True)
 class SignalFault:
+    """One signal the supervisor sends an agent at a sim time: kill, stop or resume (a scenario's fault)."""
+
     at_s: float
     kind: str  # kill | stop | resume
     drone_id: int

@@ -27,6 +27,8 @@ SPEED_TOLERANCE_MPS = 0.1
 
 @dataclass
 class DroneTrack:
+    """One drone's running figures: goal, path length, time to goal, tracking error, slack and its plans."""
+
     goal_m: np.ndarray | None = None
     last_position_m: np.ndarray | None = None
     path_length_m: float = 0.0
@@ -63,6 +65,9 @@ SEPARATION_COLUMNS = ("sim_time_s", "min_separation_m")
 
 @dataclass
 class RunMetrics:
+    """The run's metrics, gathered tick by tick from the world's states and the agents' plans; `summary()`
+    gives the summary's figures, the spools the rows of states.npz."""
+
     goal_tolerance_m: float = GOAL_TOLERANCE_M
     speed_tolerance_mps: float = SPEED_TOLERANCE_MPS
     safety_radius_m: float = MpcConfig.safety_radius_m  # the scenario's [mpc] safety_radius_m

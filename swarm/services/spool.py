@@ -15,6 +15,8 @@ BLOCK_ROWS = 4096
 
 
 class RowSpool:
+    """Fixed-width float64 rows in one reused block, spilled to a file when full (kept in memory without one)."""
+
     def __init__(self, width: int, path: Path | None = None, block_rows: int = BLOCK_ROWS):
         if width < 1 or block_rows < 1:
             raise ValueError("a spool needs width >= 1 and block_rows >= 1")

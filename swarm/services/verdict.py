@@ -99,6 +99,8 @@ class Observation:
 
 @dataclass(frozen=True)
 class Verdict:
+    """What `judge()` decides of a run: success, the summary's reason, the exit status and the faults."""
+
     success: bool
     reason: str  # the summary's `reason`: why it failed, else why it stopped
     exit_code: ExitCode  # of `swarm up`
