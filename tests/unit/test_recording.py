@@ -1,7 +1,7 @@
 """swarm.recording.writer / swarm.recording.reader: write a short synthetic recording, read it back.
 
-No sockets: file sink only. The cost test measures (does not assert) log_states + log_plan per
-control tick for 16 drones and prints it (run pytest with -s to see it).
+No sockets: file sink only. The cost test measures log_states + log_plan per control tick for 16 drones,
+holds the median to a 50 Hz tick and prints the figures (run pytest with -s to see them).
 """
 
 from __future__ import annotations
@@ -268,9 +268,14 @@ def test_plane_quads_geometry() -> None:
     np.testing.assert_allclose(np.linalg.norm(quads[:, 3] - quads[:, 0], axis=1), 0.5, atol=1e-6)
 
 
+COST_TICK_BUDGET_MS = 1e3 / 50  # a control tick at 50 Hz (the rate DEFAULT_BATCH_TICKS is sized for)
+
+
 @pytest.mark.parametrize("batch_ticks", [1, DEFAULT_BATCH_TICKS])
 def test_cost_per_tick_16_drones(tmp_path: Path, batch_ticks: int) -> None:
-    """Measured, not asserted: log_states + 16 x log_plan per control tick."""
+    """log_states + 16 x log_plan per control tick: the median tick costs the logging thread less CPU than a
+    50 Hz control tick lasts (2-9 ms on a busy 2-core machine), so the recorder keeps up, and every tick's drones and plans are in
+    the file."""
     n_drones, n_ticks, horizon, n_planes = 16, 150, 20, 15
     rng = np.random.default_rng(0)
     positions = rng.uniform(-3, 3, (n_ticks, n_drones, 3))
@@ -283,21 +288,27 @@ def test_cost_per_tick_16_drones(tmp_path: Path, batch_ticks: int) -> None:
     with Recording(path, "cost", batch_ticks=batch_ticks) as rec:
         ids = np.arange(n_drones)
         for tick in range(n_ticks):
-            start = time.perf_counter()
+            start = time.thread_time()  # this thread's CPU: what the caller pays, however loaded the machine
             rec.log_states(tick, tick * DT_S, ids, positions[tick], quaternions)
             for i in range(n_drones):
                 rec.log_plan(
                     tick, tick * DT_S, i, plans[tick, i], plane_points[i], plane_normals[i]
                 )
-            durations_s.append(time.perf_counter() - start)
+            durations_s.append(time.thread_time() - start)
     ms = np.array(durations_s[10:]) * 1e3  # skip first-seen styling
     print(
-        f"\n[recording cost] 16 drones, batch_ticks={batch_ticks}: log_states+log_plan per tick "
+        f"\n[recording cost] 16 drones, batch_ticks={batch_ticks}: log_states+log_plan CPU per tick "
         f"mean {ms.mean():.2f} ms, median {np.median(ms):.2f} ms, "
         f"p95 {np.percentile(ms, 95):.2f} ms, max {ms.max():.2f} ms; "
         f"file {path.stat().st_size / 1e6:.2f} MB for {n_ticks} ticks"
     )
-    assert path.stat().st_size > 0
+    assert np.median(ms) < COST_TICK_BUDGET_MS, f"median {np.median(ms):.2f} ms per tick"
+    rows = recording_read.read_component(path, "world/drones", "Boxes3D:centers")
+    assert [t for t, _ in rows] == list(range(n_ticks))
+    np.testing.assert_allclose(rows[-1][1].reshape(n_drones, 3), positions[-1], atol=1e-5)
+    last_plans = recording_read.latest_at(path, "world/plans", "LineStrips3D:strips", n_ticks - 1)
+    assert len(last_plans) == n_drones
+    np.testing.assert_allclose(np.asarray(last_plans[5]).reshape(-1, 3), plans[-1, 5], atol=1e-5)
 
 
 @pytest.mark.parametrize("show", [True, False])
