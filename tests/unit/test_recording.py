@@ -274,8 +274,8 @@ COST_TICK_BUDGET_MS = 1e3 / 50  # a control tick at 50 Hz (the rate DEFAULT_BATC
 @pytest.mark.parametrize("batch_ticks", [1, DEFAULT_BATCH_TICKS])
 def test_cost_per_tick_16_drones(tmp_path: Path, batch_ticks: int) -> None:
     """log_states + 16 x log_plan per control tick: the median tick costs the logging thread less CPU than a
-    50 Hz control tick lasts (2-9 ms on a busy 2-core machine), so the recorder keeps up, and every tick's drones and plans are in
-    the file."""
+    50 Hz control tick lasts (2-9 ms on a busy 2-core machine), so the recorder keeps up, and every tick's
+    drones and plans are in the file."""
     n_drones, n_ticks, horizon, n_planes = 16, 150, 20, 15
     rng = np.random.default_rng(0)
     positions = rng.uniform(-3, 3, (n_ticks, n_drones, 3))
