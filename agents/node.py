@@ -23,9 +23,10 @@ import numpy as np
 from agents.control.config import PLANES_SHOWN_WITHIN_M, pilot_config
 from agents.control.delay import LatencyEstimator
 from agents.control.pilot import Pilot
-from agents.control.planes import Neighbours
+from agents.control.planes import Neighbours, as_upper_bounds
 from agents.flags import add_agent_arguments
 from agents.planning import spacetime_reference
+from agents.planning.following import ReplanRule, holds_start_without_path, path_to_follow
 from agents.planning.reference import Reference
 from agents.terminal_cache import cached_terminal_set
 from swarm.core.choices import Clock, ControlCommand, ControlInterface, DroneMode, EventKind, ExitCode
@@ -67,6 +68,7 @@ class AgentNode:
         self._latest: wire.DroneStates | None = None
         self._seq = 0
         self._key = b""  # from the join reply (swarm.protocol.auth)
+        self._replan: ReplanRule | None = None  # with the first path request (_init_path_following)
         # wall s: neighbour tracks, pilot step, publishing; CPU s (this thread): pilot step, publishing; ticks
         self.timing_s = [0.0, 0.0, 0.0, 0.0, 0.0, 0]
         self.token = bus.token(keys.alive(run_id, "agent", drone_id))
@@ -174,27 +176,22 @@ class AgentNode:
         reply = self._query_path(self.start_m, self.PATH_QUERY_TIMEOUT_S)
         if reply is not None and self._follow_path(reply, self.start_m):
             return
-        if reply is not None or self.scenario.world.obstacles:
-            # a refused goal, or no planner where obstacles stand: the straight line may run through
-            # them, so the drone holds its start instead (and the summary shows it did not get there)
+        if holds_start_without_path(reply is not None, bool(self.scenario.world.obstacles)):
+            # (the summary shows it did not get there)
             log.error("no usable path to %s: holding the start position", np.round(self.goal_m, 3).tolist())
             self.pilot.set_path(self.start_m[None, :])
 
     PATH_QUERY_TIMEOUT_S = 20.0  # join: requests queue at the planner (each search has a 4 s budget)
     REPLAN_QUERY_TIMEOUT_S = 1.5  # in flight: under the world's 2 s lockstep command deadline
-    REPLAN_LAG_M = 1.0  # farther than this from the scheduled reference point ...
-    REPLAN_AFTER_S = 2.0  # ... for this long (sim time): ask for a new path from where the drone is
-    REPLAN_COOLDOWN_S = 5.0  # sim time between two replans
 
     def _init_path_following(self) -> None:
-        """State of path following and replanning (kept out of __init__, which is not this feature's)."""
-        if getattr(self, "_path_lock", None) is not None:
+        """State of path following and replanning: set up by the first path request (an agent that never
+        asks for a path never replans)."""
+        if self._replan is not None:
             return
         self._path_lock = threading.Lock()
         self._path_request_id = 0
-        self._path_ticks = 0  # flown ticks since the current reference was set
-        self._lag_ticks = 0  # consecutive ticks farther than REPLAN_LAG_M from the schedule
-        self._replan_cooldown_ticks = 0
+        self._replan = ReplanRule(self.pilot.config.dt_s)
         self._replan_thread: threading.Thread | None = None
         self._replan_reply: tuple[wire.PathReply, np.ndarray] | None = None
         self._path_pub = self.bus.publisher(keys.path(self.run_id, self.drone_id))
@@ -216,21 +213,19 @@ class AgentNode:
 
     def _follow_path(self, reply: wire.PathReply, start_m: np.ndarray) -> bool:
         """Hand an "ok" reply to the pilot (timed or not) and publish it; False (logged) otherwise."""
-        if reply.status != "ok" or len(reply.waypoints_m) < 1:
+        path = path_to_follow(reply.status, reply.algorithm, reply.waypoints_m, reply.times_s, start_m,
+                              self.scenario.planner.max_speed_mps)
+        if path is None:
             log.warning("planner answered %s (%s) to request %d; keeping the current path", reply.status,
                         reply.algorithm or "-", reply.request_id)
             return False
-        waypoints, times = reply.waypoints_m, reply.times_s
-        if np.linalg.norm(waypoints[0] - start_m) > 1e-6:  # a path must start where the drone is
-            lead_s = float(np.linalg.norm(waypoints[0] - start_m)) / self.scenario.planner.max_speed_mps
-            waypoints, times = np.vstack([start_m, waypoints]), np.r_[0.0, times + lead_s]
-        timed = reply.algorithm == "spacetime-astar" and len(times) == len(waypoints)
+        waypoints, times, timed = path.waypoints_m, path.times_s, path.timed
         if timed:
             dt_s = self.pilot.config.dt_s
             self.pilot.set_reference(Reference(*spacetime_reference(waypoints, times, dt_s), dt_s))
         else:
             self.pilot.set_path(waypoints)
-        self._path_ticks, self._lag_ticks = 0, 0
+        self._replan.path_set()
         self._path_pub.put(reply.pack())
         log.info("path %d from the planner: %d waypoints, %.1f s%s, planned in %.1f ms (%s)", reply.request_id,
                  len(waypoints), float(times[-1]) if len(times) else 0.0, " (timed)" if timed else "",
@@ -238,32 +233,22 @@ class AgentNode:
         return True
 
     def maybe_replan(self, state: np.ndarray) -> None:
-        """Once per flown tick, after the pilot step: re-request a path from the drone's position when it
-        has been more than REPLAN_LAG_M from where its reference schedules it for REPLAN_AFTER_S.
-
-        The schedule is the reference sampled at the ticks flown since it was set (the tracker itself
-        holds its progress back while the drone lags, so its own point never runs far ahead). Lockstep
+        """Once per flown tick, after the pilot step: re-request a path from the drone's position when
+        agents.planning.following.ReplanRule says it is due (far off its reference's schedule). Lockstep
         and pipelined: the query blocks (sim time stands still, the run stays deterministic); realtime:
         it runs in a thread and the path is taken up at a later tick."""
-        if getattr(self, "_path_lock", None) is None:
+        if self._replan is None:
             return  # no path was ever requested (not joined through request_path)
         self._take_replan_reply()
-        dt_s = self.pilot.config.dt_s
-        positions = self.pilot.tracker.reference.positions_m
-        scheduled = positions[min(self._path_ticks, len(positions) - 1)]
-        self._path_ticks += 1
-        self._replan_cooldown_ticks = max(self._replan_cooldown_ticks - 1, 0)
-        far = float(np.linalg.norm(np.asarray(state)[POS] - scheduled)) > self.REPLAN_LAG_M
-        self._lag_ticks = self._lag_ticks + 1 if far else 0
-        if self._lag_ticks * dt_s < self.REPLAN_AFTER_S or self._replan_cooldown_ticks > 0:
+        off_m = self._replan.observe(state[POS], self.pilot.tracker.reference.positions_m)
+        if off_m is None:
             return
         if self._replan_thread is not None and self._replan_thread.is_alive():
             return
-        self._replan_cooldown_ticks = int(round(self.REPLAN_COOLDOWN_S / dt_s))
-        self._lag_ticks = 0
+        self._replan.replanning()
         start = np.array(state[POS], float)
         log.info("drone %d is %.2f m off its reference schedule for %.1f s: replanning from %s", self.drone_id,
-                 float(np.linalg.norm(start - scheduled)), self.REPLAN_AFTER_S, np.round(start, 2).tolist())
+                 off_m, self._replan.after_s, np.round(start, 2).tolist())
         if self.clock.stepped:
             reply = self._query_path(start, self.REPLAN_QUERY_TIMEOUT_S)
             if reply is not None:
@@ -306,18 +291,13 @@ class AgentNode:
 
     def _neighbours(self, states: wire.DroneStates) -> Neighbours:
         """The other drones as arrays, with the predictions the world relays (made at the previous tick)."""
-        tick = states.tick
         others = states.ids != self.drone_id
         relayed = len(states.trajectories_m) == len(states.ids)
-        plans, plan_ticks = None, None
-        if relayed:
-            plan_ticks = states.trajectory_tick[others].astype(np.int64)
-            cooperative = (plan_ticks >= 0) & (plan_ticks < tick) & (states.mode[others] == int(DroneMode.FLOWN))
-            plan_ticks[~cooperative] = -1
-            plans = states.trajectories_m[others]
-        ids = states.ids[others]
-        return Neighbours(ids=ids, positions_m=states.position_m[others], velocities_mps=states.velocity_mps[others],
-                          state_ticks=np.full(len(ids), tick, dtype=np.int64), plans_m=plans, plan_ticks=plan_ticks)
+        return Neighbours.at_tick(
+            states.tick, states.ids[others], states.position_m[others], states.velocity_mps[others],
+            plans_m=states.trajectories_m[others] if relayed else None,
+            plan_ticks=states.trajectory_tick[others] if relayed else None,
+            flown=states.mode[others] == int(DroneMode.FLOWN) if relayed else None)
 
     def run(self) -> int:
         last_tick = -1
@@ -412,8 +392,7 @@ class AgentNode:
         tick, dt_s = int(states.tick), self.pilot.config.dt_s
         positions = result.states[:, POS]  # from the aimed tick on
         stage, slot, coef, offsets = self.pilot.controller.mpc.plane_rows(step.planes, result.states, PLANES_SHOWN_WITHIN_M)
-        norms = np.linalg.norm(coef, axis=1) if len(coef) else np.zeros(0)
-        norms = np.where(norms > 0, norms, 1.0)
+        normals, plane_offsets = as_upper_bounds(coef, offsets)
         status = result.status if result.ok else f"{result.fallback}:{result.status}"
         earlier_ticks = np.array(self._earlier_ticks, dtype=np.int32)
         earlier_stats = np.array(self._earlier_stats, dtype=float).reshape(-1, len(wire.EARLIER_STATS_COLUMNS))
@@ -423,8 +402,7 @@ class AgentNode:
         self._plan_pub.put(wire.Plan.pack_fields(
             drone_id=self.drone_id, tick=tick, sim_time_s=float(states.sim_time_s), dt_s=dt_s,
             positions_m=positions, velocities_mps=result.states[:, 3:6],
-            # the wire convention is normal . p <= offset + slack; ours is a . p >= b - slack
-            plane_normals=-coef / norms[:, None], plane_offsets=-offsets / norms,
+            plane_normals=normals, plane_offsets=plane_offsets,
             plane_stage=stage, plane_neighbour=step.planes.neighbour_ids[slot],
             slack_m=result.slack[stage - 1, slot] if len(stage) else np.zeros(0),
             solve_ms=float(result.solve_ms), qp_iterations=int(result.iterations), status=status[:64],

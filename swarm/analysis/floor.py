@@ -82,9 +82,8 @@ def fly_floor(scenario: Scenario, duration_s: float) -> FloorRun:
             min_sep = min(min_sep, min_pairwise_distance(st.position))
             for i, pilot in enumerate(pilots):
                 others = others_of[i]
-                neighbours = Neighbours(ids=ids[others], positions_m=st.position[others], velocities_mps=st.velocity[others],
-                                        state_ticks=np.full(n - 1, tick, dtype=np.int64), plans_m=trajectories[others],
-                                        plan_ticks=plan_ticks[others])
+                neighbours = Neighbours.at_tick(tick, ids[others], st.position[others], st.velocity[others],
+                                                plans_m=trajectories[others], plan_ticks=plan_ticks[others])
                 step = pilot.step(tick, x[i], neighbours, 0, None if flown is None else flown[i])
                 solve_ms[tick * n + i] = step.result.solve_ms
                 if attitude:

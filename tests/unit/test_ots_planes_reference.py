@@ -236,3 +236,27 @@ def test_tracker_catches_up_with_a_drone_that_got_ahead_of_its_held_back_schedul
     assert tracker.index > held_index
     np.testing.assert_allclose(pos[-1], [-1.0, 0, 1.0])
     assert tracker.finished  # the whole window is the goal now: nothing holds the drone 0.3 m short
+
+
+def test_a_relayed_plan_counts_only_when_made_before_this_tick_by_a_drone_its_agent_flies():
+    from agents.control.planes import Neighbours
+
+    plans = np.zeros((4, 21, 3))
+    seen = Neighbours.at_tick(10, np.array([1, 2, 3, 4]), np.zeros((4, 3)), np.zeros((4, 3)), plans_m=plans,
+                              plan_ticks=np.array([9, 10, -1, 8]), flown=np.array([True, True, True, False]))
+    assert seen.plan_ticks.tolist() == [9, -1, -1, -1]  # this tick's is not yet relayed; a held drone's is not flown
+    assert (seen.state_ticks == 10).all()
+    without = Neighbours.at_tick(10, np.array([1]), np.zeros((1, 3)), np.zeros((1, 3)))
+    assert without.plans_m is None and without.plan_ticks is None
+
+
+def test_plane_rows_go_on_the_wire_as_unit_normals_bounding_from_above():
+    from agents.control.planes import as_upper_bounds
+
+    coef = np.array([[0.0, 2.0, 0.0], [0.0, 0.0, 0.0]])
+    offsets = np.array([1.0, 0.5])
+    normals, bounds = as_upper_bounds(coef, offsets)
+    np.testing.assert_allclose(normals, [[0.0, -1.0, 0.0], [0.0, 0.0, 0.0]])
+    np.testing.assert_allclose(bounds, [-0.5, -0.5])
+    p = np.array([0.3, 0.7, 1.0])  # a . p >= b  <=>  n . p <= c
+    assert (coef[0] @ p >= offsets[0]) == (normals[0] @ p <= bounds[0])
