@@ -34,7 +34,8 @@ PILLAR_RADIUS_M = 0.15
 PILLAR_CLEARANCE_M = 0.45  # from every start and goal, in x-y
 DURATION_S = 20.0  # simulated seconds each transition has to arrive
 MAX_DRAWS = 20_000  # per point before a layout counts as impossible
-DEFAULTS = {"drones": 8, "count": 40, "seed": 1, "obstacles": 0}
+KIND = "montecarlo"  # swarm study KIND
+DEFAULTS = {"drones": 8, "count": 40, "seed": 1, "obstacles": 0, "clock": Clock.LOCKSTEP}
 SECTIONS = ("world", "mpc", "planner")  # what --set may change
 
 
@@ -211,13 +212,13 @@ class Plan:
     """What the study flies: its settings and the transitions' cases."""
 
     settings: list[dict]
-    cases: list  # swarm.analysis.study.Case
+    cases: list  # swarm.analysis.cases.Case
 
 
 def build(out_dir: Path, drones: int, count: int, seed: int, settings_text: list[str], clock: Clock,
           pillars: int) -> Plan:
     """Every (setting, run) as a case whose scenario is a TOML file under out_dir/scenarios."""
-    from swarm.analysis.study import Case
+    from swarm.analysis.cases import Case
 
     settings = [parse_setting(text) for text in settings_text] or [{}]
     names = [setting_name(s) for s in settings]
@@ -289,7 +290,8 @@ def _row(case, row: dict) -> dict:
 def write_outputs(out_dir: Path, plan: Plan, rows: list[dict], executor_description: str, drones: int,
                   clock: Clock) -> tuple[str, list[Path]]:
     """montecarlo.csv, summary table, PNGs, failures/*.toml, study.md; returns (the tables, the PNGs)."""
-    from swarm.analysis.study import markdown_table, source_version
+    from swarm.analysis.cases import source_version
+    from swarm.analysis.tables import markdown_table
 
     names = [setting_name(s) for s in plan.settings]
     with (out_dir / "montecarlo.csv").open("w", newline="") as stream:
@@ -372,14 +374,14 @@ def main(args) -> int:
     """`swarm study montecarlo ...`: 0 when every run has a row (whatever its outcome)."""
     from rich.console import Console
 
+    from swarm.analysis.cases import out_dir_for, run_cases
     from swarm.analysis.executor import check_cluster, open_executor
-    from swarm.analysis.study import out_dir_for, run_cases
 
     drones = args.drones or DEFAULTS["drones"]
     count = args.count or DEFAULTS["count"]
     seed = DEFAULTS["seed"] if args.seed is None else args.seed
     pillars = args.obstacles or DEFAULTS["obstacles"]
-    clock = Clock(args.clock or Clock.LOCKSTEP)
+    clock = Clock(args.clock or DEFAULTS["clock"])
     if args.quick:
         drones, count = min(drones, 2), min(count, 4)
     check_cluster(args.cluster)

@@ -14,8 +14,8 @@ Figures (written to `--out`, default `RUN_DIR/report`):
 - `solve_time.png`: solve time per drone over time and as a histogram.
 
 Plotting uses matplotlib's object API (`matplotlib.figure.Figure`, Agg canvas): no pyplot, no display.
-The helpers `load_run`, `tracks_by_drone`, `draw_obstacles_xy` and `save_figure` are shared with
-`swarm.analysis.study`.
+The helpers `load_run`, `tracks_by_drone`, `draw_obstacles_xy` and `save_figure` are shared with the
+studies (`swarm.analysis.cases`, `swarm.analysis.figures`).
 """
 
 from __future__ import annotations
@@ -176,7 +176,7 @@ def read_solve_times(recording: Path | list[Path], drone_ids: list[int]) -> dict
 
 
 # ---------------------------------------------------------------------------------------------------
-# Drawing helpers (shared with swarm.analysis.study)
+# Drawing helpers (shared with swarm.analysis.figures)
 # ---------------------------------------------------------------------------------------------------
 
 

@@ -1,4 +1,4 @@
-"""`python -m swarm.analysis.runner CASE.json`: fly one study run (swarm.analysis.study.run_case) and
+"""`python -m swarm.analysis.runner CASE.json`: fly one study run (swarm.analysis.cases.run_case) and
 leave its row in the run directory (row.json). Started and watched by swarm.analysis.executor; it
 shuts its swarm down on SIGTERM, and by itself when the process that started it is gone."""
 
@@ -29,8 +29,8 @@ def _watch_parent(parent_pid: int) -> None:
 
 
 def main(argv: list[str]) -> int:
+    from swarm.analysis.cases import case_from_dict, run_case
     from swarm.analysis.executor import ROW_FILE
-    from swarm.analysis.study import case_from_dict, run_case
 
     signal.signal(signal.SIGTERM, _interrupt)
     threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True, name="parent-watch").start()

@@ -320,9 +320,14 @@ def report(args) -> int:
 
 
 def study(args) -> int:
-    from swarm.analysis import study as study_module
+    """`swarm study KIND`: montecarlo's random transitions, or one of the sweeps."""
+    from swarm.analysis import montecarlo
 
-    return study_module.main(args)
+    if args.kind == montecarlo.KIND:
+        return montecarlo.main(args)
+    from swarm.analysis import study as sweep_runner
+
+    return sweep_runner.main(args)
 
 
 def terminal_set(args) -> int:

@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from swarm.analysis import study
+from swarm.analysis import sweeps
 from tests.system.processes import kill_run_processes, swarm_cmd
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -41,7 +41,7 @@ def _quick_study(kind: str, tmp_path, jobs: int = 1):
 def test_quick_horizon_study_writes_one_row_per_horizon_and_pngs(tmp_path):
     out, done = _quick_study("horizon", tmp_path)
     comments, rows = _csv_rows(out / "horizon.csv")
-    assert [int(r["horizon"]) for r in rows] == list(study.HORIZONS_QUICK)
+    assert [int(r["horizon"]) for r in rows] == list(sweeps.HORIZONS_QUICK)
     assert any(c.startswith("# state_error_m_s:") for c in comments)
     for row in rows:
         assert float(row["solve_p50_ms"]) > 0.0
@@ -60,13 +60,13 @@ def test_quick_controllers_study_flies_each_controller_with_and_without_a_mass_e
     out, done = _quick_study("controllers", tmp_path, jobs=2)
     _comments, rows = _csv_rows(out / "controllers.csv")
     assert [(r["scenario"], r["controller"], float(r["mass_error"])) for r in rows] == [
-        ("hover", setting.name, m) for setting in study.CONTROLLERS for m in study.MASS_ERRORS]
+        ("hover", setting.name, m) for setting in sweeps.CONTROLLERS for m in sweeps.MASS_ERRORS]
     for row in rows:
         assert row["collisions"] == "0" and row["qp_failures"] == "0", row
         assert float(row["solve_p50_ms"]) > 0.0 and float(row["position_rms_m"]) > 0.0
     # as modelled, every controller ends at its goal; 20 % heavier, the observer is what takes out the sag
     final = {(r["controller"], float(r["mass_error"])): float(r["final_error_m"]) for r in rows}
-    assert all(final[(setting.name, 0.0)] < 0.02 for setting in study.CONTROLLERS), final
+    assert all(final[(setting.name, 0.0)] < 0.02 for setting in sweeps.CONTROLLERS), final
     assert final[("output", 0.2)] < 0.5 * final[("output, no observer", 0.2)], final
     assert all(float(r["tracking_max_m"]) >= float(r["tracking_rms_m"]) > 0.0 for r in rows)
     for name in ("controllers_hover_goal_distance.png", "controllers_hover_positions.png"):

@@ -121,21 +121,21 @@ def test_contacts_are_listed():
 
 def test_study_state_error_on_a_known_trajectory(run_dir: Path):
     """A drone that never leaves its start, 2 m from its goal, for 4 s: ∫|p - p_goal| dt = 8 m·s exactly."""
-    from swarm.analysis import study
+    from swarm.analysis import cases
 
     ticks = np.arange(int(DURATION_S * CONTROL_HZ) + 1)
     t_s = ticks / CONTROL_HZ
     still = np.column_stack([ticks, t_s, np.zeros_like(t_s), np.tile(STARTS[0], (len(t_s), 1)),
                              np.zeros((len(t_s), 3)), np.zeros_like(t_s)])
     np.savez(run_dir / "states.npz", states=still, separation=np.zeros((0, 2)))
-    errors = study.goal_errors(report.load_run(run_dir))
+    errors = cases.goal_errors(report.load_run(run_dir))
     assert errors[0]["state_error_m_s"] == pytest.approx(2.0 * DURATION_S)
     assert errors[0]["position_rms_m"] == pytest.approx(2.0)
     assert errors[0]["overshoot_m"] == 0.0 and errors[0]["final_error_m"] == pytest.approx(2.0)
 
 
 def test_study_overshoot_along_the_direction_of_travel(run_dir: Path):
-    from swarm.analysis import study
+    from swarm.analysis import cases
 
     run = report.load_run(run_dir)
     track = run.tracks[0]
@@ -143,7 +143,7 @@ def test_study_overshoot_along_the_direction_of_travel(run_dir: Path):
     past[len(past) // 2, 0] = GOALS[0][0] + 0.07  # 7 cm past the goal along +x, once
     shifted = report.RunData(run.path, run.summary, run.scenario, {0: report.DroneTrack(
         0, track.time_s, past, track.velocity_mps, track.mode)}, run.separation)
-    assert study.goal_errors(shifted)[0]["overshoot_m"] == pytest.approx(0.07)
+    assert cases.goal_errors(shifted)[0]["overshoot_m"] == pytest.approx(0.07)
 
 
 @pytest.mark.parametrize("missing", ["summary.json", "states.npz", "scenario.toml"])
