@@ -1,11 +1,11 @@
 """swarm.services.restarts and the recording parts it leads to: restart with the same arguments (the recorder
 with the next --part), give up after MAX_RESTARTS, stop when not allowed; repair of a recording whose
-writer died. Real short-lived processes, no sockets."""
+writer died. The children are fakes that have exited (all the Restarter reads of a Popen: pid, wait());
+tests/system/test_faults.py restarts real ones. No processes, no sockets."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
+import itertools
 import threading
 from pathlib import Path
 from types import SimpleNamespace
@@ -16,49 +16,63 @@ from swarm.recording import reader as recording_read
 from swarm.recording.writer import Recording
 from swarm.services.restarts import Restarter
 from swarm.shell.runtime import RunDir
+from tests.helpers import wait_until
 
 
-def _exits_at_once(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-c", "import sys; sys.exit(3)", *args])
+class _ExitsAtOnce:
+    """A child process that has exited with status 3, as far as the Restarter looks at its Popen."""
+
+    _pids = itertools.count(1000)
+
+    def __init__(self, args: list[str]):
+        self.args, self.pid = args, next(self._pids)
+
+    def wait(self, timeout: float | None = None) -> int:
+        return 3
 
 
 def _keeper(allowed=lambda: True, max_restarts: int = 2):
     done = threading.Event()
-    restarts, commands = [], []
+    restarts, commands, asked = [], [], []
 
     def spawn(child, extra):
         commands.append(child.cmd + extra)
-        return _exits_at_once(child.cmd + extra)
+        return _ExitsAtOnce(child.cmd + extra)
 
     def on_restart(restart):
         restarts.append(restart)
         if len(restarts) == max_restarts:
             done.set()
 
-    keeper = Restarter(allowed, spawn, on_restart, describe_exit=lambda code: f"status {code}",
-                       lock=threading.Lock(), max_restarts=max_restarts)
-    return keeper, restarts, commands, done
+    def ask() -> bool:  # asked of every exit it notices, under its lock: once that is free, the exit is dealt with
+        asked.append(True)
+        return allowed()
+
+    keeper = Restarter(ask, spawn, on_restart, describe_exit=lambda code: f"status {code}", lock=threading.Lock(),
+                       max_restarts=max_restarts)
+    return keeper, restarts, commands, done, asked
 
 
 def test_a_recorder_is_restarted_with_its_arguments_and_the_next_part_until_the_limit():
-    keeper, restarts, commands, done = _keeper(max_restarts=2)
-    child = SimpleNamespace(name="recorder", popen=_exits_at_once([]), cmd=["--run-dir", "r"])
+    keeper, restarts, commands, done, asked = _keeper(max_restarts=2)
+    child = SimpleNamespace(name="recorder", popen=_ExitsAtOnce([]), cmd=["--run-dir", "r"])
     keeper.watch(child)
     assert done.wait(30)
-    child.popen.wait(30)
-    assert commands == [["--run-dir", "r", "--part", "1"], ["--run-dir", "r", "--part", "2"]]
+    wait_until(lambda: len(asked) == 3, 30, "the second restart's exit")
+    with keeper.lock:
+        assert commands == [["--run-dir", "r", "--part", "1"], ["--run-dir", "r", "--part", "2"]]
     assert [r.count for r in restarts] == [1, 2] and all(r.exit == "status 3" for r in restarts)
     assert keeper.counts == {"recorder": 2}  # and no third time
 
 
 def test_nothing_is_restarted_once_the_run_stops():
-    keeper, restarts, commands, _ = _keeper(allowed=lambda: False)
-    child = SimpleNamespace(name="planner", popen=_exits_at_once([]), cmd=["x"])
+    keeper, restarts, commands, _, asked = _keeper(allowed=lambda: False)
+    child = SimpleNamespace(name="planner", popen=_ExitsAtOnce([]), cmd=["x"])
     keeper.watch(child)
-    child.popen.wait(30)
-    for thread in [t for t in threading.enumerate() if t.name == "keep-planner"]:
-        thread.join(30)  # (it may be gone already)
-    assert restarts == [] and commands == []
+    wait_until(lambda: asked, 30, "the exit to be noticed")
+    with keeper.lock:  # its decision is made: a restart would have spawned by now
+        assert commands == [] and keeper.counts == {}
+    assert restarts == [] and len(asked) == 1
 
 
 def test_recording_parts_come_in_order(tmp_path):
