@@ -40,12 +40,6 @@ def put_until_seen(bus: Bus, key: str, seen: Seen, timeout_s: float = 5.0) -> No
                poll_s=0.02)
 
 
-def absence_wait() -> None:
-    # what the router drops leaves no trace to wait for: a refused message from a session that may send
-    # nothing else is given this long to show up
-    time.sleep(0.4)
-
-
 @pytest.fixture
 def run(tmp_path):
     run_id = f"acl{uuid.uuid4().hex[:8]}"
@@ -107,12 +101,14 @@ def test_an_agent_sends_what_an_agent_sends_and_nothing_else(run):
 
 
 def test_each_service_role_is_limited_to_its_part(run):
-    rd, run_id, endpoint, _world, seen = run
+    rd, run_id, endpoint, world, seen = run
     with Bus(login_config(rd, access.PLANNER, endpoint), name="planner") as planner, \
             Bus(login_config(rd, access.RECORDER, endpoint), name="recorder") as recorder, \
             Bus(login_config(rd, access.SUPERVISOR, endpoint), name="supervisor") as supervisor, \
             Bus(login_config(rd, access.AGENT, endpoint), name="agent") as agent:
         planner.queryable(keys.planner(run_id), lambda _key, _payload: b"path")
+        for role, bus in ((access.PLANNER, planner), (access.RECORDER, recorder)):
+            bus.queryable(keys.health(run_id, role), lambda _key, _payload: b"healthy")
         watched = Seen()
         agent.watch_alive(keys.alive_all(run_id), lambda key, is_alive: is_alive and watched(key))
         planner.token(keys.alive(run_id, access.PLANNER))
@@ -122,10 +118,12 @@ def test_each_service_role_is_limited_to_its_part(run):
         wait_until(lambda: watched.has(keys.alive(run_id, access.PLANNER)) and watched.has(keys.alive(run_id, access.RECORDER)),
                    5, "the services' tokens")
         assert not watched.has(keys.alive(run_id, access.AGENT, 4))
-        for bus in (planner, recorder):
+        for role, bus in ((access.PLANNER, planner), (access.RECORDER, recorder)):
             bus.put(keys.control(run_id), b"x")
             bus.put(keys.command(run_id, 1), b"x")
-        absence_wait()
+            # what each may send, after the refused ones on its link: when that has come, so has all before it
+            wait_until(lambda role=role: world.query(keys.health(run_id, role), b"", timeout_s=1.0) == [b"healthy"],
+                       5, f"the {role}'s health answer")
         assert not seen.has(keys.control(run_id)) and not seen.has(keys.command(run_id, 1))
         put_until_seen(supervisor, keys.control(run_id), seen)  # the supervisor controls its run
 
