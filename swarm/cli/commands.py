@@ -22,11 +22,12 @@ def _console():
 
 
 def _resolve_scenario(args):
+    from swarm.cli.parser import UP_DRONES
     from swarm.core.scenario import ScenarioError, circle_swap, load_scenario, with_overrides
 
     try:
         if args.scenario is None:
-            scenario = circle_swap(args.drones or 4)
+            scenario = circle_swap(args.drones or UP_DRONES)
         else:
             scenario = load_scenario(args.scenario)
             if args.drones is not None and args.drones != len(scenario.drones):
@@ -153,6 +154,7 @@ def _proc_state(pid: int) -> str:
 
 
 def add(args) -> int:
+    from swarm.core.choices import EventKind
     from swarm.protocol import access, keys, wire
     from swarm.protocol.bus import Bus
     from swarm.services.supervisor import agent_command, spawn
@@ -171,7 +173,7 @@ def add(args) -> int:
                 ev = wire.Event.unpack(payload)
             except wire.WireError:
                 return
-            if ev.drone_id == drone_id and ev.kind in ("join", "rejoin"):
+            if ev.drone_id == drone_id and ev.kind in (EventKind.JOIN, EventKind.REJOIN):
                 joined.set()
 
         bus.subscribe(keys.events(info["run_id"]), on_event)

@@ -8,9 +8,14 @@ import sys
 from pathlib import Path
 
 from agents.flags import add_agent_arguments
-from swarm.core.choices import Clock, ExitCode
+from swarm.analysis import montecarlo
+from swarm.analysis.executor import LOCAL, PROCESSES
+from swarm.analysis.sweeps import BUILDERS
+from swarm.core.choices import Clock, ControlInterface, ExitCode
 from swarm.shell.args import drone_id, endpoint, non_negative_int, positive_float, positive_int, vec3
 from swarm.shell.runtime import UsageError
+
+UP_DRONES = 4  # `swarm up` without --scenario: a circle swap of this many drones
 
 
 class _Parser(argparse.ArgumentParser):
@@ -52,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", parser_class=_Parser, required=True, metavar="COMMAND")
 
     up = commands.add_parser("up", help="start a swarm: world, planner, recorder and one agent per drone")
-    up.add_argument("--drones", type=positive_int, default=None, help="number of drones (default 4)")
+    up.add_argument("--drones", type=positive_int, default=None, help=f"number of drones (default {UP_DRONES})")
     up.add_argument("--scenario", default=None, help="built-in scenario name or TOML file")
     up.add_argument("--clock", choices=[c.value for c in Clock], default=None)
     up.add_argument("--duration", type=positive_float, default=None, help="simulated seconds to run")
@@ -93,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands.add_parser("scenarios", help="list the built-in scenarios")
 
     tset = commands.add_parser("terminal-set", help="the MPC's terminal set for a scenario: stability report and pictures")
-    tset.add_argument("--scenario", default="regular", help="built-in scenario name or TOML file (default: regular)")
+    tset.add_argument("--scenario", default="regular", help="built-in scenario name or TOML file (default: %(default)s)")
     tset.add_argument("--out", default=None, help="also write PNG slices of the set around the goal here")
     tset.add_argument("--json", action="store_true", help="print the report as JSON")
 
@@ -102,25 +107,28 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--out", default=None, help="where to write (default: RUN_DIR/report)")
 
     study = commands.add_parser("study", help="parameter sweeps of the paper's experiments (CSV + PNG)")
-    study.add_argument("kind", choices=["horizon", "weights", "penalty", "constraints", "interface", "controllers",
-                                        "downwash", "montecarlo"])
+    study.add_argument("kind", choices=[*BUILDERS, montecarlo.KIND])
     study.add_argument("--out", default=None, help="output directory (default: studies/<kind>-<time>)")
     study.add_argument("--jobs", type=positive_int, default=None,
                        help="runs in parallel on a local cluster (default: cores / 2; montecarlo: cores)")
     study.add_argument("--quick", action="store_true", help="fewer, shorter runs (for tests and a first look)")
     study.add_argument("--cluster", default=None,
-                       help="local (a dask LocalCluster, the default), processes (no dask) or a dask scheduler "
+                       help=f"{LOCAL} (a dask LocalCluster, the default), {PROCESSES} (no dask) or a dask scheduler "
                             "address, e.g. tcp://HOST:8786")
     study.add_argument("--run-timeout", type=positive_float, default=None,
                        help="wall-clock seconds one run may take before it counts as hung (default: from its duration)")
-    mc = study.add_argument_group("montecarlo")
-    mc.add_argument("--drones", type=positive_int, default=None, help="drones per random transition (default 8)")
-    mc.add_argument("--count", type=positive_int, default=None, help="random transitions per setting (default 40)")
-    mc.add_argument("--seed", type=non_negative_int, default=None, help="the study's seed (default 1)")
+    mc = study.add_argument_group(montecarlo.KIND)
+    mc_defaults = montecarlo.DEFAULTS
+    mc.add_argument("--drones", type=positive_int, default=None,
+                    help=f"drones per random transition (default {mc_defaults['drones']})")
+    mc.add_argument("--count", type=positive_int, default=None,
+                    help=f"random transitions per setting (default {mc_defaults['count']})")
+    mc.add_argument("--seed", type=non_negative_int, default=None, help=f"the study's seed (default {mc_defaults['seed']})")
     mc.add_argument("--set", dest="settings", action="append", default=None, metavar="KEY=VALUE[ KEY=VALUE...]",
                     help="one setting to compare, e.g. mpc.constraints=hard (repeat for each setting)")
-    mc.add_argument("--clock", choices=[c.value for c in Clock], default=None, help="default lockstep")
-    mc.add_argument("--obstacles", type=non_negative_int, default=None, help="random pillars per transition (default 0)")
+    mc.add_argument("--clock", choices=[c.value for c in Clock], default=None, help=f"default {mc_defaults['clock']}")
+    mc.add_argument("--obstacles", type=non_negative_int, default=None,
+                    help=f"random pillars per transition (default {mc_defaults['obstacles']})")
 
     bench = commands.add_parser("bench", help="benchmarks that print JSON")
     bench_kinds = bench.add_subparsers(dest="bench", parser_class=_Parser, required=True)
@@ -135,10 +143,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw = bench_kinds.add_parser("swarm", help="headless lockstep swarms: real-time factor, solve times, CPU")
     sw.add_argument("--drones", default="1,4,16", help="comma-separated drone counts")
     sw.add_argument("--duration", type=positive_float, default=10.0)
-    sw.add_argument("--clock", choices=[c.value for c in Clock], default="lockstep")
-    sw.add_argument("--interface", default="motors@48,attitude@24", metavar="INTERFACE@HZ,...",
-                    help="what the agents send and how often, each flown at every drone count "
-                         "(default motors@48,attitude@24)")
+    sw.add_argument("--clock", choices=[c.value for c in Clock], default=Clock.LOCKSTEP.value)
+    sw.add_argument("--interface", default=f"{ControlInterface.MOTORS}@48,{ControlInterface.ATTITUDE}@24",
+                    metavar="INTERFACE@HZ,...",
+                    help="what the agents send and how often, each flown at every drone count (default %(default)s)")
     sw.add_argument("--aero", default="", metavar="on,off",
                     help="the world's aerodynamics (ground effect, drag, wakes), each flown at every drone count "
                          "(default: the scenario's, on)")
@@ -152,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     soak.add_argument("--drones", type=positive_int, default=4)
     soak.add_argument("--duration", type=positive_float, default=600.0, help="seconds to run")
     soak.add_argument("--join-every", type=positive_float, default=5.0, help="seconds between joins")
-    soak.add_argument("--clock", choices=[c.value for c in Clock], default="realtime")
+    soak.add_argument("--clock", choices=[c.value for c in Clock], default=Clock.REALTIME.value)
     soak.add_argument("--json", action="store_true")
     soak.add_argument("--plot", default=None, metavar="FILE.png", help="also write a PNG: RSS over time per process")
     return parser
