@@ -50,13 +50,17 @@ def _netns_unavailable() -> str | None:
     return None
 
 
-_WHY_NOT = _netns_unavailable()
-pytestmark = [pytest.mark.timeout(300), pytest.mark.skipif(_WHY_NOT is not None, reason=_WHY_NOT or "")]
+pytestmark = [pytest.mark.timeout(300)]
 
 
 @pytest.fixture
 def two_hosts():
-    """(world namespace, its address, agents' namespace, its address), torn down with every process in them."""
+    """(world namespace, its address, agents' namespace, its address), torn down with every process in them.
+    Skips, saying why, where namespaces cannot be made (decided when the test runs, not when it is collected:
+    collecting, even of other tests, makes no namespace)."""
+    why_not = _netns_unavailable()
+    if why_not is not None:
+        pytest.skip(f"two hosts need network namespaces: {why_not}")
     tag = f"{os.getpid() % 100000}{random.randrange(100)}"
     world_ns, agents_ns = f"swW{tag}", f"swA{tag}"
     world_if, agents_if = f"vw{tag}", f"va{tag}"
