@@ -18,9 +18,17 @@ from tests.helpers import REPO_ROOT, load_summary, wait_until
 from tests.system.processes import swarm_cmd
 
 DEPLOY = REPO_ROOT / "deploy"
+# the configurations deploy/README.md tells its reader to copy: every one is there, and nothing else
+ZENOH_FILES = ("many-hosts-client.json5", "many-hosts-router.json5", "one-host-client.json5")
 
 
-@pytest.mark.parametrize("name", sorted(p.name for p in (DEPLOY / "zenoh").glob("*.json5")))
+def test_deploy_holds_the_zenoh_configurations_its_readme_names_and_no_others():
+    assert sorted(p.name for p in (DEPLOY / "zenoh").glob("*.json5")) == sorted(ZENOH_FILES)
+    readme = (DEPLOY / "README.md").read_text()
+    assert all(name in readme for name in ZENOH_FILES), readme
+
+
+@pytest.mark.parametrize("name", ZENOH_FILES)
 def test_every_zenoh_configuration_in_deploy_is_valid(name):
     load_config_file(str(DEPLOY / "zenoh" / name))
 
