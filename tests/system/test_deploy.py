@@ -30,7 +30,8 @@ def test_deploy_holds_the_zenoh_configurations_its_readme_names_and_no_others():
 
 @pytest.mark.parametrize("name", ZENOH_FILES)
 def test_every_zenoh_configuration_in_deploy_is_valid(name):
-    load_config_file(str(DEPLOY / "zenoh" / name))
+    config = load_config_file(str(DEPLOY / "zenoh" / name))  # BusError if zenoh cannot read it
+    assert json.loads(config.get_json("mode")) == name.removesuffix(".json5").rsplit("-", 1)[1]  # as it is named
 
 
 def test_a_client_from_the_one_host_file_reaches_a_router_and_a_bad_file_is_one_clear_error(tmp_path):
