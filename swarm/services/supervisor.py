@@ -30,6 +30,7 @@ from swarm.services.metrics import SEPARATION_COLUMNS, RunMetrics
 from swarm.services.processes import describe_exit, pid_alive, process_usage, signal_group, spawn  # spawn: `swarm add`
 from swarm.services.restarts import HEALTH_PERIOD_S, RESTARTABLE, HealthWatch, Restart, Restarter
 from swarm.services.spool import RowSpool
+from swarm.services.stopping import LossLedger, StopRule, run_limit_s
 from swarm.services.verdict import GoalFigures, KillRecord, Observation, Verdict, WorldReport, judge
 from swarm.shell.process import login_config, write_agent_client
 from swarm.shell.runtime import RunDir, process_name, write_json_atomic
@@ -38,8 +39,6 @@ log = logging.getLogger("supervisor")
 
 GRACE_S = 5.0
 WORLD_LOSS_SETTLE_S = 0.05  # an agent's token that vanishes this close to the world's went with the router
-UNTIL_DONE_SETTLE_S = 0.25  # all drones must stay at their goals this long
-DEFAULT_UNTIL_DONE_LIMIT_S = 120.0
 WORLD_STATS_WAIT_S = 1.0  # how long shutdown() waits for a world that stopped by itself to write its statistics
 WORLD_LOST_FAULT = "world_lost"  # the supervisor's fault kind when the world vanished
 # an agent's exit that is no loss: a graceful leave, a refused start, or its world was gone
@@ -96,9 +95,8 @@ class Supervisor:
         self.run_id = run_id
         self.endpoint = listen or free_tcp_endpoint()
         self.until_done = until_done
-        self.duration_s = duration_s if duration_s is not None else scenario.world.duration_s
-        if until_done and self.duration_s is None:
-            self.duration_s = DEFAULT_UNTIL_DONE_LIMIT_S
+        self.duration_s = run_limit_s(duration_s if duration_s is not None else scenario.world.duration_s, until_done)
+        self._stop_rule = StopRule(until_done, self.duration_s)
         self.viewer_url = viewer_url
         self.status_table = status_table
         self.children: list[Child] = []
@@ -116,14 +114,13 @@ class Supervisor:
         self.interrupted = False  # a Ctrl-C or `swarm down` arrived (set by the command line)
         self.verdict: Verdict | None = None  # summary()'s
         self.faults: list[dict] = []
-        self._gone_agents: set[int] = set()  # drones whose agent was lost or left (until one joins again)
+        self._losses = LossLedger()  # (under _faults_lock)
         self._faults_lock = threading.Lock()
         self.collisions = 0
         self._service_key = b""  # the run's (RunDir.service_key), once start() made the run directory
         self.forged_states = 0  # states without the world's tag for the run's services: not recorded
         self.forged_events = 0  # world_stopped events not tagged by the world: ignored
         self._metrics_lock = threading.Lock()
-        self._settled_since: float | None = None
         self.bus: Bus | None = None
         self.wall_start = time.monotonic()
         self.world_stopped = threading.Event()
@@ -275,17 +272,11 @@ class Supervisor:
             self.view.tick, self.view.sim_time_s = msg.tick, msg.sim_time_s
             self.view.positions = {int(i): msg.position_m[r].copy() for r, i in enumerate(msg.ids)}
             self.view.modes = {int(i): int(msg.mode[r]) for r, i in enumerate(msg.ids)}
-        if done:
-            if self._settled_since is None:
-                self._settled_since = msg.sim_time_s
-            elif msg.sim_time_s - self._settled_since >= UNTIL_DONE_SETTLE_S:
-                self.finish(StopReason.ALL_AT_GOAL)
-        else:
-            self._settled_since = None
-        if self.duration_s is not None and msg.sim_time_s >= self.duration_s - 1e-9:
-            if self.until_done:
-                self.failure_reason = f"not every drone reached its goal within {self.duration_s:.1f} s"
-            self.finish(StopReason.DURATION)
+        reason = self._stop_rule.observe(msg.sim_time_s, done)
+        if reason is StopReason.DURATION:
+            self.failure_reason = self._stop_rule.failure_at_limit() or self.failure_reason
+        if reason is not None:
+            self.finish(reason)
 
     def _inject(self, sim_time_s: float, tick: int) -> None:
         """The scenario's kill / stop / resume faults due by now: signal the agents, tell everybody."""
@@ -346,7 +337,7 @@ class Supervisor:
             self._goal_from_roster(ev.drone_id)
         if ev.kind in (EventKind.LEAVE, EventKind.JOIN, EventKind.REJOIN) and ev.drone_id >= 0:
             with self._faults_lock:  # a leave is no loss; after a (re)join a loss counts again
-                (self._gone_agents.add if ev.kind == EventKind.LEAVE else self._gone_agents.discard)(ev.drone_id)
+                (self._losses.left if ev.kind == EventKind.LEAVE else self._losses.joined)(ev.drone_id)
         if ev.kind == EventKind.WORLD_STOPPED:
             # why it stopped is in its statistics (world_stats.json): the verdict reads it from there
             if not self.stop.is_set():
@@ -411,7 +402,7 @@ class Supervisor:
             code = child.popen.wait()
             if code in AGENT_EXITS_NO_LOSS:
                 with self._faults_lock:
-                    self._gone_agents.add(child.drone_id)
+                    self._losses.left(child.drone_id)
                 return
             self._agent_lost(child.drone_id, f"process exited with status {code}")
 
@@ -421,9 +412,8 @@ class Supervisor:
         """Record the loss of a drone's agent once, however it was noticed first."""
         detected_unix_s = time.time() if detected_unix_s is None else detected_unix_s
         with self._faults_lock:
-            if self.stop.is_set() or self._world_lost or drone_id in self._gone_agents:
+            if not self._losses.lost(drone_id, stopping=self.stop.is_set() or self._world_lost):
                 return
-            self._gone_agents.add(drone_id)
             # the latency is worked out in summary(): `swarm kill` writes its record after the signal,
             # which may well be after we noticed
             self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": HoldReason.AGENT_LOST,
