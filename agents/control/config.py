@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 
-from agents.control.mpc import SLACK_LINEAR_PER_QUADRATIC, MpcSettings
 from agents.control.pilot import OBSERVER_GAIN, PilotConfig, pilot_model
 from agents.control.planes import PlaneSettings
+from agents.control.qp import SLACK_LINEAR_PER_QUADRATIC, MpcSettings
 from agents.control.terminal_set import StabilityReport, TerminalSet, check_stability, terminal_set
 from swarm.core.choices import Clock, ControlInterface
 from swarm.core.lqr import Lqr

@@ -1,20 +1,9 @@
-"""Linear MPC of one quadrotor on OSQP, built once with a fixed sparsity pattern and updated every step.
+"""Linear MPC of one quadrotor on OSQP: the problem (agents.control.qp, built once with a fixed sparsity
+pattern) updated and solved every step, with warm starts, fallbacks and the plane refresh rule.
 
-Decision vector z = [x_0 .. x_N (12 each), du_0 .. du_{N-1} (4 each), slack (B x K), box slack (N)], inputs
-in deviation coordinates du = u - u_hover. Cost (halved, as OSQP writes it):
-    sum_k (x_k - xr_k)ᵀQ(x_k - xr_k) + (du_k - dur_k)ᵀR(du_k - dur_k) + (x_N - xr_N)ᵀP(x_N - xr_N)
-    + sum slack_weight * s² + slack_linear_weight * s
-Constraint rows, in this order:
-    dynamics    x_0 = x_init;  A x_k + B du_k - x_{k+1} = 0
-    states      position (optional box), |v| <= v_max, |angles| <= angle_max, stages 1..N
-    inputs      0 <= F_i <= F_max per motor (through the mixer), T in [T_min, T_max]
-    planes      a_kjᵀ p_k + s_bj >= b_kj, on the plane stages k (`plane_stages`: every one of the first
-                stages, thinner later), K neighbour slots (unused: lower bound -inf)
-    slacks      0 <= s_bj <= inf (soft) or s_bj = 0 (hard, and "none"): one per slot j and block b of
-                plane stages (`slack_blocks`), its largest violation in the block
-    terminal    H_f (x_N - xr_N) <= h_f (optional terminal set)
 Per step only q, l, u change; plane normals are rewritten (one refactorisation) only when one of them
-has turned by more than `normal_refresh_rad`, otherwise only the plane offsets move.
+has turned by more than `normal_refresh_rad`, otherwise only the plane offsets move. A solve that fails
+or runs out of its budget flies a fallback: the previous plan shifted, or an LQR position hold.
 """
 
 from __future__ import annotations
@@ -25,14 +14,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import osqp
-import scipy.sparse as sp
 
 from agents.control.ots import TargetSelector
 from agents.control.planes import PlaneSet
-from swarm.core.choices import ConstraintMode
+from agents.control.qp import MpcProblem, MpcSettings
 from swarm.core.hold import HoverHold
-from swarm.core.lqr import PAPER_Q_DIAG, PAPER_R_DIAG, Lqr
-from swarm.core.scenario import MpcConfig
+from swarm.core.lqr import Lqr
 from swarm.core.vehicle import ANG, N_INPUTS, N_STATES, POS, VEL, LinearModel
 
 _ACCEPTED = {"solved", "solved inaccurate", "budget reached"}
@@ -80,103 +67,6 @@ class _FastOsqp:
         return _Solved(self.raw.solution.x, self.raw.info)
 
 
-_RUN_DEFAULTS = MpcConfig()  # a scenario's [mpc] defaults: the library's too
-
-
-# The linear slack weight, per unit of the quadratic one: an exact penalty (a plane is kept whenever the
-# QP can keep it) needs it above the planes' multipliers. At 0.1 a 32-drone swap leant 4-6 cm into its
-# planes (0.157 m apart); at 1.0 no more iterations than before. The quadratic weight stays: 10x it
-# doubled the iterations.
-SLACK_LINEAR_PER_QUADRATIC = 1.0
-
-
-@dataclass(frozen=True)
-class MpcSettings:
-    horizon: int = _RUN_DEFAULTS.horizon
-    q_diag: tuple[float, ...] = tuple(PAPER_Q_DIAG)
-    r_diag: tuple[float, ...] = tuple(PAPER_R_DIAG)
-    max_speed_mps: float = 2.0
-    max_angle_rad: float = 0.5
-    thrust_min_weights: float = 0.5  # total thrust bounds as multiples of m g
-    thrust_max_weights: float = 1.5
-    position_lower_m: tuple[float, float, float] | None = None
-    position_upper_m: tuple[float, float, float] | None = None
-    constraints: str = _RUN_DEFAULTS.constraints
-    max_neighbours: int = _RUN_DEFAULTS.max_neighbours
-    slack_weight: float = _RUN_DEFAULTS.slack_weight
-    slack_linear_weight: float = SLACK_LINEAR_PER_QUADRATIC * _RUN_DEFAULTS.slack_weight
-    # With soft constraints a solve the state box (speed, angles, position) makes infeasible is
-    # repeated with the box soft, one slack per stage: a drone knocked outside it (a late command, a
-    # collision, a gust) gets a plan back into it instead of no plan. (Always soft, the box would
-    # let a neighbour's plane push a drone past its tilt limit.)
-    box_slack_weight: float = 1e5
-    box_slack_linear_weight: float = 1e4
-    normal_refresh_rad: float = 0.1
-    # planes on every one of the first dense_plane_stages stages, then on every 2nd, 3rd...
-    # (`plane_stages`); 0: on every stage
-    dense_plane_stages: int = 6
-    # the plane stages (ranks) at which a new block of slacks begins: one slack per block and slot
-    slack_block_starts: tuple[int, ...] = (1, 3, 6, 9)
-    # Measured on head-on swaps: with eps_rel 1e-4 the close encounters took up to 2000 ADMM
-    # iterations; eps_rel 1e-3 with rho 1 keeps them under ~200 with no loss of separation.
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-3
-    rho: float = 1.0
-    check_termination: int = 5
-    adaptive_rho_interval: int = 25
-    # A real-time budget: the hardest close encounters stop here as "solved inaccurate" with primal
-    # residuals of a few mm (measured <= 6e-3), which the next step corrects; it bounds the p99 time.
-    # Only a solve that is still far off (a cold start, a big jump of the target) continues, warm
-    # started where it stopped, up to max_iter_extended (and within time_limit_s).
-    max_iter: int = 100
-    max_iter_extended: int = 2000
-    # A solve stopped by its iteration budget is still flown when its primal residual is
-    # this small (metres, m/s, rad: the predicted trajectory is that close to consistent), reported
-    # as "budget reached": a nearly converged plan beats the fallback.
-    budget_prim_res: float = 1e-2
-    # Wall-clock budget of one solve (update and extension included), or None: a realtime agent's
-    # command is due within its control period, and on a busy machine an extended solve took
-    # several periods. A solve cut short by it is judged like one out of iterations.
-    time_limit_s: float | None = None
-
-    def __post_init__(self):
-        if self.horizon < 1:
-            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
-        if self.constraints not in set(ConstraintMode):
-            raise ValueError(f"constraints must be one of {', '.join(ConstraintMode)}, got {self.constraints!r}")
-        if len(self.q_diag) != N_STATES or len(self.r_diag) != N_INPUTS:
-            raise ValueError("q_diag needs 12 entries and r_diag 4")
-        if self.max_neighbours < 0:
-            raise ValueError("max_neighbours must be >= 0")
-        if self.dense_plane_stages < 0:
-            raise ValueError("dense_plane_stages must be >= 0")
-
-
-def slack_blocks(n_plane_stages: int, starts: tuple[int, ...]) -> np.ndarray:
-    """(S,) the slack block of each plane stage: a new block begins at each of `starts` (ranks among the
-    plane stages). A slack is the largest violation of its block, so once the first stage must lean into
-    a plane (a drone already inside a neighbour's margin) the later blocks still cost if they do not get out."""
-    return np.searchsorted(np.array(sorted(b for b in starts if 0 < b < n_plane_stages), dtype=int),
-                           np.arange(n_plane_stages), side="right")
-
-
-def plane_stages(horizon: int, dense: int) -> np.ndarray:
-    """The stages (1..horizon) that carry plane rows: every one of the first `dense`, then gaps of 2, 3...
-    growing each time the stage reaches `dense` times the gap, and the last stage. Only the first stages
-    are flown before the next solve; the later ones give the foresight, and a plane there binds the
-    stages between through the dynamics (dense <= 0: every stage)."""
-    if dense <= 0 or dense >= horizon:
-        return np.arange(1, horizon + 1)
-    out, stage, gap = list(range(1, dense + 1)), dense, 2
-    while stage + gap < horizon:
-        stage += gap
-        out.append(stage)
-        if stage >= dense * gap:
-            gap += 1
-    out.append(horizon)
-    return np.array(out)
-
-
 @dataclass
 class MpcResult:
     """One control step. wrench: (4,) the absolute input to apply now, always finite and realisable:
@@ -212,7 +102,8 @@ class MpcCounters:
 
 
 class Mpc:
-    """The QP of one drone. Build once; call `solve` every control step."""
+    """The solver of one drone's QP: built once (its MpcProblem, `qp`, and OSQP's factorisation); call
+    `solve` every control step."""
 
     def __init__(self, model: LinearModel, settings: MpcSettings = MpcSettings(), terminal_set=None):
         self.model = model
@@ -224,29 +115,24 @@ class Mpc:
         self.terminal_set = terminal_set
         self.counters = MpcCounters()
         n, k = self.n, self.k_slots
-        self.nx = N_STATES * (n + 1)
-        self.nu = N_INPUTS * n
-        self.plane_stages = plane_stages(n, settings.dense_plane_stages)  # 1..N
-        self._plane_stage_idx = self.plane_stages - 1  # into a PlaneSet's (N, K) arrays
-        self._slack_block = slack_blocks(len(self.plane_stages), settings.slack_block_starts)  # of each plane stage
-        self.n_blocks = int(self._slack_block[-1]) + 1
-        self.ns = self.n_blocks * k  # a plane slack per block of stages and neighbour slot
-        self.n_var = self.nx + self.nu + self.ns + n  # + one state-box slack per stage 1..N
-        self._build()
-        self._plane_normals = np.zeros((len(self.plane_stages), k, 3))
+        self.qp = MpcProblem.build(model, settings, self.lqr.p, terminal_set)
+        self._lower, self._upper = self.qp.lower.copy(), self.qp.upper.copy()  # this step's bounds
+        self._plane_stage_idx = self.qp.plane_stages - 1  # into a PlaneSet's (N, K) arrays
+        self._setup_solver()
+        self._plane_normals = np.zeros((len(self.qp.plane_stages), k, 3))
         self._no_slack = np.zeros((n, k))
         self._no_slack.setflags(write=False)
         self._plane_normals[..., 0] = 1.0
         self._plane_ids = np.full(k, -1)
         self._cos_refresh = np.cos(settings.normal_refresh_rad)
-        self._q = np.zeros(self.n_var)
+        self._q = np.zeros(self.qp.n_var)
         self._last_states: np.ndarray | None = None
         self._last_inputs: np.ndarray | None = None
         self._affine = False
         self._steps_since_plan = 0  # stages (control ticks) since the last solved plan's stage 0
         self._advance = 1  # stages from the previous solve's stage 0 to the next one's
         self._last_solution: tuple[np.ndarray, np.ndarray] | None = None  # solution, its slots' neighbour ids
-        self._warm_x = np.zeros(self.n_var)
+        self._warm_x = np.zeros(self.qp.n_var)
         self._solver_ran = False  # OSQP has solved once (its first solve's time includes its setup)
 
     def set_advance(self, stages: int) -> None:
@@ -256,155 +142,16 @@ class Mpc:
 
     # ---- construction -------------------------------------------------------------------------
 
-    def _build(self):
-        s, n, k = self.settings, self.n, self.k_slots
-        model, p = self.model, self.model.params
-        nx, nu = self.nx, self.nu
-        x_of = lambda i: N_STATES * i  # noqa: E731
-        u_of = lambda i: nx + N_INPUTS * i  # noqa: E731
-        s_of = lambda b, j: nx + nu + b * k + j  # noqa: E731
-        box_of = lambda i: nx + nu + self.ns + i  # noqa: E731  (the box slack of stage i + 1)
-
-        q = np.array(s.q_diag)
-        # The QP works in scaled inputs v = du / input_scale (each of order 1), which keeps OSQP well
-        # conditioned: raw torques are ~1e-4 N m while B maps them through 1/I ~ 7e4.
-        self.input_scale = model.input_scale
-        r = np.array(s.r_diag) * self.input_scale**2
-        # slack variables in units of slack_scale_m, for the same reason
-        self.slack_scale_m = 1.0
-        slack_diag = np.full(self.ns, s.slack_weight * self.slack_scale_m**2)
-        box_diag = np.full(n, s.box_slack_weight)
-        diag = np.concatenate([np.tile(q, n), np.zeros(N_STATES), np.tile(r, n), slack_diag, box_diag])
-        pmat = sp.diags(diag).tolil()
-        pmat[x_of(n) : x_of(n) + N_STATES, x_of(n) : x_of(n) + N_STATES] = self.lqr.p
-        self._cost_diag = diag
-        self._p_terminal = self.lqr.p
-        self.P = sp.triu(pmat.tocsc(), format="csc")
-
-        rows, cols, vals = [], [], []
-
-        def put(r0, c0, block):
-            # only the nonzeros: a stored zero is a structural entry that every ADMM iteration and the
-            # KKT factorisation pay for (dense dynamics blocks were 2/3 of A)
-            rr, cc = np.nonzero(block)
-            rows.extend(r0 + rr)
-            cols.extend(c0 + cc)
-            vals.extend(block[rr, cc])
-
-        row = 0
-        eye = np.eye(N_STATES)
-        # dynamics
-        put(row, x_of(0), eye)
-        row += N_STATES
-        for i in range(n):
-            put(row, x_of(i), model.a)
-            put(row, u_of(i), model.b * self.input_scale)
-            put(row, x_of(i + 1), -eye)
-            row += N_STATES
-        self._rows_dyn = slice(0, row)
-        # state boxes on position, velocity, roll and pitch of stages 1..N, soft: for each finite bound
-        # of stage i one row, x + sigma_i >= lower or x - sigma_i <= upper, then sigma_i >= 0. (Only
-        # the bounds given: a floor bounds z from below alone; yaw is not a tilt and is not boxed.)
-        start = row
-        pos_lo = np.full(3, -np.inf) if s.position_lower_m is None else np.array(s.position_lower_m, float)
-        pos_hi = np.full(3, np.inf) if s.position_upper_m is None else np.array(s.position_upper_m, float)
-        v, a = s.max_speed_mps, s.max_angle_rad
-        box_lo = np.concatenate([pos_lo, [-v, -v, -v, -a, -a, -np.inf]])
-        box_hi = np.concatenate([pos_hi, [v, v, v, a, a, np.inf]])
-        lower_bounded, upper_bounded = np.flatnonzero(np.isfinite(box_lo)), np.flatnonzero(np.isfinite(box_hi))
-        for i in range(1, n + 1):
-            for sign, bounded_states in ((1.0, lower_bounded), (-1.0, upper_bounded)):
-                for j in bounded_states:
-                    put(row, x_of(i) + j, np.ones((1, 1)))
-                    put(row, box_of(i - 1), np.full((1, 1), sign))
-                    row += 1
-        self._rows_state = slice(start, row)
-        start = row
-        for i in range(n):
-            put(row, box_of(i), np.ones((1, 1)))
-            row += 1
-        self._rows_box_slack = slice(start, row)
-        # inputs: what the drone can do (per-motor thrust via the mixer, or the setpoints' limits), then
-        # total thrust
-        start = row
-        limited = model.input_matrix * self.input_scale
-        for i in range(n):
-            put(row, u_of(i), limited)
-            row += limited.shape[0]
-            put(row, u_of(i), np.array([[self.input_scale[0], 0.0, 0.0, 0.0]]))
-            row += 1
-        self._rows_input = slice(start, row)
-        # planes: coefficient placeholders 1.0 keep the entries structural
-        start = row
-        plane_entries = []
-        for stage, block in zip(self.plane_stages, self._slack_block, strict=True):
-            for j in range(k):
-                for d in range(3):
-                    rows.append(row)
-                    cols.append(x_of(stage) + d)
-                    vals.append(1.0)
-                    plane_entries.append((row, x_of(stage) + d))
-                rows.append(row)
-                cols.append(s_of(block, j))
-                vals.append(self.slack_scale_m)
-                row += 1
-        self._rows_plane = slice(start, row)
-        start = row
-        for b in range(self.n_blocks):
-            for j in range(k):
-                rows.append(row)
-                cols.append(s_of(b, j))
-                vals.append(1.0)
-                row += 1
-        self._rows_slack = slice(start, row)
-        start = row
-        if self.terminal_set is not None:
-            put(row, x_of(n), self.terminal_set.h)
-            row += self.terminal_set.h.shape[0]
-        self._rows_terminal = slice(start, row)
-        self.n_con = row
-
-        a_mat = sp.coo_matrix((vals, (rows, cols)), shape=(self.n_con, self.n_var)).tocsc()
-        a_mat.sort_indices()
-        self.A = a_mat
-        self._plane_data_idx = np.array([self._csc_index(a_mat, rr, cc) for rr, cc in plane_entries], dtype=np.int64)
-
-        # the stage-indexed blocks of the variables: (slice, entries per stage, indexed by neighbour slot);
-        # the plane slacks are one row of K, repeated as it is
-        self._var_blocks = [(slice(0, nx), N_STATES, False), (slice(nx, nx + nu), N_INPUTS, False),
-                            (slice(nx + nu, nx + nu + self.ns), k, True), (slice(nx + nu + self.ns, self.n_var), 1, False)]
-
-        lower = np.zeros(self.n_con)
-        upper = np.zeros(self.n_con)
-        big = np.inf
-        bounded = np.union1d(lower_bounded, upper_bounded)
-        self._box_index, self._box_lo, self._box_hi = bounded, box_lo[bounded], box_hi[bounded]
-        lower[self._rows_state] = np.tile(np.r_[box_lo[lower_bounded], np.full(len(upper_bounded), -big)], n)
-        upper[self._rows_state] = np.tile(np.r_[np.full(len(lower_bounded), big), box_hi[upper_bounded]], n)
-        lower[self._rows_box_slack] = 0.0
-        upper[self._rows_box_slack] = 0.0  # the box is hard unless a solve cannot keep it (soft mode)
-        in_lo = np.r_[model.input_lower, (s.thrust_min_weights - 1.0) * p.weight_n]
-        in_hi = np.r_[model.input_upper, (s.thrust_max_weights - 1.0) * p.weight_n]
-        lower[self._rows_input] = np.tile(in_lo, n)
-        upper[self._rows_input] = np.tile(in_hi, n)
-        lower[self._rows_plane] = -big
-        upper[self._rows_plane] = big
-        upper[self._rows_slack] = big if s.constraints == "soft" else 0.0
-        if self.terminal_set is not None:
-            lower[self._rows_terminal] = -big
-            upper[self._rows_terminal] = self.terminal_set.b
-        self._lower, self._upper = lower, upper
-        self._q_template = np.zeros(self.n_var)
-        self._q_template[nx + nu : nx + nu + self.ns] = s.slack_linear_weight * self.slack_scale_m
-        self._q_template[nx + nu + self.ns :] = s.box_slack_linear_weight
-
+    def _setup_solver(self) -> None:
+        """OSQP on this problem (one factorisation); per step only q, l, u and the plane coefficients change."""
+        s, qp = self.settings, self.qp
         self.solver = osqp.OSQP()
         self.solver.setup(
-            self.P,
-            self._q_template.copy(),
-            self.A,
-            lower,
-            upper,
+            qp.P,
+            qp.q_template.copy(),
+            qp.A,
+            qp.lower,
+            qp.upper,
             eps_abs=s.eps_abs,
             eps_rel=s.eps_rel,
             max_iter=s.max_iter,
@@ -415,15 +162,8 @@ class Mpc:
             warm_starting=True,
             verbose=False,
         )
-        self._osqp = _FastOsqp(self.solver, self.n_con)
+        self._osqp = _FastOsqp(self.solver, qp.n_con)
 
-    @staticmethod
-    def _csc_index(mat: sp.csc_matrix, row: int, col: int) -> int:
-        lo, hi = mat.indptr[col], mat.indptr[col + 1]
-        pos = lo + np.searchsorted(mat.indices[lo:hi], row)
-        if pos >= hi or mat.indices[pos] != row:
-            raise RuntimeError("plane coefficient is not structural")
-        return int(pos)
 
     # ---- per step --------------------------------------------------------------------------------
 
@@ -446,7 +186,7 @@ class Mpc:
         proved that they must give)."""
         self._upper[slack_rows] = np.inf
         self._osqp.update_bounds(None, None, self._upper)
-        self.solver.warm_start(x=np.zeros(self.n_var), y=np.zeros(self.n_con))
+        self.solver.warm_start(x=np.zeros(self.qp.n_var), y=np.zeros(self.qp.n_con))
         return self._run_osqp(t0)
 
     def _inside_margin(self, x0: np.ndarray, planes: PlaneSet, tolerance_m: float | None = None) -> bool:
@@ -465,7 +205,7 @@ class Mpc:
 
     def _set_planes(self, planes: PlaneSet | None) -> bool:
         """Write plane offsets into l (and normals into A when they turned). Returns True if refactored."""
-        lower = self._lower[self._rows_plane]
+        lower = self._lower[self.qp.rows_plane]
         if planes is None or self.settings.constraints == "none" or self.k_slots == 0:
             lower[:] = -np.inf
             return False
@@ -478,7 +218,7 @@ class Mpc:
             if np.any(active & (cos < self._cos_refresh)):
                 self._plane_normals[:] = normals
                 coef = planes.world_coefficients(self._plane_normals)
-                self.solver.update(Ax=coef.reshape(-1), Ax_idx=self._plane_data_idx)
+                self.solver.update(Ax=coef.reshape(-1), Ax_idx=self.qp.plane_data_idx)
                 self.counters.refactorisations += 1
                 refactor = True
         self._plane_ids[:] = planes.neighbour_ids
@@ -491,7 +231,7 @@ class Mpc:
         if planes is None or self.k_slots == 0 or self.settings.constraints == "none":
             return out
         idx = self._plane_stage_idx
-        reach = np.einsum("nkd,nd->nk", planes.world_coefficients(self._plane_normals), states[self.plane_stages][:, POS])
+        reach = np.einsum("nkd,nd->nk", planes.world_coefficients(self._plane_normals), states[self.qp.plane_stages][:, POS])
         gap = np.where(planes.active[idx], self._stage_offsets(planes) - reach, 0.0)
         out[idx] = np.maximum(gap, 0.0)
         return out
@@ -508,25 +248,26 @@ class Mpc:
         step_disturbance: w of an affine model x+ = A x + B du + w: (12,) for every step (an estimated
         disturbance) or (N, 12), one per step (a predicted one, e.g. a neighbour's wake)."""
         t0 = time.perf_counter()
-        n, nx = self.n, self.nx
+        qp = self.qp
+        n, nx, nu, ns = self.n, qp.nx, qp.nu, qp.ns
         x0 = np.asarray(x0, float)
         if not (np.isfinite(x0).all() and np.isfinite(x_ref).all()):
             return self._fallback(x0, "bad input", t0, 0, False)
         q = self._q
-        q[:] = self._q_template
-        q_stage = self._cost_diag[: N_STATES * n].reshape(n, N_STATES)
+        q[:] = qp.q_template
+        q_stage = qp.cost_diag[: N_STATES * n].reshape(n, N_STATES)
         q[: N_STATES * n] = -(q_stage * x_ref[:n]).reshape(-1)
-        q[N_STATES * n : nx] = -self._p_terminal @ x_ref[n]
+        q[N_STATES * n : nx] = -qp.p_terminal @ x_ref[n]
         if du_ref is not None:
-            r_stage = self._cost_diag[nx : nx + self.nu].reshape(n, N_INPUTS)
-            q[nx : nx + self.nu] = -(r_stage * (du_ref / self.input_scale)).reshape(-1)
+            r_stage = qp.cost_diag[nx : nx + nu].reshape(n, N_INPUTS)
+            q[nx : nx + nu] = -(r_stage * (du_ref / qp.input_scale)).reshape(-1)
         self._lower[:N_STATES] = x0
         self._upper[:N_STATES] = x0
         if step_disturbance is not None or self._affine:
             w = np.zeros(N_STATES) if step_disturbance is None else np.asarray(step_disturbance, float)
-            dyn = self._lower[N_STATES : self._rows_dyn.stop].reshape(n, N_STATES)
+            dyn = self._lower[N_STATES : qp.rows_dyn.stop].reshape(n, N_STATES)
             dyn[:] = -w  # A x_k + B du_k - x_{k+1} = -w
-            self._upper[N_STATES : self._rows_dyn.stop] = self._lower[N_STATES : self._rows_dyn.stop]
+            self._upper[N_STATES : qp.rows_dyn.stop] = self._lower[N_STATES : qp.rows_dyn.stop]
             self._affine = step_disturbance is not None
         refactored = self._set_planes(planes)
         if self._last_solution is not None and self._steps_since_plan == 0:
@@ -534,13 +275,13 @@ class Mpc:
         if self._last_states is None:  # the first solve: from the LQR's rollout, not from zero
             self._cold_start(x0, x_ref, du_ref, step_disturbance)
         if self.terminal_set is not None:
-            self._upper[self._rows_terminal] = self.terminal_set.b + self.terminal_set.h @ x_ref[n]
+            self._upper[qp.rows_terminal] = self.terminal_set.b + self.terminal_set.h @ x_ref[n]
         # With soft planes only the state box can make the problem infeasible: when the drone is (or,
         # coasting one step, would be) outside it, the box is soft for this solve. Proving the
         # infeasibility first would cost up to max_iter_extended iterations.
         soft = self.settings.constraints == "soft"
         relaxed = soft and self._leaving_box(x0)
-        self._upper[self._rows_box_slack] = np.inf if relaxed else 0.0
+        self._upper[qp.rows_box_slack] = np.inf if relaxed else 0.0
         # Hard planes cannot be kept by a drone already inside a neighbour's margin (spawned there,
         # pushed there): no plan exists, and the fallback would hold both drones there for good. Such
         # a solve makes its planes soft, so the slack's cost pushes the drones apart; the planes are
@@ -548,17 +289,17 @@ class Mpc:
         hard = self.settings.constraints == "hard" and self.k_slots > 0
         planes_relaxed = hard and planes is not None and self._inside_margin(x0, planes)
         if hard:
-            self._upper[self._rows_slack] = np.inf if planes_relaxed else 0.0
+            self._upper[qp.rows_slack] = np.inf if planes_relaxed else 0.0
         self._osqp.update_bounds(q, self._lower, self._upper)
         res, status, iterations = self._run_osqp(t0)
         if soft and not relaxed and "infeasible" in status:
             relaxed = True
-            res, status, more = self._solve_again_with_soft(self._rows_box_slack, t0)
+            res, status, more = self._solve_again_with_soft(qp.rows_box_slack, t0)
             iterations += more
         if hard and not planes_relaxed and planes is not None and "infeasible" in status \
                 and self._inside_margin(x0, planes, tolerance_m=0.0):
             planes_relaxed = True
-            res, status, more = self._solve_again_with_soft(self._rows_slack, t0)
+            res, status, more = self._solve_again_with_soft(qp.rows_slack, t0)
             iterations += more
         self.counters.box_relaxed += relaxed
         self.counters.planes_relaxed += planes_relaxed
@@ -581,11 +322,11 @@ class Mpc:
             self.counters.terminal_checked += 1
             self.counters.terminal_outside += not bool(
                 self.terminal_set.contains(states[n] - x_ref[n], tol=TERMINAL_SET_TOLERANCE)[0])
-        inputs = z[nx : nx + self.nu].reshape(n, N_INPUTS) * self.input_scale
+        inputs = z[nx : nx + nu].reshape(n, N_INPUTS) * qp.input_scale
         # a stage leans into its plane by at most its block's slack: none of them, no plane to look at
-        slack = (self._plane_violation(planes, states) if z[nx + self.nu : nx + self.nu + self.ns].max(initial=0.0) > 1e-6
+        slack = (self._plane_violation(planes, states) if z[nx + nu : nx + nu + ns].max(initial=0.0) > 1e-6
                  else self._no_slack)
-        box_slack = np.maximum(z[nx + self.nu + self.ns :], 0.0)
+        box_slack = np.maximum(z[nx + nu + ns :], 0.0)
         self._last_states, self._last_inputs = states, inputs
         self._last_solution = (z, self._plane_ids.copy())
         self._steps_since_plan = 0
@@ -616,7 +357,7 @@ class Mpc:
         match = (self._plane_ids[:, None] == old_ids[None, :]) & (self._plane_ids[:, None] >= 0)
         source = np.where(match.any(axis=1), match.argmax(axis=1) if match.size else 0, -1)
         warm = self._warm_x
-        for rows, per, by_slot in self._var_blocks:
+        for rows, per, by_slot in self.qp.var_blocks:
             if per == 0:  # no neighbour slots
                 continue
             src = z[rows].reshape(-1, per)
@@ -633,8 +374,8 @@ class Mpc:
 
     def _leaving_box(self, x0: np.ndarray) -> bool:
         """Whether the state, or where it coasts in one step, is outside the state box."""
-        coast = (self.model.a @ x0)[self._box_index]
-        return bool(np.any(coast < self._box_lo) or np.any(coast > self._box_hi))
+        coast = (self.model.a @ x0)[self.qp.box_index]
+        return bool(np.any(coast < self.qp.box_lo) or np.any(coast > self.qp.box_hi))
 
     def _run_osqp(self, started_s: float):
         """(result, status, iterations): max_iter iterations, extended when still unfinished, all within
@@ -673,18 +414,18 @@ class Mpc:
         for i in range(n):
             inputs[i] -= k @ (states[i] - x_ref[i])
             states[i + 1] = a @ states[i] + b @ inputs[i] + (w[i] if per_step else w)
-        z = np.zeros(self.n_var)
-        z[: self.nx] = states.reshape(-1)
-        z[self.nx : self.nx + self.nu] = (inputs / self.input_scale).reshape(-1)
-        self.solver.warm_start(x=z, y=np.zeros(self.n_con))
+        z = np.zeros(self.qp.n_var)
+        z[: self.qp.nx] = states.reshape(-1)
+        z[self.qp.nx : self.qp.nx + self.qp.nu] = (inputs / self.qp.input_scale).reshape(-1)
+        self.solver.warm_start(x=z, y=np.zeros(self.qp.n_con))
 
     def _warm_start_from(self, result: MpcResult) -> None:
         """After a failed solve the solver's own iterate (e.g. an infeasibility certificate, or one cut
         short) is a poor start: start the next solve from the fallback's trajectory, duals zero."""
-        z = np.zeros(self.n_var)
-        z[: self.nx] = result.states.reshape(-1)
-        z[self.nx : self.nx + self.nu] = (result.inputs / self.input_scale).reshape(-1)
-        self.solver.warm_start(x=z, y=np.zeros(self.n_con))
+        z = np.zeros(self.qp.n_var)
+        z[: self.qp.nx] = result.states.reshape(-1)
+        z[self.qp.nx : self.qp.nx + self.qp.nu] = (result.inputs / self.qp.input_scale).reshape(-1)
+        self.solver.warm_start(x=z, y=np.zeros(self.qp.n_con))
 
     def _saturated_wrench(self, du: np.ndarray) -> np.ndarray:
         return self.model.realised(self.model.params.hover_input + du)
@@ -731,7 +472,7 @@ class Mpc:
         row, slot = np.nonzero(planes.active[self._plane_stage_idx])
         coef = planes.world_coefficients(self._plane_normals)[row, slot]
         b = self._stage_offsets(planes)[row, slot]
-        stage = self.plane_stages[row]
+        stage = self.qp.plane_stages[row]
         if states is not None and within_m is not None and len(row):
             clearance = np.einsum("md,md->m", coef, states[stage][:, POS]) - b
             by_slot = np.lexsort((clearance, slot))  # each slot's rows, nearest first

@@ -9,9 +9,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agents.control.delay import MAX_DELAY_TICKS, InputSchedule, predict_ahead
-from agents.control.mpc import MpcResult, MpcSettings, OutputMpc, RegularMpc
+from agents.control.mpc import MpcResult, OutputMpc, RegularMpc
 from agents.control.observer import DisturbanceObserver
 from agents.control.planes import Neighbours, NeighbourTrack, PlaneBuilder, PlaneSet, PlaneSettings
+from agents.control.qp import MpcSettings
 from agents.control.terminal_set import TerminalSet
 from agents.control.wake import near_rows, wake_accel_mps2
 from agents.planning.reference import Reference, ReferenceTracker, polyline_reference

@@ -14,9 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.control.local_swarm import circle_swap_points, fly
-from agents.control.mpc import Mpc, MpcSettings
+from agents.control.mpc import Mpc
 from agents.control.pilot import PilotConfig
 from agents.control.planes import PlaneSet, PlaneSettings
+from agents.control.qp import MpcSettings
 from swarm.core.vehicle import N_INPUTS, N_STATES, POS, LinearModel
 
 

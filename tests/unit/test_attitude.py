@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from agents.control.config import REALTIME_SOLVE_SHARE, pilot_config
-from agents.control.mpc import MpcSettings, OutputMpc
+from agents.control.mpc import OutputMpc
 from agents.control.pilot import Pilot, PilotConfig
 from agents.control.planes import PlaneSet
+from agents.control.qp import MpcSettings
 from swarm.core.attitude import (
     MAX_TILT_SETPOINT_RAD,
     AttitudeLoop,

@@ -8,8 +8,9 @@ import pytest
 
 from agents.control.delay import InputSchedule, LatencyEstimator, predict_ahead
 from agents.control.local_swarm import Link, circle_swap_points, fly
-from agents.control.mpc import Mpc, MpcSettings, steady_reference
+from agents.control.mpc import Mpc, steady_reference
 from agents.control.pilot import Pilot, PilotConfig
+from agents.control.qp import MpcSettings
 from swarm.core.command_buffer import CommandBuffer
 from swarm.core.vehicle import ANG, POS, RATE, LinearModel
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from agents.control.local_swarm import circle_swap_points, fly
-from agents.control.mpc import MpcSettings
 from agents.control.pilot import PilotConfig
+from agents.control.qp import MpcSettings
 
 RADIUS_M = 0.2
 

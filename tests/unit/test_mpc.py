@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
 
-from agents.control.mpc import Mpc, MpcSettings, OutputMpc, RegularMpc, plane_stages, slack_blocks, steady_reference
+from agents.control.mpc import Mpc, OutputMpc, RegularMpc, steady_reference
 from agents.control.planes import NeighbourTrack, PlaneBuilder
+from agents.control.qp import MpcSettings, plane_stages, slack_blocks
 from agents.planning.reference import polyline_reference
 from swarm.core.vehicle import CF2X, POS, VEL, LinearModel, NonlinearQuadrotor
 
@@ -209,11 +210,11 @@ def test_the_qp_stores_no_zeros_of_the_model():
     nonzeros, plus the plane coefficients (kept structural, they are rewritten in place)."""
     model = LinearModel.hover(DT)
     ctl = Mpc(model, MpcSettings(max_neighbours=3))
-    a = ctl.A.tocsc()
-    plane_entries = set(ctl._plane_data_idx.tolist())
+    a = ctl.qp.A.tocsc()
+    plane_entries = set(ctl.qp.plane_data_idx.tolist())
     stored_zeros = [i for i in np.flatnonzero(a.data == 0.0) if i not in plane_entries]
     assert stored_zeros == []
-    dyn = a[ctl._rows_dyn.start + 12 : ctl._rows_dyn.start + 24]  # stage 0 -> 1
+    dyn = a[ctl.qp.rows_dyn.start + 12 : ctl.qp.rows_dyn.start + 24]  # stage 0 -> 1
     assert dyn.nnz == np.count_nonzero(model.a) + np.count_nonzero(model.b) + 12
 
 
@@ -242,14 +243,14 @@ def test_the_warm_start_is_the_last_solution_one_stage_on_with_its_neighbour_slo
     x1 = first.states[1]
     ctl.solve(x1, moving_reference(ctl, 1), planes=PlaneBuilder(ctl.n, 2, DT).build(0, ctl.ego_guess(x1), 1, [near, far]))
     assert list(ctl._plane_ids) == [2, 1]
-    warm, n, nx, nu = started["x"], ctl.n, ctl.nx, ctl.nu
+    warm, n, nx, nu = started["x"], ctl.n, ctl.qp.nx, ctl.qp.nu
     states, last_states = warm[:nx].reshape(n + 1, 12), z[:nx].reshape(n + 1, 12)
     np.testing.assert_array_equal(states[:-1], last_states[1:])
     np.testing.assert_array_equal(states[-1], last_states[-1])
     np.testing.assert_array_equal(warm[nx : nx + nu].reshape(n, 4)[:-1], z[nx : nx + nu].reshape(n, 4)[1:])
     # the plane slacks, one per block of stages and slot: matched by slot, not shifted
-    blocks = (ctl.n_blocks, 2)
-    slack, last_slack = warm[nx + nu : nx + nu + ctl.ns].reshape(blocks), z[nx + nu : nx + nu + ctl.ns].reshape(blocks)
+    blocks = (ctl.qp.n_blocks, 2)
+    slack, last_slack = warm[nx + nu : nx + nu + ctl.qp.ns].reshape(blocks), z[nx + nu : nx + nu + ctl.qp.ns].reshape(blocks)
     np.testing.assert_array_equal(slack, last_slack[:, ::-1])
 
 
@@ -299,7 +300,7 @@ def test_the_planes_lie_on_every_one_of_the_first_stages_and_thinner_later_alway
         stages = plane_stages(horizon, 6)
         assert stages[0] == 1 and stages[-1] == horizon and np.all(np.diff(stages) > 0)
     ctl = Mpc(LinearModel.hover(DT), MpcSettings(max_neighbours=3))
-    assert ctl._rows_plane.stop - ctl._rows_plane.start == 12 * 3  # 12 plane stages of 20, 3 slots
+    assert ctl.qp.rows_plane.stop - ctl.qp.rows_plane.start == 12 * 3  # 12 plane stages of 20, 3 slots
 
 
 def test_slack_blocks_start_where_asked_and_cover_every_plane_stage():
@@ -307,7 +308,7 @@ def test_slack_blocks_start_where_asked_and_cover_every_plane_stage():
     assert list(slack_blocks(3, (1, 3, 6, 9))) == [0, 1, 1]
     assert list(slack_blocks(4, ())) == [0, 0, 0, 0]
     ctl = Mpc(LinearModel.hover(DT), MpcSettings(max_neighbours=2))
-    assert ctl.ns == ctl.n_blocks * 2 == 10  # a slack per block and slot, not per stage and slot (40)
+    assert ctl.qp.ns == ctl.qp.n_blocks * 2 == 10  # a slack per block and slot, not per stage and slot (40)
 
 
 def test_a_soft_plane_leaned_into_is_reported_per_stage_and_published_with_the_near_planes_only():

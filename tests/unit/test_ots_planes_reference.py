@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
 
-from agents.control.mpc import MpcSettings, OutputMpc
+from agents.control.mpc import OutputMpc
 from agents.control.planes import Neighbours, NeighbourTrack, PlaneBuilder, PlaneSettings
+from agents.control.qp import MpcSettings
 from agents.planning.reference import ReferenceTracker, polyline_reference
 from swarm.core.vehicle import POS, LinearModel
 

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from agents.control.mpc import MpcSettings, RegularMpc
+from agents.control.mpc import RegularMpc
+from agents.control.qp import MpcSettings
 from agents.control.terminal_set import (
     TerminalSetError,
     check_stability,

@@ -46,7 +46,7 @@ def test_a_timed_run_stops_at_the_first_tick_at_its_duration_despite_rounding():
     dt = 1 / 24
     duration_s = 5 / 24
     assert 5 * dt < duration_s  # 0.20833333333333331 < 0.20833333333333334
-    assert [t for t in range(1, 10) if duration_reached(t, dt, duration_s)][0] == 5
+    assert next(t for t in range(1, 10) if duration_reached(t, dt, duration_s)) == 5
     assert not duration_reached(4, dt, duration_s)
     assert not duration_reached(10**9, dt, None)
 
