@@ -383,6 +383,7 @@ sys.stdin.read()  # block until killed
 """
 
 
+@pytest.mark.slow  # a child process holds the token
 def test_sigkilled_process_token_vanishes(open_bus, run_id, router_endpoint):
     watcher = open_bus(name="watcher")
     changes = Inbox()

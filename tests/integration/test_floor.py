@@ -1,6 +1,7 @@
 """The floor under `swarm bench swarm --floor`: real pilots (OSQP) and real PyBullet in one process."""
 
 import numpy as np
+import pytest
 
 from swarm.analysis.floor import fly_floor, measure_in_own_process
 from swarm.core.scenario import circle_swap, to_toml, with_overrides
@@ -15,6 +16,7 @@ def test_the_floor_flies_a_head_on_pair_past_each_other_to_their_goals():
     assert run.ticks == 6 * scenario.world.control_hz and run.real_time_factor > 0
 
 
+@pytest.mark.slow  # it flies in a subprocess
 def test_the_floor_in_its_own_pinned_process_reports_its_row():
     scenario = with_overrides(circle_swap(2), interface="motors", control_hz=48)
     row = measure_in_own_process(to_toml(scenario), duration_s=0.5)

@@ -28,7 +28,7 @@ from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig, free_tcp_endpoint
 from tests.helpers import REPO_ROOT, copy_scenario, scenario_file, wait_until
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]  # the planner runs as a subprocess
 
 # the map and the margins are the fixture file's (tests/scenarios/planner-pillar.toml): one box pillar
 SCENARIO_PATH = scenario_file("planner-pillar")

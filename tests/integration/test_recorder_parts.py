@@ -5,6 +5,7 @@ recorder repairs the parts of the one that died and never overwrites one."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from swarm.core.choices import EventKind
 from swarm.core.scenario import circle_swap
@@ -22,6 +23,7 @@ def _states(tick: int, n: int = 2) -> wire.DroneStates:
         velocity_mps=np.zeros((n, 3)), body_rates_radps=np.zeros((n, 3)), mode=np.zeros(n, dtype=np.int32)))
 
 
+@pytest.mark.slow  # `rerun rrd verify` runs as a subprocess
 def test_the_recording_rolls_over_into_parts_that_each_verify_and_stand_alone(tmp_path):
     run_dir = RunDir(tmp_path / "run")
     run_dir.path.mkdir()
@@ -63,6 +65,7 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * 4096 / 1e6
 
 
+@pytest.mark.slow  # `rerun rrd verify` runs as a subprocess
 def test_rolling_over_many_parts_keeps_the_recorder_s_memory_flat(tmp_path):
     """An hour of a run is 60 parts: each new rerun stream kept ~0.8 MB (66 MB an hour); one stream
     whose file is swapped keeps nothing of the parts it finished."""
@@ -83,6 +86,7 @@ def test_rolling_over_many_parts_keeps_the_recorder_s_memory_flat(tmp_path):
     assert ok, text
 
 
+@pytest.mark.slow  # `rerun rrd verify` runs as a subprocess
 def test_a_leave_or_a_new_agent_releases_what_the_recorder_kept_of_the_drone(tmp_path):
     rec = Recording(tmp_path / "r.rrd", recording_id="r1")
     node = RecorderNode(rec, circle_swap(2))

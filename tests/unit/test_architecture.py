@@ -25,6 +25,7 @@ def _lint_imports() -> list[str]:
     return [exe]
 
 
+@pytest.mark.slow  # lint-imports runs as a subprocess
 def test_every_import_contract_is_kept():
     done = subprocess.run(_lint_imports(), cwd=REPO, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]

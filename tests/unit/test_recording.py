@@ -111,6 +111,7 @@ def rrd(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
     return path
 
 
+@pytest.mark.slow  # `rerun rrd verify` runs as a subprocess
 def test_rrd_verify_passes(rrd: Path) -> None:
     ok, output = recording_read.verify(rrd)
     assert ok, output
@@ -238,6 +239,7 @@ def test_trail_ring_buffer_wraps(tmp_path: Path) -> None:
     np.testing.assert_allclose(early.reshape(-1, 3)[:, 0], [0, 1, 2])
 
 
+@pytest.mark.slow  # `rerun rrd verify` runs as a subprocess
 def test_lifecycle(tmp_path: Path) -> None:
     with pytest.raises(ValueError):
         Recording(None, "nothing")

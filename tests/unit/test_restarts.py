@@ -11,6 +11,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from swarm.recording import reader as recording_read
 from swarm.recording.writer import Recording
@@ -83,6 +84,7 @@ def test_recording_parts_come_in_order(tmp_path):
     assert rd.recording_part(0) == rd.recording and rd.recording_part(3).name == "recording-3.rrd"
 
 
+@pytest.mark.slow  # `rerun rrd verify` and `rerun rrd merge` run as subprocesses
 def test_a_recording_cut_off_mid_write_is_repaired(tmp_path: Path):
     path = tmp_path / "recording.rrd"
     with Recording(path, recording_id="run", batch_ticks=1) as rec:
