@@ -96,7 +96,7 @@ def test_the_actuator_flies_the_newest_command_covering_a_tick_at_the_row_planne
 
 
 def test_a_delayed_pilot_plans_from_the_predicted_state_and_reports_from_the_measured_one():
-    pilot = Pilot(0, [0.0, 0.0, 1.0], [1.0, 0.0, 1.0], PilotConfig(commands_ahead_ticks=4))
+    pilot = Pilot(0, [0.0, 0.0, 1.0], [1.0, 0.0, 1.0], PilotConfig.paper(commands_ahead_ticks=4))
     state = np.zeros(12)
     state[POS] = [0.0, 0.0, 1.0]
     first = pilot.step(0, state, [], delay_ticks=0)
@@ -114,6 +114,7 @@ def test_a_delayed_pilot_plans_from_the_predicted_state_and_reports_from_the_mea
                                step.command, rtol=1e-9)
 
 
+@pytest.mark.slow  # a long flight in this process (15-35 s on a busy 2-core machine)
 def test_a_one_tick_command_delay_rocks_an_uncompensated_swap_and_not_a_compensated_one():
     starts, goals = circle_swap_points(2)
 
@@ -132,6 +133,7 @@ def test_a_one_tick_command_delay_rocks_an_uncompensated_swap_and_not_a_compensa
     assert aware.min_separation_m >= 0.19
 
 
+@pytest.mark.slow  # a long flight in this process (15-35 s on a busy 2-core machine)
 def test_four_drones_swap_over_a_two_tick_lossy_link():
     starts, goals = circle_swap_points(4)
     run = fly(starts, goals, seconds=8.0, link=Link(delay_ticks=2, loss=0.1, seed=5))
