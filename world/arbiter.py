@@ -28,6 +28,7 @@ from swarm.core.command_buffer import MAX_DELAY_TICKS, CommandBuffer
 from swarm.core.scenario import MAX_FAULT_DELAY_MS
 from swarm.core.vehicle import CF2X
 
+COMMAND_DEADLINE_S = 2.0  # lockstep: the longest the world waits for a tick's answers (wall clock)
 # An agent whose last command is older than this goes to hover-hold (and is no longer waited for):
 # a stopped agent is held within HANG_TIMEOUT_S of its stop, and so within half a second.
 HANG_TIMEOUT_S = 0.4

@@ -30,7 +30,7 @@ from swarm.protocol.bus import Bus, BusError
 from swarm.shell.process import ProcessShell, control_handler, router_config, run_profiled, service_parser
 from swarm.shell.runtime import OncePerKind, write_json_atomic
 from world.aero import aero_params
-from world.arbiter import HANG_TIMEOUT_S, Arbiter, HoverAt, Report
+from world.arbiter import COMMAND_DEADLINE_S, HANG_TIMEOUT_S, Arbiter, HoverAt, Report
 from world.link_faults import DelayLine, LinkFaults
 from world.physics import PhysicsWorld
 from world.ticks import ContactEdges, Phase, describe_contact, due_wall_s, duration_reached, tick_phases
@@ -54,7 +54,7 @@ class WorldStats:
 
 class WorldNode:
     def __init__(self, scenario: Scenario, run_id: str, bus: Bus, wait_for: int = 0,
-                 command_deadline_s: float = 2.0, hang_timeout_s: float = HANG_TIMEOUT_S,
+                 command_deadline_s: float = COMMAND_DEADLINE_S, hang_timeout_s: float = HANG_TIMEOUT_S,
                  stop: threading.Event | None = None, service_key: bytes = b"", roster_path: Path | None = None):
         self.scenario = scenario
         self.run_id = run_id
@@ -501,12 +501,19 @@ class WorldNode:
                 "stop_reason": str(self.stop_reason)}
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser():
+    """The world process's command line."""
     parser = service_parser("world", hosts_router=True)
     parser.add_argument("--wait-for", type=int, default=0, help="agents to wait for before time starts")
-    parser.add_argument("--command-deadline-s", type=float, default=2.0)
+    parser.add_argument("--command-deadline-s", type=float, default=COMMAND_DEADLINE_S,
+                        help="lockstep: the longest wait for a tick's answers (s)")
     parser.add_argument("--hang-timeout-s", type=float, default=HANG_TIMEOUT_S,
                         help="an agent silent this long goes to hover-hold")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     shell = ProcessShell.from_args("world", args)
     scenario = load_scenario(str(shell.run_dir.scenario))

@@ -19,7 +19,7 @@ import pybullet as p
 
 from swarm.core.attitude import AttitudeLoop
 from swarm.core.choices import ContactKind, ObstacleKind
-from swarm.core.vehicle import CF2X, DroneParams
+from swarm.core.vehicle import CF2X, PHYSICS_HZ, DroneParams
 from world import aero as aero_model
 from world.urdf import default_urdf_path
 
@@ -83,7 +83,7 @@ class PhysicsWorld:
 
     def __init__(
         self,
-        physics_hz: float = 240,
+        physics_hz: float = PHYSICS_HZ,
         params: DroneParams = CF2X,
         bounds=None,
         ground: bool = True,

@@ -8,7 +8,8 @@ import math
 
 import numpy as np
 
-from agents.control.pilot import OBSERVER_GAIN, PilotConfig, pilot_model
+from agents.control.observer import OBSERVER_GAIN
+from agents.control.pilot import PilotConfig, pilot_model
 from agents.control.planes import PlaneSettings
 from agents.control.qp import SLACK_LINEAR_PER_QUADRATIC, MpcSettings
 from agents.control.terminal_set import StabilityReport, TerminalSet, check_stability, terminal_set

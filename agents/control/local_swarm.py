@@ -55,7 +55,7 @@ class Link:
 def fly(
     starts_m: np.ndarray,
     goals_m: np.ndarray,
-    config: PilotConfig = PilotConfig(),
+    config: PilotConfig = PilotConfig.paper(),
     seconds: float = 15.0,
     plant: NonlinearQuadrotor | None = None,
     keep_steps: bool = False,

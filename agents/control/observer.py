@@ -13,11 +13,13 @@ import numpy as np
 
 from swarm.core.vehicle import LinearModel
 
+OBSERVER_GAIN = 0.2  # the share of each tick's prediction error taken into the estimate
+
 
 class DisturbanceObserver:
     """Estimates a constant disturbance acceleration from what each one-step prediction missed."""
 
-    def __init__(self, model: LinearModel, gain: float = 0.2, max_accel_mps2: float = 5.0):
+    def __init__(self, model: LinearModel, gain: float = OBSERVER_GAIN, max_accel_mps2: float = 5.0):
         if not 0 < gain <= 1:
             raise ValueError(f"gain must be in (0, 1], got {gain}")
         self.a, self.b = model.a, model.b

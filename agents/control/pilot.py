@@ -10,7 +10,7 @@ import numpy as np
 
 from agents.control.delay import MAX_DELAY_TICKS, InputSchedule, predict_ahead
 from agents.control.mpc import MpcResult, OutputMpc, RegularMpc
-from agents.control.observer import DisturbanceObserver
+from agents.control.observer import OBSERVER_GAIN, DisturbanceObserver
 from agents.control.planes import Neighbours, NeighbourTrack, PlaneBuilder, PlaneSet, PlaneSettings
 from agents.control.qp import MpcSettings
 from agents.control.terminal_set import TerminalSet
@@ -18,12 +18,15 @@ from agents.control.wake import near_rows, wake_accel_mps2
 from agents.planning.reference import Reference, ReferenceTracker, polyline_reference
 from swarm.core.attitude import attitude_model
 from swarm.core.choices import ControlInterface, MpcController
+from swarm.core.scenario import MpcConfig, PlannerConfig, WorldConfig
 from swarm.core.vehicle import CF2X, N_STATES, POS, DroneParams, LinearModel
 
 _NO_COMMAND_AHEAD = np.zeros((0, 4))
 _NO_TRAJECTORY = np.zeros((0, 3))
 
-OBSERVER_GAIN = 0.2  # the disturbance observer's gain per control tick
+# a scenario's defaults, the library's too (a default PilotConfig is what pilot_config makes of a default
+# scenario; tests/unit/test_config_defaults.py checks they agree)
+_WORLD, _MPC, _PLANNER = WorldConfig(), MpcConfig(), PlannerConfig()
 
 
 @dataclass(frozen=True)
@@ -31,23 +34,40 @@ class PilotConfig:
     """A pilot's settings: control period, interface, MPC and plane settings, cruise speed, observer,
     controller, terminal set and wake prediction."""
 
-    dt_s: float = 1.0 / 48.0
-    interface: ControlInterface = ControlInterface.MOTORS
-    physics_dt_s: float = 1.0 / 240.0  # the attitude loop's period (attitude interface)
+    dt_s: float = _WORLD.control_dt_s
+    """Control period (s): the MPC's step."""
+    interface: ControlInterface = _MPC.interface
+    """What the pilot commands: motor speeds, or setpoints for the drone's attitude loop."""
+    physics_dt_s: float = _WORLD.physics_dt_s
+    """The attitude loop's period (s), with the attitude interface."""
     mpc: MpcSettings = field(default_factory=MpcSettings)
+    """The MPC's settings (agents.control.qp)."""
     planes: PlaneSettings = field(default_factory=PlaneSettings)
-    cruise_speed_mps: float = 0.8
+    """The separating planes' settings (agents.control.planes)."""
+    cruise_speed_mps: float = _PLANNER.max_speed_mps
+    """The reference's speed along a path."""
     cruise_accel_mps2: float = 1.0
+    """The reference's acceleration at its start and end."""
     max_lag_m: float = 0.3
-    observer_gain: float | None = OBSERVER_GAIN  # offset-free tracking of constant disturbances; None: off
-    commands_ahead_ticks: int = 0  # planned commands sent beyond the aimed tick, flown if a command is late
-    controller: MpcController = MpcController.OUTPUT
-    # the terminal set of the config's model and weights (agents.control.terminal_set, pilot_model): hard
-    # constraints on the last stage around its target; None: off
+    """The reference holds its progress while the drone is farther than this behind it."""
+    observer_gain: float | None = OBSERVER_GAIN if _MPC.observer else None
+    """The disturbance observer's gain (offset-free tracking of constant disturbances); None: off."""
+    commands_ahead_ticks: int = 0
+    """Planned commands sent beyond the aimed tick, flown if a command is late."""
+    controller: MpcController = _MPC.controller
+    """The output MPC with target selection, or the paper's regular MPC."""
     terminal_set: TerminalSet | None = None
-    # predict the neighbours' wakes over the horizon as a known disturbance (agents.control.wake): on
-    # when the world's physics has them
-    predict_wakes: bool = False
+    """The terminal set of the config's model and weights (agents.control.terminal_set, pilot_model):
+    hard constraints on the last stage around its target; None: off."""
+    predict_wakes: bool = _WORLD.aero and _MPC.predict_wakes
+    """Predict the neighbours' wakes over the horizon as a known disturbance (agents.control.wake)."""
+
+    @classmethod
+    def paper(cls, **changes) -> PilotConfig:
+        """The paper's pilot: motor speeds at 48 Hz on the hover model, no wake prediction (a still plant)
+        (`swarm bench mpc` and the controller's unit tests fly it, so their figures stay comparable)."""
+        fields = {"dt_s": 1.0 / 48.0, "interface": ControlInterface.MOTORS, "predict_wakes": False, **changes}
+        return cls(**fields)
 
 
 def pilot_model(config: PilotConfig, params: DroneParams = CF2X) -> LinearModel:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarm.core.scenario import MpcConfig
+from swarm.core.vehicle import MAX_SPEED_MPS
 
 _RUN_DEFAULTS = MpcConfig()  # a scenario's [mpc] defaults: the library's too
 SLOT_RANKS = ("approach", "distance")  # PlaneSettings.slot_rank
@@ -140,7 +141,7 @@ class PlaneSettings:
 
     safety_radius_m: float = _RUN_DEFAULTS.safety_radius_m
     vertical_scale: float = 1.0  # a ball (a run's: agents.control.config.plane_vertical_scale)
-    max_speed_mps: float = 2.0
+    max_speed_mps: float = MAX_SPEED_MPS
     traffic_angle_rad: float = 0.15  # turn of the normals about +z that breaks head-on symmetry
     interaction_range_m: float = 3.0  # neighbours farther than this (now) are ignored
     expected_lag_ticks: int = 1  # data this old is normal on the bus; shifting the plan accounts for it

@@ -27,7 +27,7 @@ import scipy.sparse as sp
 from swarm.core.choices import ConstraintMode
 from swarm.core.lqr import PAPER_Q_DIAG, PAPER_R_DIAG
 from swarm.core.scenario import MpcConfig
-from swarm.core.vehicle import N_INPUTS, N_STATES, LinearModel
+from swarm.core.vehicle import MAX_SPEED_MPS, MAX_TILT_RAD, N_INPUTS, N_STATES, LinearModel
 
 _RUN_DEFAULTS = MpcConfig()  # a scenario's [mpc] defaults: the library's too
 
@@ -44,13 +44,13 @@ class MpcSettings:
     horizon: int = _RUN_DEFAULTS.horizon
     q_diag: tuple[float, ...] = tuple(PAPER_Q_DIAG)
     r_diag: tuple[float, ...] = tuple(PAPER_R_DIAG)
-    max_speed_mps: float = 2.0
-    max_angle_rad: float = 0.5
+    max_speed_mps: float = MAX_SPEED_MPS
+    max_angle_rad: float = MAX_TILT_RAD
     thrust_min_weights: float = 0.5  # total thrust bounds as multiples of m g
     thrust_max_weights: float = 1.5
     position_lower_m: tuple[float, float, float] | None = None
     position_upper_m: tuple[float, float, float] | None = None
-    constraints: str = _RUN_DEFAULTS.constraints
+    constraints: ConstraintMode = _RUN_DEFAULTS.constraints
     max_neighbours: int = _RUN_DEFAULTS.max_neighbours
     slack_weight: float = _RUN_DEFAULTS.slack_weight
     slack_linear_weight: float = SLACK_LINEAR_PER_QUADRATIC * _RUN_DEFAULTS.slack_weight
@@ -93,6 +93,7 @@ class MpcSettings:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         if self.constraints not in set(ConstraintMode):
             raise ValueError(f"constraints must be one of {', '.join(ConstraintMode)}, got {self.constraints!r}")
+        object.__setattr__(self, "constraints", ConstraintMode(self.constraints))  # a word given is the choice
         if len(self.q_diag) != N_STATES or len(self.r_diag) != N_INPUTS:
             raise ValueError("q_diag needs 12 entries and r_diag 4")
         if self.max_neighbours < 0:

@@ -34,7 +34,7 @@ def record_sequence(horizon: int, neighbours: int, steps: int) -> list[QpInputs]
     n_drones = neighbours + 1
     radius_m = max(1.0, 0.25 * n_drones / np.pi * 2)  # start >= ~0.5 m apart on the circle
     starts, goals = circle_swap_points(n_drones, radius_m=radius_m)
-    config = PilotConfig(
+    config = PilotConfig.paper(
         mpc=MpcSettings(horizon=horizon, max_neighbours=neighbours),
         planes=PlaneSettings(interaction_range_m=4 * radius_m),
     )

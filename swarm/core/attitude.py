@@ -25,6 +25,7 @@ from swarm.core.vehicle import (
     CF2X,
     N_INPUTS,
     N_STATES,
+    PHYSICS_HZ,
     RATE,
     DroneParams,
     LinearModel,
@@ -138,7 +139,7 @@ class FirmwarePlant:
     """The nonlinear plant flown through the attitude loop at physics rate: a test plant for the
     attitude interface (no PyBullet). step() takes absolute setpoints held over dt_s."""
 
-    def __init__(self, physics_dt_s: float = 1.0 / 240.0, params: DroneParams = CF2X,
+    def __init__(self, physics_dt_s: float = 1.0 / PHYSICS_HZ, params: DroneParams = CF2X,
                  gains: AttitudeGains = DEFAULT_GAINS, mass_kg: float | None = None,
                  force_world_n: np.ndarray | None = None):
         self.physics_dt_s = physics_dt_s

@@ -10,7 +10,7 @@ import numpy as np
 
 from swarm.core.choices import ControlInterface
 from swarm.core.lqr import Lqr
-from swarm.core.vehicle import ANG, CF2X, N_STATES, POS, RATE, VEL, DroneParams, LinearModel, Mixer
+from swarm.core.vehicle import ANG, CF2X, MAX_TILT_RAD, N_STATES, POS, RATE, VEL, DroneParams, LinearModel, Mixer
 
 # Bryson-style weights: 1 / (acceptable deviation)^2.
 _Q_DIAG = 1.0 / np.array([0.2, 0.2, 0.2, 0.5, 0.5, 0.5, 0.2, 0.2, 0.5, 2.0, 2.0, 2.0]) ** 2
@@ -35,7 +35,7 @@ class HoverHold:
         model: LinearModel | float,
         params: DroneParams = CF2X,
         max_position_error_m: float = 0.5,
-        max_tilt_rad: float = 0.5,
+        max_tilt_rad: float = MAX_TILT_RAD,
         gain: np.ndarray | None = None,
     ):
         self.model = model if isinstance(model, LinearModel) else LinearModel.hover(float(model), params)

@@ -25,6 +25,13 @@ VEL = slice(3, 6)
 ANG = slice(6, 9)
 RATE = slice(9, 12)
 
+# The flight envelope the controllers keep (the MPC's state box, the world's hover hold) and the speed a
+# neighbour is assumed to be able to fly unseen (the planes' growth with data age)
+MAX_SPEED_MPS = 2.0
+MAX_TILT_RAD = 0.5
+# PyBullet's step rate, at which the drones' own attitude loops run too ([world] physics_hz's default)
+PHYSICS_HZ = 240
+
 
 def _read_only(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)

@@ -134,7 +134,7 @@ def test_the_attitude_mpc_tracks_a_moving_circle_about_as_well_as_the_motor_mpc(
 def test_a_heavier_drone_flown_by_setpoints_climbs_back_to_its_goal():
     dt = 1.0 / 24.0
     goal = np.array([0.5, 0.0, 1.0])
-    pilot = Pilot(0, goal, goal, PilotConfig(dt_s=dt, interface=ControlInterface.ATTITUDE))
+    pilot = Pilot(0, goal, goal, PilotConfig.paper(dt_s=dt, interface=ControlInterface.ATTITUDE))
     plant = FirmwarePlant(PHYSICS_DT, mass_kg=1.2 * CF2X.mass_kg)
     x = hover_state(goal)
     lowest = x[2]

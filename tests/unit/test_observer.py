@@ -9,7 +9,7 @@ DT = 1 / 48
 
 
 def hover_at(plant, gain, seconds=6.0, point=(0.0, 0.0, 1.0)):
-    pilot = Pilot(0, point, point, PilotConfig(observer_gain=gain))
+    pilot = Pilot(0, point, point, PilotConfig.paper(observer_gain=gain))
     x = np.zeros(12)
     x[:3] = point
     track = []

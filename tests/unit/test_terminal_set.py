@@ -139,7 +139,7 @@ def test_a_regular_mpc_with_the_terminal_set_flies_to_its_goal_and_ends_every_pl
     from agents.control.pilot import PilotConfig
     from swarm.core.choices import MpcController
 
-    config = PilotConfig(mpc=MpcSettings(horizon=20, max_neighbours=0), controller=MpcController.REGULAR)
+    config = PilotConfig.paper(mpc=MpcSettings(horizon=20, max_neighbours=0), controller=MpcController.REGULAR)
     config = dataclasses.replace(config, terminal_set=pilot_terminal_set(config))
     pilots = []
     goal = np.array([[1.0, 0.5, 1.3]])

@@ -34,6 +34,7 @@ from swarm.core.choices import (
 )
 from swarm.core.geometry import SIZE_LENGTHS, SIZE_MEANINGS, Obstacle, Vec3
 from swarm.core.lqr import PAPER_Q_OTHER, PAPER_Q_POSITION, PAPER_R_INPUT
+from swarm.core.vehicle import PHYSICS_HZ
 
 Bounds = tuple[Vec3, Vec3]
 
@@ -63,7 +64,7 @@ class ScenarioError(ValueError):
 class WorldConfig:
     """The simulated world: step rates, clock mode, run length, flight volume, obstacles, aerodynamics."""
 
-    physics_hz: int = 240
+    physics_hz: int = PHYSICS_HZ
     control_hz: int = 24
     clock: Clock = Clock.LOCKSTEP
     duration_s: float | None = None
