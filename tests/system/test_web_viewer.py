@@ -18,7 +18,6 @@ import pytest
 from swarm.recording.writer import DRONE_PALETTE_RGB
 from tests.system.processes import kill_run_processes, swarm_cmd
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 BROWSER_ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader", "--disable-quic",
                 "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"]
 VIEWPORT = {"width": 1280, "height": 800}
@@ -65,6 +64,17 @@ def _drone_pixels(png: bytes) -> list[int]:
 
 
 @pytest.fixture(scope="module")
+def chromium() -> str:
+    """The path of the headless browser; skips, saying why, without one or without playwright (decided when a
+    test asks for it, before its run is flown, not when the module is imported)."""
+    pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+    path = shutil.which("chromium") or shutil.which("chromium-browser")
+    if path is None:
+        pytest.skip("no chromium here (Debian: apt-get install chromium)")
+    return path
+
+
+@pytest.fixture(scope="module")
 def flown_run(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("webrun")
     try:
@@ -78,9 +88,8 @@ def flown_run(tmp_path_factory) -> Path:
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-@pytest.mark.skipif(CHROMIUM is None, reason="no chromium here (Debian: apt-get install chromium)")
-def test_the_web_viewer_shows_the_drones_in_a_headless_browser_and_ctrl_c_leaves_nothing(tmp_path, flown_run):
-    playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+def test_the_web_viewer_shows_the_drones_in_a_headless_browser_and_ctrl_c_leaves_nothing(tmp_path, chromium, flown_run):
+    from playwright import sync_api as playwright
     proc, url = _serve(tmp_path, str(flown_run))
     port = int(url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1])
     try:
@@ -88,7 +97,7 @@ def test_the_web_viewer_shows_the_drones_in_a_headless_browser_and_ctrl_c_leaves
             assert page.status == 200
         counts = [0, 0]
         with playwright.sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=BROWSER_ARGS)
+            browser = p.chromium.launch(executable_path=chromium, args=BROWSER_ARGS)
             page = browser.new_page(viewport=VIEWPORT)
             page.goto(url)
             deadline = time.monotonic() + 150  # the viewer's WebAssembly compiles in software
