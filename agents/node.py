@@ -29,7 +29,7 @@ from agents.planning import spacetime_reference
 from agents.planning.following import ReplanRule, holds_start_without_path, path_to_follow
 from agents.planning.reference import Reference
 from agents.terminal_cache import cached_terminal_set
-from swarm.core.choices import Clock, ControlCommand, ControlInterface, DroneMode, EventKind, ExitCode
+from swarm.core.choices import Clock, ControlCommand, ControlInterface, DroneMode, EventKind, ExitCode, Role, StopReason
 from swarm.core.scenario import Scenario, scenario_from_toml_text
 from swarm.core.vehicle import POS
 from swarm.protocol import access, auth, keys, wire
@@ -37,7 +37,7 @@ from swarm.protocol.bus import Bus, BusConfig, BusError
 from swarm.shell.process import control_handler, login_config, run_profiled
 from swarm.shell.runtime import OncePerKind, RunDir, UsageError, process_name, setup_logging, stop_on_signals
 
-log = logging.getLogger("agent")
+log = logging.getLogger(Role.AGENT)
 
 # a plan goes out at least every this many answered ticks + 1 (an agent that skips ticks may miss
 # every multiple of PLANES_EVERY_TICKS for a while)
@@ -71,7 +71,7 @@ class AgentNode:
         self._replan: ReplanRule | None = None  # with the first path request (_init_path_following)
         # wall s: neighbour tracks, pilot step, publishing; CPU s (this thread): pilot step, publishing; ticks
         self.timing_s = [0.0, 0.0, 0.0, 0.0, 0.0, 0]
-        self.token = bus.token(keys.alive(run_id, "agent", drone_id))
+        self.token = bus.token(keys.alive(run_id, Role.AGENT, drone_id))
         self._cmd_pub = bus.publisher(keys.command(run_id, drone_id), express=True, priority="real_time",
                                       block_when_congested=True)
         # a plan carries the solver figures of up to 8 ticks (the summary counts them): one every 4th
@@ -83,7 +83,7 @@ class AgentNode:
         bus.subscribe_attached(keys.agent_control(run_id, drone_id),
                                control_handler(lambda: self._key, f"the world's tag for drone {drone_id}", self.rejected,
                                                self._shut_down))
-        bus.watch_alive(keys.alive(run_id, "world"), self._on_world_alive)
+        bus.watch_alive(keys.alive(run_id, Role.WORLD), self._on_world_alive)
         self.scenario: Scenario | None = None
         self.pilot: Pilot | None = None
         self.clock = Clock.LOCKSTEP
@@ -110,7 +110,7 @@ class AgentNode:
     def _on_world_alive(self, _key: str, alive: bool) -> None:
         # after a shutdown the world goes too: that is no loss
         if not alive and self.pilot is not None and not self.stop.is_set():
-            self.exit_reason = "world lost"
+            self.exit_reason = StopReason.WORLD_LOST
             self.world_lost = True
             # said here, not by the loop: one busy solving sees `stop` at its next turn and just ends
             log.error("the world is gone (liveliness lost): stopping")
@@ -311,7 +311,7 @@ class AgentNode:
                 if self.stop.is_set():
                     break
                 if had_states:
-                    self.exit_reason = "world lost"
+                    self.exit_reason = StopReason.WORLD_LOST
                     log.error("no states from the world for %.1f s: stopping", WORLD_SILENT_S)
                     return ExitCode.WORLD_GONE
                 continue
@@ -393,7 +393,6 @@ class AgentNode:
         positions = result.states[:, POS]  # from the aimed tick on
         stage, slot, coef, offsets = self.pilot.controller.mpc.plane_rows(step.planes, result.states, PLANES_SHOWN_WITHIN_M)
         normals, plane_offsets = as_upper_bounds(coef, offsets)
-        status = result.status if result.ok else f"{result.fallback}:{result.status}"
         earlier_ticks = np.array(self._earlier_ticks, dtype=np.int32)
         earlier_stats = np.array(self._earlier_stats, dtype=float).reshape(-1, len(wire.EARLIER_STATS_COLUMNS))
         self._earlier_ticks.clear()
@@ -405,7 +404,8 @@ class AgentNode:
             plane_normals=normals, plane_offsets=plane_offsets,
             plane_stage=stage, plane_neighbour=step.planes.neighbour_ids[slot],
             slack_m=result.slack[stage - 1, slot] if len(stage) else np.zeros(0),
-            solve_ms=float(result.solve_ms), qp_iterations=int(result.iterations), status=status[:64],
+            solve_ms=float(result.solve_ms), qp_iterations=int(result.iterations), status=result.status[:64],
+            fallback="" if result.ok else str(result.fallback or ""),
             goal_m=self.pilot.goal_m, reference_m=step.reference_m, lead_ticks=step.lead_ticks,
             earlier_ticks=earlier_ticks, earlier_stats=earlier_stats))
 
@@ -439,14 +439,14 @@ def run(args: argparse.Namespace) -> int:
     """Run one agent from parsed flags; a start-up failure (no endpoint, no run there, refused join)
     raises UsageError with one line for the caller to report (`swarm agent` prints it, `python -m
     agents` logs it)."""
-    name = process_name("agent", args.id)
+    name = process_name(Role.AGENT, args.id)
     setup_logging(name)
     # zenoh callback threads and the control loop share the GIL: hand it over quickly, so that a
     # callback decoding a neighbour's message never holds up the loop for a whole 5 ms default slice
     sys.setswitchinterval(float(os.environ.get("SWARM_SWITCH_INTERVAL_S", "0.0002")))
     run_dir = RunDir(Path(args.run_dir)) if args.run_dir else None
     if run_dir is not None:
-        run_dir.register("agent", args.id)
+        run_dir.register(Role.AGENT, args.id)
     if not args.connect and not args.zenoh_config:
         raise UsageError("swarm agent: give --connect ENDPOINT or --zenoh-config FILE")
     try:

@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from swarm.core.attitude import attitude_model
-from swarm.core.choices import Clock, ControlCommand, ControlInterface, EventKind, ExitCode, StopReason
+from swarm.core.choices import Clock, ControlCommand, ControlInterface, EventKind, ExitCode, Role, StopReason
 from swarm.core.hold import HoverHold
+from swarm.core.records import FaultRecord
 from swarm.core.scenario import MIN_CONTROL_HZ, Scenario, load_scenario, to_toml
 from swarm.protocol import auth, keys, wire
 from swarm.protocol.bus import Bus, BusError
@@ -35,7 +36,7 @@ from world.link_faults import DelayLine, LinkFaults
 from world.physics import PhysicsWorld
 from world.ticks import ContactEdges, Phase, describe_contact, due_wall_s, duration_reached, tick_phases
 
-log = logging.getLogger("world")
+log = logging.getLogger(Role.WORLD)
 
 # The events after which drones.json is rewritten: a drone came, went or lost its agent.
 ROSTER_KINDS = frozenset({EventKind.JOIN, EventKind.REJOIN, EventKind.LEAVE, EventKind.AGENT_LOST})
@@ -49,7 +50,7 @@ class WorldStats:
     ticks: int = 0
     collisions: int = 0
     contacts: list = field(default_factory=list)
-    faults: list = field(default_factory=list)
+    faults: list[FaultRecord] = field(default_factory=list)
 
 
 class WorldNode:
@@ -116,8 +117,8 @@ class WorldNode:
         bus.subscribe_attached(keys.control(run_id), control_handler(lambda: self._service_key, "the run's tag", self.rejected,
                                                                             self._shut_down))
         bus.subscribe_attached(keys.events(run_id), self._on_event)
-        self._agents_alive = bus.watch_alive(keys.alive_role(run_id, "agent"), self._on_agent_alive)
-        self._token = bus.token(keys.alive(run_id, "world"))
+        self._agents_alive = bus.watch_alive(keys.alive_role(run_id, Role.AGENT), self._on_agent_alive)
+        self._token = bus.token(keys.alive(run_id, Role.WORLD))
 
     # ---- bus callbacks (zenoh threads) ------------------------------------------------------------
 
@@ -145,7 +146,7 @@ class WorldNode:
     def _token_alive(self, drone_id: int) -> bool:
         """Whether the agent's liveliness token is seen, waiting JOIN_TOKEN_WAIT_S for it: the token
         and the query come in order over the agent's link, but they reach the world on two threads."""
-        token = keys.alive(self.run_id, "agent", drone_id)
+        token = keys.alive(self.run_id, Role.AGENT, drone_id)
         deadline = time.monotonic() + JOIN_TOKEN_WAIT_S
         while not self._agents_alive.is_alive(token):
             if time.monotonic() >= deadline:
@@ -307,9 +308,8 @@ class WorldNode:
 
     def _record_fault(self, drone_id: int, kind: str, noticed_wall_unix_s: float | None = None) -> None:
         """A fault (or the recovery from one) as the world saw it, with the wall time it noticed it."""
-        self.stats.faults.append({"t": round(self.tick * self.control_dt_s, 4), "id": drone_id, "kind": str(kind),
-                                  "source": "world",
-                                  "detected_wall_unix_s": noticed_wall_unix_s or time.time()})
+        self.stats.faults.append(FaultRecord.noticed(self.tick * self.control_dt_s, drone_id, kind, Role.WORLD,
+                                                     noticed_wall_unix_s or time.time()))
 
     def _event(self, kind: str, drone_id: int, text: str) -> None:
         log.info("event %s drone %s: %s", kind, drone_id, text)
@@ -495,7 +495,7 @@ class WorldNode:
                 "deadline_misses": counts.deadline_misses, "too_late_commands": counts.too_late,
                 "watchdog_trips": counts.watchdog,
                 "collisions": self.stats.collisions,
-                "contacts": self.stats.contacts, "faults": self.stats.faults, "joins": counts.joins,
+                "contacts": self.stats.contacts, "faults": [f.to_json() for f in self.stats.faults], "joins": counts.joins,
                 "leaves": counts.leaves, "rejected_messages": dict(self.rejected.counts),
                 "losses": self._loss_counts(),
                 "stop_reason": str(self.stop_reason)}
@@ -503,7 +503,7 @@ class WorldNode:
 
 def build_parser():
     """The world process's command line."""
-    parser = service_parser("world", hosts_router=True)
+    parser = service_parser(Role.WORLD, hosts_router=True)
     parser.add_argument("--wait-for", type=int, default=0, help="agents to wait for before time starts")
     parser.add_argument("--command-deadline-s", type=float, default=COMMAND_DEADLINE_S,
                         help="lockstep: the longest wait for a tick's answers (s)")
@@ -515,14 +515,14 @@ def build_parser():
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    shell = ProcessShell.from_args("world", args)
+    shell = ProcessShell.from_args(Role.WORLD, args)
     scenario = load_scenario(str(shell.run_dir.scenario))
-    with Bus(router_config(shell.run_dir, args.run_id, [args.listen]), name="world") as bus:
+    with Bus(router_config(shell.run_dir, args.run_id, [args.listen]), name=Role.WORLD) as bus:
         node = WorldNode(scenario, args.run_id, bus, wait_for=args.wait_for, command_deadline_s=args.command_deadline_s,
                          hang_timeout_s=args.hang_timeout_s, stop=shell.stop,
                          service_key=shell.run_dir.service_key(), roster_path=shell.run_dir.roster)
         try:
-            run_profiled("world", node.run)
+            run_profiled(Role.WORLD, node.run)
         finally:
             write_json_atomic(shell.run_dir.world_stats, node.summary())
             node.wait_agents_gone()

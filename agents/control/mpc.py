@@ -18,6 +18,7 @@ import osqp
 from agents.control.ots import TargetSelector
 from agents.control.planes import PlaneSet
 from agents.control.qp import MpcProblem, MpcSettings
+from swarm.core.choices import FallbackKind
 from swarm.core.hold import HoverHold
 from swarm.core.lqr import Lqr
 from swarm.core.vehicle import ANG, N_INPUTS, N_STATES, POS, VEL, LinearModel
@@ -75,7 +76,7 @@ class MpcResult:
 
     status: str
     ok: bool
-    fallback: str | None  # None, "shifted" (previous plan) or "hold" (LQR position hold)
+    fallback: FallbackKind | None  # None: the solve was accepted
     wrench: np.ndarray
     states: np.ndarray  # (N+1, 12) predicted (the fallback's guess when not ok)
     inputs: np.ndarray  # (N, 4) deviation inputs
@@ -442,7 +443,7 @@ class Mpc:
             du = self._last_inputs[age] - self.lqr.k @ (x0 - self._last_states[age])
             states = np.vstack([self._last_states[age:], np.repeat(self._last_states[-1:], age, axis=0)])
             inputs = np.vstack([self._last_inputs[age:], np.zeros((age, N_INPUTS))])
-            kind = "shifted"
+            kind = FallbackKind.SHIFTED
             wrench = self._saturated_wrench(du)
         else:
             safe_x0 = np.where(np.isfinite(x0), x0, 0.0)
@@ -450,7 +451,7 @@ class Mpc:
             wrench = self.model.realised(self.hold.wrench(safe_x0, hold_at, yaw_rad=0.0))
             states = np.repeat(safe_x0[None, :], n + 1, axis=0)
             inputs = np.zeros((n, N_INPUTS))
-            kind = "hold"
+            kind = FallbackKind.HOLD
         return MpcResult(
             status=status,
             ok=False,

@@ -18,10 +18,9 @@ import numpy as np
 from agents.planning.grid import OccupancyGrid, OutOfBounds
 from swarm.core.choices import PathStatus
 
-# the planners' results: the path statuses less bad_request (the service's), plus start_in_obstacle
-START_IN_OBSTACLE = "start_in_obstacle"
-STATUSES = (PathStatus.OK, PathStatus.NO_PATH, PathStatus.OUT_OF_BOUNDS, START_IN_OBSTACLE, PathStatus.GOAL_IN_OBSTACLE,
-            PathStatus.TIMEOUT)
+# the planners' results: every path status but the service's own bad_request
+START_IN_OBSTACLE = PathStatus.START_IN_OBSTACLE
+STATUSES = tuple(s for s in PathStatus if s is not PathStatus.BAD_REQUEST)
 
 
 @dataclass(frozen=True)

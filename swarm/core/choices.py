@@ -83,6 +83,7 @@ class PathStatus(enum.StrEnum):
     NO_PATH = "no_path"
     OUT_OF_BOUNDS = "out_of_bounds"
     GOAL_IN_OBSTACLE = "goal_in_obstacle"
+    START_IN_OBSTACLE = "start_in_obstacle"  # the planners' (the service answers bad_request, saying why)
     TIMEOUT = "timeout"
     BAD_REQUEST = "bad_request"
 
@@ -143,6 +144,23 @@ class FaultLink(enum.StrEnum):
     STATES = "states"  # what the agent hears
     COMMANDS = "commands"
     PLANS = "plans"  # its relayed prediction
+
+
+class Role(enum.StrEnum):
+    """The processes of a run, as the bus and the run directory name them (keys, logins, logs)."""
+
+    WORLD = "world"
+    AGENT = "agent"
+    PLANNER = "planner"
+    RECORDER = "recorder"
+    SUPERVISOR = "supervisor"
+
+
+class FallbackKind(enum.StrEnum):
+    """What a drone flies when its MPC solve is not accepted (a plan's `fallback`; "" when it solved)."""
+
+    SHIFTED = "shifted"  # the previous plan, one tick on
+    HOLD = "hold"  # an LQR position hold where the drone is
 
 
 class ControlCommand(enum.StrEnum):

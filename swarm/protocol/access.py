@@ -20,9 +20,10 @@ Messages the rules do not allow are dropped by the router (and never reach the w
 
 from __future__ import annotations
 
+from swarm.core.choices import Role
 from swarm.protocol import keys
 
-AGENT, PLANNER, RECORDER, SUPERVISOR = "agent", "planner", "recorder", "supervisor"
+AGENT, PLANNER, RECORDER, SUPERVISOR = Role.AGENT, Role.PLANNER, Role.RECORDER, Role.SUPERVISOR  # the logins
 ROLES = (AGENT, PLANNER, RECORDER, SUPERVISOR)  # the user names of a run's bus, one per role
 
 # What every role may send to read the bus: declare subscriptions and ask about liveliness.

@@ -16,11 +16,11 @@ import threading
 import time
 from dataclasses import dataclass
 
-from swarm.core.choices import SIGNAL_FAULTS
+from swarm.core.choices import SIGNAL_FAULTS, Role
 from swarm.core.scenario import FaultSpec
 from swarm.shell.runtime import RunDir, process_name
 
-log = logging.getLogger("supervisor")
+log = logging.getLogger(Role.SUPERVISOR)
 
 SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "resume": signal.SIGCONT}
 

@@ -46,14 +46,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from agents.planning import OccupancyGrid, PlanResult, SpaceTimePlanner, astar, path_length_m, rrt_star, shorten
-from swarm.core.choices import PathStatus, PlannerAlgorithm
+from swarm.core.choices import PathStatus, PlannerAlgorithm, Role
 from swarm.core.scenario import Scenario, load_scenario
 from swarm.core.vehicle import CF2X
 from swarm.protocol import keys, wire
 from swarm.shell.process import ProcessShell, service_parser
 from swarm.shell.runtime import OncePerKind
 
-log = logging.getLogger("planner")
+log = logging.getLogger(Role.PLANNER)
 
 PLANNING_BUDGET_S = 4.0  # per request and per search; the agents wait longer than this for a reply
 FLEET_BUDGET_S = 10.0  # per drone for the start-up space-time fleet plans (nobody waits on a query then)
@@ -285,8 +285,8 @@ def log_reply(req: wire.PathRequest, reply: wire.PathReply, note: str, elapsed_m
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = service_parser("planner").parse_args(argv)
-    shell = ProcessShell.from_args("planner", args)
+    args = service_parser(Role.PLANNER).parse_args(argv)
+    shell = ProcessShell.from_args(Role.PLANNER, args)
     service = PlannerService(load_scenario(str(shell.run_dir.scenario), allow_no_drones=True))
     service.prepare_fleet()
     rejected = OncePerKind(log, "control message")

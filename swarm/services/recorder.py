@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from swarm.core.choices import EventKind
+from swarm.core.choices import EventKind, Role
 from swarm.core.geometry import min_pairwise_distance
 from swarm.core.scenario import Scenario, load_scenario
 from swarm.protocol import auth, keys, wire
@@ -24,7 +24,7 @@ from swarm.recording.writer import Recording
 from swarm.shell.process import ProcessShell, service_parser
 from swarm.shell.runtime import OncePerKind
 
-log = logging.getLogger("recorder")
+log = logging.getLogger(Role.RECORDER)
 # messages waiting to be drawn: ~15 s of a 16-drone run (states, a plan in four); beyond that the
 # recorder drops and counts them rather than growing without bound behind a slow disk
 INBOX_MESSAGES = 4096
@@ -193,11 +193,11 @@ class RecorderNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = service_parser("recorder")
+    parser = service_parser(Role.RECORDER)
     parser.add_argument("--viewer-url", default=None)
     parser.add_argument("--part", type=int, default=0, help="a restarted recorder continues in recording-<part>.rrd")
     args = parser.parse_args(argv)
-    shell = ProcessShell.from_args("recorder", args)
+    shell = ProcessShell.from_args(Role.RECORDER, args)
     # its work waits in the inbox for a free core: in a realtime swap16 at full load, agents answered
     # late about half as often when the recorder yielded to them
     shell.lower_priority(RECORDER_NICENESS)

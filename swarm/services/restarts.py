@@ -14,9 +14,11 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-log = logging.getLogger("supervisor")
+from swarm.core.choices import Role
 
-RESTARTABLE = ("planner", "recorder")
+log = logging.getLogger(Role.SUPERVISOR)
+
+RESTARTABLE = (Role.PLANNER, Role.RECORDER)
 MAX_RESTARTS = 3  # per process and run: beyond that it is a crash loop, and the flight goes on without it
 
 
@@ -116,7 +118,7 @@ class Restarter:
                 log.error("%s exited (%s) after %d restarts: not restarting it again", child.name, how, count)
                 return None
             self.counts[child.name] = count + 1
-            extra = ["--part", str(count + 1)] if child.name == "recorder" else []
+            extra = ["--part", str(count + 1)] if child.name == Role.RECORDER else []
             child.popen = self.spawn(child, extra)
         log.warning("%s exited (%s): restarted as pid %d", child.name, how, child.popen.pid)
         return Restart(child.name, how, detected_unix_s, child.popen.pid, count + 1)

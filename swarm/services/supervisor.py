@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.core.choices import ControlCommand, EventKind, ExitCode, HoldReason, StopReason
+from swarm.core.choices import ControlCommand, EventKind, ExitCode, HoldReason, Role, StopReason
+from swarm.core.records import RUN_WIDE, FaultRecord
 from swarm.core.scenario import Scenario, to_toml
 from swarm.protocol import access, auth, keys, wire
 from swarm.protocol.bus import Bus, BusError, free_tcp_endpoint
@@ -35,7 +36,7 @@ from swarm.services.verdict import GoalFigures, KillRecord, Observation, Verdict
 from swarm.shell.process import login_config, write_agent_client
 from swarm.shell.runtime import RunDir, process_name, write_json_atomic
 
-log = logging.getLogger("supervisor")
+log = logging.getLogger(Role.SUPERVISOR)
 
 GRACE_S = 5.0
 WORLD_LOSS_SETTLE_S = 0.05  # an agent's token that vanishes this close to the world's went with the router
@@ -113,7 +114,7 @@ class Supervisor:
         self.failure_reason = ""
         self.interrupted = False  # a Ctrl-C or `swarm down` arrived (set by the command line)
         self.verdict: Verdict | None = None  # summary()'s
-        self.faults: list[dict] = []
+        self.faults: list[FaultRecord] = []
         self._losses = LossLedger()  # (under _faults_lock)
         self._faults_lock = threading.Lock()
         self.collisions = 0
@@ -128,7 +129,7 @@ class Supervisor:
         # the run even when they arrive after its world_stopped event (another key, another thread)
         self._world_final_tick = -1
         self._world_lost = False
-        self._world_lost_fault: dict | None = None
+        self._world_lost_fault: FaultRecord | None = None
         self.restarts: list[dict] = []
         self.injector = SignalInjector(scenario.faults, run_dir)
         self.restarter = Restarter(allowed=lambda: not self.stop.is_set() and not self._world_lost,
@@ -152,8 +153,8 @@ class Supervisor:
         """A restarted planner or recorder: a fault, a line in `restarts` and an event for everyone."""
         t = round(self.view.sim_time_s, 4)
         with self._faults_lock:
-            self.faults.append({"t": t, "id": -1, "kind": f"{restart.process}_lost", "source": "supervisor",
-                                "detected_wall_unix_s": restart.detected_wall_unix_s})
+            self.faults.append(FaultRecord.noticed(t, RUN_WIDE, f"{restart.process}_lost", Role.SUPERVISOR,
+                                                   restart.detected_wall_unix_s))
             self.restarts.append({"t": t, **asdict(restart)})
         text = f"{restart.process} exited ({restart.exit}); restarted as pid {restart.pid}"
         ev = wire.Event(sim_time_s=max(t, 0.0), tick=max(self.view.tick, 0), kind=EventKind.RESTART, drone_id=-1, text=text)
@@ -170,7 +171,7 @@ class Supervisor:
             if world.poll() is not None:
                 raise RuntimeError(f"the world exited at start (status {world.returncode}); see {self.children[0].log_path}")
             try:
-                return Bus(login_config(self.run_dir, access.SUPERVISOR, self.endpoint), name="supervisor")
+                return Bus(login_config(self.run_dir, access.SUPERVISOR, self.endpoint), name=Role.SUPERVISOR)
             except BusError as err:  # the router is not listening yet
                 last_error = err
                 time.sleep(0.05)
@@ -187,7 +188,7 @@ class Supervisor:
 
     def agents_up(self) -> int:
         """How many agents of the run hold their liveliness token now."""
-        prefix = keys.alive_role(self.run_id, "agent")[:-1]
+        prefix = keys.alive_role(self.run_id, Role.AGENT)[:-1]
         with self.view.lock:
             return sum(key.startswith(prefix) for key in self.view.alive)
 
@@ -209,13 +210,13 @@ class Supervisor:
         rd = self.run_dir.create()
         self._service_key = rd.service_key()
         rd.scenario.write_text(to_toml(self.scenario))
-        rd.register("supervisor")
+        rd.register(Role.SUPERVISOR)
         common = ["--run-dir", str(rd.path), "--run-id", self.run_id]
-        self._child("world", [sys.executable, "-m", "world", *common, "--listen", self.endpoint,
+        self._child(Role.WORLD, [sys.executable, "-m", Role.WORLD, *common, "--listen", self.endpoint,
                               "--wait-for", str(len(self.scenario.drones))])
         self.bus = self._connect()
         self._subscribe()
-        self._wait_alive("world")
+        self._wait_alive(Role.WORLD)
         # run.json says "this run can be joined": written once the world's router is up
         write_agent_client(rd, self.endpoint)
         rd.write_info(run_id=self.run_id, endpoint=self.endpoint, supervisor_pid=os.getpid(),
@@ -223,12 +224,12 @@ class Supervisor:
         recorder = [sys.executable, "-m", "swarm.services.recorder", *common, "--connect", self.endpoint]
         if self.viewer_url:
             recorder += ["--viewer-url", self.viewer_url]
-        self._child("recorder", recorder)
-        self._child("planner", [sys.executable, "-m", "swarm.services.planner", *common, "--connect", self.endpoint])
-        self._wait_alive("recorder")
-        self._wait_alive("planner")
+        self._child(Role.RECORDER, recorder)
+        self._child(Role.PLANNER, [sys.executable, "-m", "swarm.services.planner", *common, "--connect", self.endpoint])
+        self._wait_alive(Role.RECORDER)
+        self._wait_alive(Role.PLANNER)
         for d in self.scenario.drones:
-            child = self._child(process_name("agent", d.id),
+            child = self._child(process_name(Role.AGENT, d.id),
                                 agent_command(self.endpoint, self.run_id, d.id, d.start, d.goal, rd.path))
             child.drone_id = d.id
             self._watch_exit(child)
@@ -297,10 +298,10 @@ class Supervisor:
             plan = wire.Plan.unpack(payload)
         except wire.WireError:
             return
-        ok = ":" not in plan.status  # fallbacks are published as "<fallback>:<solver status>"
+        ok = not plan.fallback
         with self.view.lock:
             self.view.solve_ms[plan.drone_id] = plan.solve_ms
-            self.view.status[plan.drone_id] = plan.status
+            self.view.status[plan.drone_id] = plan.status if ok else f"{plan.fallback}:{plan.status}"
         # stage 0 of the prediction is the measured position the plan was made from (with a command
         # delay: the position predicted for the tick it is flown): the tracking error of that very
         # tick, whatever order the messages arrive in
@@ -373,9 +374,9 @@ class Supervisor:
         if self.stop.is_set():
             return
         # the world hosts the router: when it dies every token vanishes at once, in any order
-        if role == "world" or not self.bus.connected_routers():
+        if role == Role.WORLD or not self.bus.connected_routers():
             self._on_world_lost()
-        elif role == "agent":
+        elif role == Role.AGENT:
             # judged a moment later: when the world (the router) dies, the agents' tokens may vanish
             # before its own does, and that is no loss of theirs
             lost_unix_s = time.time()
@@ -390,8 +391,8 @@ class Supervisor:
             if self._world_lost:
                 return
             self._world_lost = True
-            self._world_lost_fault = {"t": round(self.view.sim_time_s, 4), "id": -1, "kind": WORLD_LOST_FAULT,
-                                      "source": "supervisor", "detected_wall_unix_s": time.time()}
+            self._world_lost_fault = FaultRecord.noticed(self.view.sim_time_s, RUN_WIDE, WORLD_LOST_FAULT, Role.SUPERVISOR,
+                                                         time.time())
         self.finish(StopReason.WORLD_LOST)
 
     def _watch_exit(self, child: Child) -> None:
@@ -416,8 +417,8 @@ class Supervisor:
                 return
             # the latency is worked out in summary(): `swarm kill` writes its record after the signal,
             # which may well be after we noticed
-            self.faults.append({"t": round(self.view.sim_time_s, 4), "id": drone_id, "kind": HoldReason.AGENT_LOST,
-                                "source": "supervisor", "detected_wall_unix_s": detected_unix_s})
+            self.faults.append(FaultRecord.noticed(self.view.sim_time_s, drone_id, HoldReason.AGENT_LOST, Role.SUPERVISOR,
+                                                   detected_unix_s))
         log.info("agent of drone %d lost (%s)", drone_id, how)
 
     def _kills(self) -> list[KillRecord]:
@@ -445,11 +446,11 @@ class Supervisor:
                     code = child.popen.poll()
                     if code is None:
                         continue
-                    if child.name == "world":
+                    if child.name == Role.WORLD:
                         if self._check_world_exit():
                             self._on_world_lost()
                         self.finish(StopReason.WORLD_EXITED)
-                    elif child.name.startswith("agent") and code == ExitCode.USAGE and child.required:
+                    elif child.name.startswith(Role.AGENT) and code == ExitCode.USAGE and child.required:
                         child.required = False  # refused or misconfigured at start: nothing will fly it
                         self.failure_reason = f"{child.name} could not start (status {code}); see {child.log_path}"
                         self.finish(StopReason.AGENT_START_FAILED)
@@ -478,9 +479,9 @@ class Supervisor:
                 if child.drone_id is None and child.popen.poll() is None:
                     signal_group(child.popen.pid, signal.SIGTERM)
         self._reap(GRACE_S)
-        recorder = next((c for c in self.children if c.name == "recorder"), None)
+        recorder = next((c for c in self.children if c.name == Role.RECORDER), None)
         if recorder is not None and recorder.popen.returncode not in (ExitCode.OK, None):  # it had to be killed
-            self._repair_parts(self.restarter.counts.get("recorder", 0))
+            self._repair_parts(self.restarter.counts.get(Role.RECORDER, 0))
         for proc in self._stray_processes():
             signal_group(proc, signal.SIGTERM)
         if self.bus is not None:
@@ -490,7 +491,7 @@ class Supervisor:
         """The world stopped by itself and is writing its statistics, whose stop reason the verdict takes:
         our shutdown message must not reach it first (the world takes that message's reason for its own).
         And for the states it published last, which may come after its world_stopped event."""
-        world = next((c for c in self.children if c.name == "world"), None)
+        world = next((c for c in self.children if c.name == Role.WORLD), None)
         deadline = time.monotonic() + timeout_s
         while (world is not None and world.popen.poll() is None and not self.run_dir.world_stats.exists()
                and time.monotonic() < deadline):
@@ -500,7 +501,7 @@ class Supervisor:
 
     def _check_world_exit(self) -> bool:
         """Before we stop anything: did the world process die by itself? Then that is the run's failure."""
-        world = next((c for c in self.children if c.name == "world"), None)
+        world = next((c for c in self.children if c.name == Role.WORLD), None)
         if world is None:
             return False
         try:  # its socket closes while it exits: lost on the bus a moment before it is gone as a process
@@ -514,9 +515,9 @@ class Supervisor:
 
     def _reap(self, grace_s: float) -> None:
         deadline = time.monotonic() + grace_s
-        order = [c for c in self.children if c.name.startswith("agent")] + \
-                [c for c in self.children if c.name in ("planner", "recorder")] + \
-                [c for c in self.children if c.name == "world"]
+        order = [c for c in self.children if c.name.startswith(Role.AGENT)] + \
+                [c for c in self.children if c.name in (Role.PLANNER, Role.RECORDER)] + \
+                [c for c in self.children if c.name == Role.WORLD]
         for child in order:
             remaining = max(0.1, deadline - time.monotonic())
             try:

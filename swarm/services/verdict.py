@@ -14,6 +14,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 from swarm.core.choices import ExitCode, StopReason
+from swarm.core.records import FaultRecord
 
 KILL_WINDOW_S = 10.0  # a kill record older than this before a detection is no start of its latency
 
@@ -90,10 +91,10 @@ class Observation:
     stop_reason: StopReason | None = None  # why it stopped the run (None: it never did)
     failure_reason: str = ""  # a failure it noticed itself (start-up, an agent that could not start, ...)
     world_lost: bool = False  # the world's liveliness token vanished (or the world process died)
-    world_lost_fault: dict | None = None  # its fault record for that, kept when the world left no statistics
+    world_lost_fault: FaultRecord | None = None  # its fault record for that, kept when the world left no statistics
     open_ended: bool = False  # neither --until-done nor a duration: it runs until Ctrl-C or `swarm down`
     interrupted: bool = False  # a Ctrl-C or `swarm down` arrived
-    faults: tuple[dict, ...] = ()  # the faults it detected (agents lost, planner/recorder restarted)
+    faults: tuple[FaultRecord, ...] = ()  # the faults it detected (agents lost, planner/recorder restarted)
     kills: tuple[KillRecord, ...] = ()  # kills.jsonl, in file order
 
 
@@ -142,9 +143,9 @@ def judge(world: WorldReport | None, goals: GoalFigures, seen: Observation) -> V
         elif not all(reached.values()) and not (seen.open_ended and stop in OPEN_ENDED_STOPS):
             missed = [k for k, v in reached.items() if not v]
             failure = f"drone(s) {', '.join(missed)} did not reach their goal"
-    faults = list(world.faults if world is not None else ()) + list(seen.faults)
+    faults = list(world.faults if world is not None else ()) + [f.to_json() for f in seen.faults]
     if seen.world_lost_fault is not None and world is None:
-        faults.append(seen.world_lost_fault)
+        faults.append(seen.world_lost_fault.to_json())
     faults = [{**f, "detected_after_s": detected_after_s(f, seen.kills)}
               if "detected_wall_unix_s" in f and "detected_after_s" not in f else dict(f) for f in faults]
     # an open-ended run that nothing failed (missing the goals is none when nobody asked for them) exits 0

@@ -9,6 +9,7 @@ import json
 import pytest
 
 from swarm.core.choices import ExitCode, StopReason
+from swarm.core.records import FaultRecord
 from swarm.services.verdict import (
     GoalFigures,
     KillRecord,
@@ -103,7 +104,7 @@ def test_a_world_that_stopped_in_order_is_no_failure_when_its_token_vanished(sto
 
 def test_a_world_lost_mid_run_fails_and_its_fault_is_kept():
     fault = {"t": 3.2, "id": -1, "kind": "world_lost", "source": "supervisor", "detected_wall_unix_s": 100.0}
-    seen = Observation(stop_reason=StopReason.WORLD_LOST, world_lost=True, world_lost_fault=fault)
+    seen = Observation(stop_reason=StopReason.WORLD_LOST, world_lost=True, world_lost_fault=FaultRecord.from_json(fault))
     v = judge(None, ALL_REACHED, seen)
     assert v.success is False and v.reason == "the world left no statistics" and v.exit_code is ExitCode.FAILURE
     assert v.faults == [{**fault, "detected_after_s": None}]
@@ -171,21 +172,21 @@ def test_world_report_parses_world_stats_and_tolerates_unknown_stop_reasons():
 # ---- fault latencies -------------------------------------------------------------------------------
 
 
-def _lost(drone_id: int, detected: float) -> dict:
-    return {"t": 2.0, "id": drone_id, "kind": "agent_lost", "source": "supervisor", "detected_wall_unix_s": detected}
+def _lost(drone_id: int, detected: float) -> FaultRecord:
+    return FaultRecord.noticed(2.0, drone_id, "agent_lost", "supervisor", detected)
 
 
 def test_detected_after_s_is_measured_from_the_latest_kill_of_that_drone_within_10_s():
     kills = [KillRecord(1, 992.0), KillRecord(1, 995.0), KillRecord(2, 999.5), KillRecord(1, 1001.0)]
     # 1001 is after the detection (no start of it), 999.5 is another drone's, 992 is not the latest: 995 counts
-    assert detected_after_s(_lost(1, 1000.0), kills) == 5.0
-    assert detected_after_s(_lost(2, 1000.0), kills) == 0.5
+    assert detected_after_s(_lost(1, 1000.0).to_json(), kills) == 5.0
+    assert detected_after_s(_lost(2, 1000.0).to_json(), kills) == 0.5
 
 
 def test_detected_after_s_is_none_without_a_kill_within_10_s():
-    assert detected_after_s(_lost(1, 1000.0), [KillRecord(1, 990.0)]) is None  # exactly 10 s: too old
-    assert detected_after_s(_lost(1, 1000.0), [KillRecord(3, 999.0)]) is None
-    assert detected_after_s(_lost(1, 1000.0), []) is None
+    assert detected_after_s(_lost(1, 1000.0).to_json(), [KillRecord(1, 990.0)]) is None  # exactly 10 s: too old
+    assert detected_after_s(_lost(1, 1000.0).to_json(), [KillRecord(3, 999.0)]) is None
+    assert detected_after_s(_lost(1, 1000.0).to_json(), []) is None
 
 
 def test_the_verdict_works_out_the_latency_of_every_detected_fault_of_the_world_and_the_supervisor():
@@ -204,3 +205,11 @@ def test_kill_records_come_from_kills_jsonl_lines_in_file_order_skipping_bad_one
              "not json", json.dumps([1, 2]), json.dumps({"id": 2}),
              json.dumps({"id": 3, "wall_unix_s": 14})]
     assert KillRecord.parse_lines(lines) == [KillRecord(1, 12.5), KillRecord(3, 14.0)]
+
+
+def test_a_fault_record_is_the_same_json_object_the_world_and_the_supervisor_wrote_before():
+    record = FaultRecord.noticed(1.23456789, 3, "agent_silent", "world", 1000.5)
+    as_json = record.to_json()
+    assert as_json == {"t": 1.2346, "id": 3, "kind": "agent_silent", "source": "world", "detected_wall_unix_s": 1000.5}
+    assert FaultRecord.from_json(json.loads(json.dumps(as_json))) == record
+    assert FaultRecord.from_json({"t": 1.0, "id": 0, "kind": "kill"}) is None  # an injected fault is no detection

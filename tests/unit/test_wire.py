@@ -552,3 +552,13 @@ def test_plans_carry_the_solver_figures_of_the_ticks_in_between():
     assert info.value.kind == "shape"
     with pytest.raises(wire.WireError):
         dataclasses.replace(make_plan(), earlier_ticks=np.array([96], np.int32), earlier_stats=np.zeros((1, 4)))
+
+
+def test_a_plan_says_which_fallback_it_flies_as_a_field_of_its_own():
+    solved = make_plan()
+    assert solved.fallback == "" and wire.Plan.unpack(solved.pack()).fallback == ""
+    held = dataclasses.replace(solved, status="maximum iterations reached", fallback="hold")
+    back = wire.Plan.unpack(held.pack())
+    assert back.fallback == "hold" and back.status == "maximum iterations reached"
+    with pytest.raises(wire.WireError, match="fallback"):
+        dataclasses.replace(solved, fallback="pray")

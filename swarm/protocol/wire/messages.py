@@ -11,7 +11,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from swarm.core.choices import Clock, ControlCommand, ControlInterface, DroneMode, EventKind, PathStatus
+from swarm.core.choices import Clock, ControlCommand, ControlInterface, DroneMode, EventKind, FallbackKind, PathStatus
 from swarm.protocol.wire.codec import (
     _F64,
     _I32,
@@ -44,6 +44,7 @@ EARLIER_STATS_COLUMNS = ("solve_ms", "ok", "tracking_error_m", "slack_max_m", "l
 MAX_LEAD_TICKS = 64  # how far past the answered tick a command may aim, and its planned rpm reach
 
 PATH_STATUSES = tuple(PathStatus)
+FALLBACK_KINDS = ("", *FallbackKind)
 
 _N_DRONES = _Dim("n_drones", 0, MAX_DRONES)
 _N_STAGES = _Dim("n_stages", 1, MAX_HORIZON + 1)
@@ -257,6 +258,8 @@ class Plan(Message):
     earlier_ticks: np.ndarray = _wire(_Array(_I32, (_N_EARLIER,), lo=0), default_factory=_empty(0, dtype=_I32))
     earlier_stats: np.ndarray = _wire(_Array(_F64, (_N_EARLIER, len(EARLIER_STATS_COLUMNS))),
                                       default_factory=_empty(0, len(EARLIER_STATS_COLUMNS)))
+    # what the drone flies instead when the solve was not accepted (FallbackKind), "" when it was
+    fallback: str = _wire(_Str(choices=FALLBACK_KINDS), default="")
 
     def _check(self) -> None:
         if self.dt_s <= 0.0:
