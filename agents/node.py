@@ -50,6 +50,9 @@ JOIN_RETRY_S = 0.02  # between attempts that got no answer
 
 
 class AgentNode:
+    """The agent process's bus shell: joins the run, answers every states tick with its pilot's command and publishes
+    its plans."""
+
     def __init__(self, bus: Bus, run_id: str, drone_id: int, start_m, goal_m):
         self.bus = bus
         self.run_id = run_id

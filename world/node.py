@@ -47,6 +47,8 @@ JOIN_TOKEN_WAIT_S = 1.0
 
 @dataclass
 class WorldStats:
+    """What the world reports at the end (world_stats.json): ticks, collisions, contacts and faults."""
+
     ticks: int = 0
     collisions: int = 0
     contacts: list = field(default_factory=list)
@@ -54,6 +56,9 @@ class WorldStats:
 
 
 class WorldNode:
+    """The world process's bus shell: steps the physics each tick in its clock's order (world.ticks), takes the
+    agents' commands and publishes the drones' states."""
+
     def __init__(self, scenario: Scenario, run_id: str, bus: Bus, wait_for: int = 0,
                  command_deadline_s: float = COMMAND_DEADLINE_S, hang_timeout_s: float = HANG_TIMEOUT_S,
                  stop: threading.Event | None = None, service_key: bytes = b"", roster_path: Path | None = None):

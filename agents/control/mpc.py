@@ -89,6 +89,8 @@ class MpcResult:
 
 @dataclass
 class MpcCounters:
+    """An MPC's running tallies: solves, failures, fallbacks, refactorisations, relaxed solves and statuses."""
+
     solves: int = 0
     failures: int = 0
     fallbacks: int = 0

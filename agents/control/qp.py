@@ -41,6 +41,9 @@ SLACK_LINEAR_PER_QUADRATIC = 1.0
 
 @dataclass(frozen=True)
 class MpcSettings:
+    """The MPC's settings: horizon, weights, state and thrust limits, plane constraints, slack weights, neighbour
+    slots and the solver's."""
+
     horizon: int = _RUN_DEFAULTS.horizon
     q_diag: tuple[float, ...] = tuple(PAPER_Q_DIAG)
     r_diag: tuple[float, ...] = tuple(PAPER_R_DIAG)

@@ -23,6 +23,8 @@ from swarm.core.vehicle import N_INPUTS, N_STATES, POS, LinearModel
 
 @dataclass
 class QpInputs:
+    """One tick's QP inputs of drone 0 (state, references, planes), replayed to time the MPC."""
+
     x0: np.ndarray
     x_ref: np.ndarray
     du_ref: np.ndarray

@@ -43,6 +43,8 @@ def rss_mb(pid: int) -> float | None:
 
 @dataclass
 class Churn:
+    """What the soak's churn did: joins, leaves, kills, rejoins, failed starts and a timeline of events."""
+
     joins: int = 0
     leaves: int = 0
     kills: int = 0

@@ -46,6 +46,8 @@ def thread_cpu_ns(pid: int) -> dict[int, int]:
 
 @dataclass
 class CpuSample:
+    """The CPU of every process of a run at one world tick: the supervisor's own, and each child's per thread."""
+
     tick: int
     supervisor_s: float
     children: dict[str, dict[int, int]]  # name -> thread id -> ns

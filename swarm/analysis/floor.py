@@ -33,6 +33,8 @@ from world.physics import PhysicsWorld
 
 @dataclass
 class FloorRun:
+    """One in-process floor flight on one core: its sim and wall time, closest approach, final positions and solve p50."""
+
     sim_time_s: float
     wall_time_s: float
     min_separation_m: float

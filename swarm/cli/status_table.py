@@ -12,6 +12,8 @@ _MODES = {0: "flown", 1: "HOVER-HOLD", 2: "waiting"}
 
 
 class StatusTable:
+    """The live table of `swarm up`: per drone and for the swarm, refreshed from the supervisor's live view."""
+
     def __init__(self, supervisor, console, refresh_hz: float = 4.0):
         self.sup = supervisor
         self.live = Live(self._render(), console=console, refresh_per_second=refresh_hz, transient=False)

@@ -52,6 +52,8 @@ def new_run_id() -> str:
 
 @dataclass
 class Child:
+    """One process the supervisor started: its name, process, log, command line (to restart it) and why it was judged hung."""
+
     name: str
     popen: subprocess.Popen
     log_path: Path
@@ -86,6 +88,8 @@ def agent_command(endpoint: str, run_id: str, drone_id: int, start, goal, run_di
 
 
 class Supervisor:
+    """Starts a run's processes, watches them (liveliness, health, faults, restarts) and writes its summary and states.npz."""
+
     def __init__(self, scenario: Scenario, run_dir: RunDir, run_id: str, listen: str | None = None,
                  until_done: bool = False, duration_s: float | None = None, viewer_url: str | None = None,
                  status_table=None):
