@@ -11,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+from swarm.core.choices import Viewer
 from swarm.recording.viewer import WebViewer, rerun_executable, start_native_viewer
 from swarm.shell.runtime import RUNS_DIR, RunDir, UsageError, latest_run
 
@@ -55,9 +56,9 @@ def up(args) -> int:
     console = _console()
     web = None
     viewer_url = None
-    if args.viewer == "native":
+    if args.viewer == Viewer.NATIVE:
         viewer_url = start_native_viewer()
-    elif args.viewer == "web":
+    elif args.viewer == Viewer.WEB:
         run_dir.logs.mkdir(parents=True, exist_ok=True)
         web = WebViewer(log_path=run_dir.logs / "web-viewer.log")
         try:

@@ -11,7 +11,7 @@ from agents.flags import add_agent_arguments
 from swarm.analysis import montecarlo
 from swarm.analysis.executor import LOCAL, PROCESSES
 from swarm.analysis.sweeps import BUILDERS
-from swarm.core.choices import Clock, ControlInterface, ExitCode
+from swarm.core.choices import AgentSignal, Clock, ControlInterface, ExitCode, Viewer
 from swarm.shell.args import drone_id, endpoint, non_negative_int, positive_float, positive_int, vec3
 from swarm.shell.runtime import UsageError
 
@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--clock", choices=[c.value for c in Clock], default=None)
     up.add_argument("--duration", type=positive_float, default=None, help="simulated seconds to run")
     up.add_argument("--until-done", action="store_true", help="stop when every drone reached its goal")
-    up.add_argument("--viewer", nargs="?", const="native", choices=["native", "web"], default=None,
+    up.add_argument("--viewer", nargs="?", const=Viewer.NATIVE.value, choices=[v.value for v in Viewer], default=None,
                     help="also stream to a live rerun viewer: native (the default) or web (prints the URL to open)")
     up.add_argument("--run-dir", default=None, help="where to write the run (default runs/<run_id>)")
     up.add_argument("--listen", type=endpoint, default=None, help="Zenoh endpoint of the run (default: a free loopback port)")
@@ -80,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     kill = commands.add_parser("kill", help="end or freeze one agent")
     kill.add_argument("id", type=drone_id)
     kill.add_argument("--run", default=None)
-    kill.add_argument("--signal", choices=["TERM", "KILL", "STOP", "CONT"], default="TERM")
+    kill.add_argument("--signal", choices=[s.value for s in AgentSignal], default=AgentSignal.TERM.value)
 
     ls = commands.add_parser("ls", help="list the processes of a run")
     ls.add_argument("--run", default=None)

@@ -138,6 +138,22 @@ class FaultKind(enum.StrEnum):
 SIGNAL_FAULTS = (FaultKind.KILL, FaultKind.STOP, FaultKind.RESUME)
 
 
+class Viewer(enum.StrEnum):
+    """Where `swarm up --viewer` streams the run."""
+
+    NATIVE = "native"  # the rerun viewer app
+    WEB = "web"  # rerun's web viewer, served on this host
+
+
+class AgentSignal(enum.StrEnum):
+    """What `swarm kill --signal` sends an agent (the names of the POSIX signals, without SIG)."""
+
+    TERM = "TERM"  # leave in order
+    KILL = "KILL"
+    STOP = "STOP"
+    CONT = "CONT"
+
+
 class FaultLink(enum.StrEnum):
     """The links the world can make lossy (`[[faults]] key`)."""
 
