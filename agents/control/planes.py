@@ -140,17 +140,24 @@ class PlaneSettings:
     """How the separating planes are built: safety radius, vertical scale, traffic angle, range and slot ranking."""
 
     safety_radius_m: float = _RUN_DEFAULTS.safety_radius_m
+    """The planes keep drones this far apart (m, centre to centre, in scaled space)."""
     vertical_scale: float = 1.0  # a ball (a run's: agents.control.config.plane_vertical_scale)
+    """The safety region's vertical over its horizontal semi-axis."""
     max_speed_mps: float = MAX_SPEED_MPS
+    """How fast a neighbour may fly unseen: the margin grows by this times the data's age."""
     traffic_angle_rad: float = 0.15  # turn of the normals about +z that breaks head-on symmetry
+    """The turn of the normals about +z (a right-hand traffic rule)."""
     interaction_range_m: float = 3.0  # neighbours farther than this (now) are ignored
+    """Neighbours farther than this now get no plane."""
     expected_lag_ticks: int = 1  # data this old is normal on the bus; shifting the plan accounts for it
+    """The data age (ticks) the bus always has: no margin for it."""
     # which neighbours get the slots: those whose predicted paths come nearest to the ego drone's over the
     # horizon ("approach"), or the nearest now ("distance"). In-process (swarm.analysis.floor, attitude@24)
     # a 32-drone swap kept 0.215 m with 8 slots by approach and 0.214 m with 32 by distance (12 by
     # distance: 0.078 m), at 40 % less solver time; 64 drones kept 0.211 m with 8 by approach, and
     # came to 0.086 m with 32 by distance.
     slot_rank: str = "approach"
+    """Which neighbours get the slots: "approach" or "distance" (SLOT_RANKS)."""
 
     def __post_init__(self):
         if self.slot_rank not in SLOT_RANKS:

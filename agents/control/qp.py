@@ -45,51 +45,78 @@ class MpcSettings:
     slots and the solver's."""
 
     horizon: int = _RUN_DEFAULTS.horizon
+    """Prediction steps N (one control period each)."""
     q_diag: tuple[float, ...] = tuple(PAPER_Q_DIAG)
+    """State weights Q (12): position, velocity, angles, rates."""
     r_diag: tuple[float, ...] = tuple(PAPER_R_DIAG)
+    """Input weights R (4), on the deviation from hover."""
     max_speed_mps: float = MAX_SPEED_MPS
+    """The state box: speed per axis (m/s)."""
     max_angle_rad: float = MAX_TILT_RAD
+    """The state box: roll and pitch (rad)."""
     thrust_min_weights: float = 0.5  # total thrust bounds as multiples of m g
+    """Total thrust bounds as multiples of m g: the lower ..."""
     thrust_max_weights: float = 1.5
+    """... and the upper."""
     position_lower_m: tuple[float, float, float] | None = None
+    """The state box: lowest position per axis (m), None: unbounded (a run's: its flight floor)."""
     position_upper_m: tuple[float, float, float] | None = None
+    """The state box: highest position per axis (m), None: unbounded."""
     constraints: ConstraintMode = _RUN_DEFAULTS.constraints
+    """How the planes enter: soft (slacks), hard, or none."""
     max_neighbours: int = _RUN_DEFAULTS.max_neighbours
+    """Neighbour slots K, fixed when the QP is built."""
     slack_weight: float = _RUN_DEFAULTS.slack_weight
+    """Quadratic cost of a plane slack (per m²)."""
     slack_linear_weight: float = SLACK_LINEAR_PER_QUADRATIC * _RUN_DEFAULTS.slack_weight
+    """Linear cost of a plane slack (per m): above the planes' multipliers, an exact penalty."""
     # With soft constraints a solve the state box (speed, angles, position) makes infeasible is
     # repeated with the box soft, one slack per stage: a drone knocked outside it (a late command, a
     # collision, a gust) gets a plan back into it instead of no plan. (Always soft, the box would
     # let a neighbour's plane push a drone past its tilt limit.)
     box_slack_weight: float = 1e5
+    """Quadratic cost of a state-box slack, when a solve has the box soft."""
     box_slack_linear_weight: float = 1e4
+    """Linear cost of a state-box slack."""
     normal_refresh_rad: float = 0.1
+    """A plane normal turned by more than this is rewritten (one refactorisation)."""
     # planes on every one of the first dense_plane_stages stages, then on every 2nd, 3rd...
     # (`plane_stages`); 0: on every stage
     dense_plane_stages: int = 6
+    """Planes on every one of the first stages, then thinner (`plane_stages`)."""
     # the plane stages (ranks) at which a new block of slacks begins: one slack per block and slot
     slack_block_starts: tuple[int, ...] = (1, 3, 6, 9)
+    """The plane-stage ranks where a new block of slacks begins."""
     # Measured on head-on swaps: with eps_rel 1e-4 the close encounters took up to 2000 ADMM
     # iterations; eps_rel 1e-3 with rho 1 keeps them under ~200 with no loss of separation.
     eps_abs: float = 1e-4
+    """OSQP's absolute tolerance."""
     eps_rel: float = 1e-3
+    """OSQP's relative tolerance."""
     rho: float = 1.0
+    """OSQP's initial ADMM step."""
     check_termination: int = 5
+    """OSQP checks convergence every this many iterations."""
     adaptive_rho_interval: int = 25
+    """OSQP adapts rho every this many iterations."""
     # A real-time budget: the hardest close encounters stop here as "solved inaccurate" with primal
     # residuals of a few mm (measured <= 6e-3), which the next step corrects; it bounds the p99 time.
     # Only a solve that is still far off (a cold start, a big jump of the target) continues, warm
     # started where it stopped, up to max_iter_extended (and within time_limit_s).
     max_iter: int = 100
+    """The iteration budget of a solve."""
     max_iter_extended: int = 2000
+    """The budget of a solve still far off at max_iter."""
     # A solve stopped by its iteration budget is still flown when its primal residual is
     # this small (metres, m/s, rad: the predicted trajectory is that close to consistent), reported
     # as "budget reached": a nearly converged plan beats the fallback.
     budget_prim_res: float = 1e-2
+    """A solve out of budget is flown when its primal residual is below this."""
     # Wall-clock budget of one solve (update and extension included), or None: a realtime agent's
     # command is due within its control period, and on a busy machine an extended solve took
     # several periods. A solve cut short by it is judged like one out of iterations.
     time_limit_s: float | None = None
+    """Wall-clock budget of one solve (s), None: none (realtime agents have one)."""
 
     def __post_init__(self):
         if self.horizon < 1:

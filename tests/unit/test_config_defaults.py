@@ -74,3 +74,23 @@ def test_constraints_are_a_closed_choice_even_when_given_as_a_word():
     assert MpcSettings(constraints="hard").constraints is ConstraintMode.HARD
     with pytest.raises(ValueError, match="constraints must be one of"):
         MpcSettings(constraints="firm")
+
+
+SETTINGS_CLASSES = [("agents/control/qp.py", "MpcSettings"), ("agents/control/planes.py", "PlaneSettings"),
+                    ("agents/control/pilot.py", "PilotConfig"), ("swarm/core/scenario/schema.py", "WorldConfig"),
+                    ("swarm/core/scenario/schema.py", "MpcConfig"), ("swarm/core/scenario/schema.py", "PlannerConfig"),
+                    ("swarm/core/scenario/schema.py", "DroneSpec")]
+
+
+@pytest.mark.parametrize(("path", "name"), SETTINGS_CLASSES)
+def test_every_setting_says_what_it_is_in_a_docstring_of_its_own(path, name):
+    import ast
+    from pathlib import Path
+
+    tree = ast.parse((Path(__file__).parents[2] / path).read_text())
+    cls = next(n for n in ast.walk(tree) if isinstance(n, ast.ClassDef) and n.name == name)
+    undocumented = [stmt.target.id for stmt, after in zip(cls.body, [*cls.body[1:], None])
+                    if isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name)
+                    and not (isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                             and isinstance(after.value.value, str))]
+    assert cls.body and not undocumented

@@ -65,16 +65,24 @@ class WorldConfig:
     """The simulated world: step rates, clock mode, run length, flight volume, obstacles, aerodynamics."""
 
     physics_hz: int = PHYSICS_HZ
+    """Physics steps per second (PyBullet, and the drones' attitude loops)."""
     control_hz: int = 24
+    """Control ticks per second: each agent answers every one."""
     clock: Clock = Clock.LOCKSTEP
+    """lockstep, pipelined or realtime (swarm.core.choices.Clock)."""
     duration_s: float | None = None
+    """Sim time after which the run stops, None: until stopped (or done)."""
     bounds: Bounds = DEFAULT_BOUNDS
+    """The flight volume ((x, y, z) lower, upper) in m; its floor is the ground."""
     obstacles: tuple[Obstacle, ...] = ()
+    """Boxes, spheres and cylinders in the volume."""
     # ground effect, rotor drag and the drones' wakes (world.aero); off, the plant the paper flew
     aero: bool = True
+    """Ground effect, rotor drag and wakes in the physics."""
     # the world's wakes push this many times what the wake model (swarm.core.wake) says, while the
     # agents still predict them with the model: a real wake is turbulent and matches no mean model
     wake_strength: float = 1.0
+    """The world's wakes as a multiple of the wake model's."""
 
     @property
     def physics_dt_s(self) -> float:
@@ -104,28 +112,42 @@ class MpcConfig:
     """Each agent's MPC: horizon (steps), collision-constraint mode and margins, cost weights."""
 
     horizon: int = 20
+    """Prediction steps N."""
     constraints: ConstraintMode = ConstraintMode.SOFT
+    """How the separating planes enter the MPC: soft, hard or none."""
     safety_radius_m: float = 0.2
+    """The distance drones keep, centre to centre (m)."""
     # the safety region's vertical over its horizontal semi-axis; None: from the wake model with [world]
     # aero (swarm.core.wake.wake_vertical_scale), else 1 (a ball)
     vertical_scale: float | None = None
+    """The safety region's vertical over horizontal semi-axis, None: from the wakes."""
     slack_weight: float = 5e4
+    """The cost of leaning into a plane (per m²)."""
     # planes against up to this many neighbours, those whose predicted paths come nearest over the
     # horizon (agents.control.planes; slots cost solver time): 8 kept a 32-drone and a 64-drone swap
     # through one point 0.21 m apart in-process, where 32 slots by distance now kept 32 drones but not 64
     max_neighbours: int = 8
+    """Neighbour slots of each drone's QP."""
     q_position: float = PAPER_Q_POSITION
+    """The position weight of Q."""
     q_other: float = PAPER_Q_OTHER
+    """The weight of every other state in Q."""
     r_input: float = PAPER_R_INPUT
+    """The input weight R."""
     # motor speeds (the paper's), or setpoints for the drone's own attitude loop (swarm.core.attitude)
     interface: ControlInterface = ControlInterface.ATTITUDE
+    """What the agents command: attitude setpoints or motor speeds."""
     controller: MpcController = MpcController.OUTPUT
+    """The output MPC with target selection, or the paper's regular MPC."""
     # the computed terminal set (agents.control.terminal_set) as hard constraints on the last stage
     terminal_set: bool = False
+    """The computed terminal set as hard constraints on the last stage."""
     # the pilot's disturbance observer (offset-free tracking of a constant force, e.g. a wrong mass)
     observer: bool = True
+    """The disturbance observer (offset-free tracking)."""
     # with [world] aero: predict the neighbours' wakes over the horizon (agents.control.wake)
     predict_wakes: bool = True
+    """Predict the neighbours' wakes (with [world] aero)."""
 
 
 # The slowest control rate each interface flies: motor commands close the attitude through the bus
@@ -138,8 +160,11 @@ class PlannerConfig:
     """The global path planner that feeds the MPC its reference."""
 
     algorithm: PlannerAlgorithm = PlannerAlgorithm.STRAIGHT
+    """straight, astar, rrtstar or spacetime-astar."""
     resolution_m: float = 0.05
+    """The planners' voxel size (m)."""
     max_speed_mps: float = 0.8
+    """The speed paths are timed for, and the pilots' cruise speed."""
 
 
 @dataclass(frozen=True)
@@ -147,9 +172,13 @@ class DroneSpec:
     """One drone: id, start and goal positions, and optionally the world's true mass (model mismatch)."""
 
     id: int
+    """The drone's id (0..MAX_DRONE_ID), its agent's too."""
     start: Vec3
+    """Where it spawns (m)."""
     goal: Vec3
+    """Where it flies to (m)."""
     mass_kg: float | None = None
+    """The world's true mass, None: the model's (a mismatch the observer must learn)."""
 
 
 @dataclass(frozen=True)
