@@ -1,7 +1,8 @@
 """swarm.recording.writer / swarm.recording.reader: write a short synthetic recording, read it back.
 
-No sockets: file sink only. The cost test measures log_states + log_plan per control tick for 16 drones,
-holds the median to a 50 Hz tick and prints the figures (run pytest with -s to see them).
+No sockets: file sink only. The 16-drone test checks that every tick's drones and plans are in the file,
+and prints what logging them cost per tick (run pytest with -s to see it): a figure, never a pass mark
+(`swarm bench swarm` measures the recorder's cost on a run).
 """
 
 from __future__ import annotations
@@ -270,14 +271,10 @@ def test_plane_quads_geometry() -> None:
     np.testing.assert_allclose(np.linalg.norm(quads[:, 3] - quads[:, 0], axis=1), 0.5, atol=1e-6)
 
 
-COST_TICK_BUDGET_MS = 1e3 / 50  # a control tick at 50 Hz (the rate DEFAULT_BATCH_TICKS is sized for)
-
-
 @pytest.mark.parametrize("batch_ticks", [1, DEFAULT_BATCH_TICKS])
-def test_cost_per_tick_16_drones(tmp_path: Path, batch_ticks: int) -> None:
-    """log_states + 16 x log_plan per control tick: the median tick costs the logging thread less CPU than a
-    50 Hz control tick lasts (2-9 ms on a busy 2-core machine), so the recorder keeps up, and every tick's
-    drones and plans are in the file."""
+def test_every_tick_of_16_drones_is_in_the_file_batched_or_not(tmp_path: Path, batch_ticks: int) -> None:
+    """log_states + 16 x log_plan per control tick: every tick's drones and the last tick's plans read back
+    (the CPU per tick is printed, not judged: timing targets live in benches, not tests)."""
     n_drones, n_ticks, horizon, n_planes = 16, 150, 20, 15
     rng = np.random.default_rng(0)
     positions = rng.uniform(-3, 3, (n_ticks, n_drones, 3))
@@ -304,7 +301,6 @@ def test_cost_per_tick_16_drones(tmp_path: Path, batch_ticks: int) -> None:
         f"p95 {np.percentile(ms, 95):.2f} ms, max {ms.max():.2f} ms; "
         f"file {path.stat().st_size / 1e6:.2f} MB for {n_ticks} ticks"
     )
-    assert np.median(ms) < COST_TICK_BUDGET_MS, f"median {np.median(ms):.2f} ms per tick"
     rows = recording_read.read_component(path, "world/drones", "Boxes3D:centers")
     assert [t for t, _ in rows] == list(range(n_ticks))
     np.testing.assert_allclose(rows[-1][1].reshape(n_drones, 3), positions[-1], atol=1e-5)
