@@ -76,7 +76,7 @@ class Study:
 # setpoints at 24 Hz).
 PAPER_FLIGHT = {"interface": ControlInterface.MOTORS, "control_hz": 48}
 # ... and every sweep but the downwash study the paper's plant: no aerodynamics (gym-pybullet-drones'
-# plain PyBullet physics; the run default has ground effect, drag and wakes). The README's figures are
+# plain PyBullet physics; the run default has ground effect, drag and wakes). The figures of docs/paper.md are
 # flown so.
 STUDY_PLANT = {"aero": False}
 

@@ -1,6 +1,6 @@
 """Run metrics from the world's ground truth and the agents' plans (pure numpy, no transport).
 
-Definitions (also in the README):
+Definitions (also in docs/design.md, "The summary's fields"):
 - a drone has reached its goal when it is within `goal_tolerance_m` (0.1 m) of it and slower than
   `speed_tolerance_mps` (0.1 m/s); `time_to_goal_s` is the first sim time that happened, and
   `reached_goal` says whether it still holds at the end of the run;

@@ -59,7 +59,7 @@ class OutsideAgent:
     summary takes its goal from its join)."""
 
     def __init__(self, client_file: Path, run_id: str, drone_id: int, start, goal):
-        # it logs in as an agent with the file the run wrote for agents elsewhere (README: protocol)
+        # it logs in as an agent with the file the run wrote for agents elsewhere (docs/protocol.md)
         self.bus = Bus(BusConfig(mode="client", config_file=str(client_file)), name="outside")
         self.run_id, self.drone_id = run_id, drone_id
         self.goal = np.asarray(goal, float)
@@ -71,7 +71,7 @@ class OutsideAgent:
         self._token = self.bus.token(keys.alive(run_id, "agent", drone_id))
         reply = wire.JoinReply.unpack(self.bus.query_one(keys.join(run_id), req.pack(), timeout_s=10.0))
         assert reply.ok, reply.reason
-        # the README's rule, in the program's own words: what the world takes only from this drone's
+        # docs/protocol.md's rule (per-drone authority), in the program's own words: what the world takes only from this drone's
         # agent carries HMAC-SHA256(key, payload)[:16] as its attachment
         key = bytes.fromhex(reply.drone_key_hex)
         self.tag = lambda payload: hmac.new(key, payload, hashlib.sha256).digest()[:16]

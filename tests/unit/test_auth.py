@@ -11,7 +11,7 @@ from swarm.shell.runtime import RunDir
 def test_a_tag_is_the_first_16_bytes_of_the_payloads_hmac_sha256_under_the_key():
     key, payload = auth.new_key(), b"\x85\xa1v\x01 a command"
     assert len(key) == auth.KEY_BYTES == 16 and auth.new_key() != key
-    assert auth.tag(key, payload) == hmac.new(key, payload, hashlib.sha256).digest()[:16]  # what the README says
+    assert auth.tag(key, payload) == hmac.new(key, payload, hashlib.sha256).digest()[:16]  # what docs/protocol.md says
     assert auth.verify(key, payload, auth.tag(key, payload))
 
 
@@ -45,7 +45,7 @@ def test_a_row_tag_is_the_hmac_of_the_payloads_sha256_so_the_payload_is_hashed_o
     key = auth.new_key()
     payload = bytes(range(256)) * 160  # a states message of 40 KB
     row = auth.tags([key], payload)
-    assert row == hmac.new(key, hashlib.sha256(payload).digest(), hashlib.sha256).digest()[:16]  # what the README says
+    assert row == hmac.new(key, hashlib.sha256(payload).digest(), hashlib.sha256).digest()[:16]  # what docs/protocol.md says
     assert row != auth.tag(key, payload)  # a single message's tag stays the HMAC of the payload itself
 
 
