@@ -76,6 +76,8 @@ def plot_goal_distance(runs: list[report.RunData], labels: list[str], path: Path
     fig = report.new_figure(10.0, 4.5)
     ax_lin, ax_log = fig.subplots(1, 2)
     for k, (run, label) in enumerate(zip(runs, labels)):
+        if not run.tracks:  # a run that flew nothing (it failed to start): no line, the table says why
+            continue
         drone_id = min(run.tracks)
         track, goal = run.tracks[drone_id], run.goal_m(drone_id)
         distance_m = np.linalg.norm(track.position_m - goal, axis=1)

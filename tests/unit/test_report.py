@@ -162,3 +162,12 @@ def test_corrupt_summary_is_a_usage_error(run_dir: Path):
     (run_dir / "summary.json").write_text("{not json")
     with pytest.raises(UsageError, match="summary.json"):
         report.main(_args(run_dir))
+
+
+def test_a_setting_whose_run_flew_nothing_leaves_no_line_in_the_goal_distance_figure(run_dir: Path, tmp_path: Path):
+    from swarm.analysis import figures
+
+    run = report.load_run(run_dir)
+    empty = report.RunData(run.path, run.summary, run.scenario, {}, run.separation)
+    path = figures.plot_goal_distance([run, empty], ["flew", "failed to start"], tmp_path / "goal.png", "setting")
+    assert path.exists() and path.stat().st_size > 0
