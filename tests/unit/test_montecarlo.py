@@ -94,3 +94,38 @@ def test_the_summary_counts_successes_and_the_difference_is_against_the_first_se
     (diff,) = mc.differences(summary)
     assert diff["setting"] == "b" and diff["difference"] == pytest.approx(-0.4)
     assert diff["low"] < -0.4 < diff["high"]
+
+
+# recorded with the code before --heights and --spacing existed: the default study must draw these still
+SEED_1_DRAWS = [  # (run, same height, drone 0's start, drone 7's goal) of 8 drones, safety radius 0.2 m
+    (0, True, [1.53157656750818, -1.2098573167532454, 1.2141859496403082],
+     [1.2802261278163736, -0.09550695418011323, 1.2141859496403082]),
+    (1, False, [-0.5716338676484585, 0.3804463103952396, 1.2091591918709],
+     [0.6842560005935925, -1.6549459252707157, 1.2801724247866446]),
+    (2, True, [-0.23500124234925224, -0.27200296006654656, 1.1380981719987264],
+     [0.7667879036566576, -0.29101338600239, 1.1380981719987264]),
+]
+SEED_1_BUILT = [  # what build() wrote for 4 drones, 3 runs, seed 1: (layout, drone 0's start, drone 3's goal)
+    ("same-height", (1.5316, -1.2099, 1.2142), (-1.1538, 1.5977, 1.2142)),
+    ("mixed-heights", (-0.5716, 0.3804, 1.2092), (-1.6222, 0.9448, 0.7412)),
+    ("same-height", (-0.235, -0.272, 1.1381), (-0.8765, -0.1104, 1.1381)),
+]
+
+
+@pytest.mark.parametrize("run, same_height, start_0, goal_7", SEED_1_DRAWS)
+def test_the_default_draws_are_the_ones_recorded_before_the_heights_and_spacing_flags(run, same_height, start_0,
+                                                                                       goal_7):
+    t = mc.sample_transition(mc.transition_rng(1, run), 8, 0.2, same_height=run % 2 == 0)
+    assert t.same_height == same_height
+    assert t.starts_m[0].tolist() == start_0 and t.goals_m[-1].tolist() == goal_7
+
+
+def test_the_default_study_builds_the_transitions_recorded_before_the_heights_and_spacing_flags(tmp_path):
+    from swarm.core.scenario import load_scenario
+
+    plan = mc.build(tmp_path, 4, 3, 1, [], Clock.LOCKSTEP, 0)
+    built = []
+    for case in plan.cases:
+        drones = load_scenario(case.scenario).drones
+        built.append((case.params["layout"], drones[0].start, drones[-1].goal))
+    assert built == SEED_1_BUILT
