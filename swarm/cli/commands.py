@@ -24,11 +24,20 @@ def _console():
 
 def _resolve_scenario(args):
     from swarm.cli.parser import UP_DRONES
-    from swarm.core.scenario import ScenarioError, circle_swap, load_scenario, with_overrides
+    from swarm.core.choices import Layout
+    from swarm.core.scenario import ScenarioError, circle_swap, grid_swap, load_scenario, sphere_swap, with_overrides
 
+    layout = getattr(args, "layout", None)
+    if layout is not None and args.scenario is not None:
+        raise UsageError("swarm up: --layout cannot be used with --scenario (a scenario places its own drones)")
+    n_drones = args.drones or UP_DRONES
+    if layout == Layout.GRID_SWAP and n_drones % 2:
+        raise UsageError(f"swarm up: --drones {n_drones}: --layout {Layout.GRID_SWAP} needs an even number of drones "
+                         "(two facing grids of N/2)")
+    builders = {Layout.CIRCLE: circle_swap, Layout.SPHERE: sphere_swap, Layout.GRID_SWAP: grid_swap}
     try:
         if args.scenario is None:
-            scenario = circle_swap(args.drones or UP_DRONES)
+            scenario = builders[Layout(layout or Layout.CIRCLE)](n_drones)
         else:
             scenario = load_scenario(args.scenario)
             if args.drones is not None and args.drones != len(scenario.drones):

@@ -11,7 +11,7 @@ from agents.flags import add_agent_arguments
 from swarm.analysis import montecarlo
 from swarm.analysis.executor import LOCAL, PROCESSES
 from swarm.analysis.sweeps import BUILDERS
-from swarm.core.choices import AgentSignal, Clock, ControlInterface, ExitCode, Viewer
+from swarm.core.choices import AgentSignal, Clock, ControlInterface, ExitCode, Layout, Viewer
 from swarm.shell.args import drone_id, endpoint, non_negative_int, positive_float, positive_int, vec3
 from swarm.shell.runtime import UsageError
 
@@ -59,6 +59,10 @@ def build_parser() -> argparse.ArgumentParser:
     up = commands.add_parser("up", help="start a swarm: world, planner, recorder and one agent per drone")
     up.add_argument("--drones", type=positive_int, default=None, help=f"number of drones (default {UP_DRONES})")
     up.add_argument("--scenario", default=None, help="built-in scenario name or TOML file")
+    up.add_argument("--layout", choices=[layout.value for layout in Layout], default=None,
+                    help=f"without --scenario, where the drones start: {Layout.CIRCLE} (the default: a circle, each "
+                         f"to the antipode), {Layout.SPHERE} (each through the centre to its antipode) or "
+                         f"{Layout.GRID_SWAP} (two facing grids flying through each other; even --drones)")
     up.add_argument("--clock", choices=[c.value for c in Clock], default=None)
     up.add_argument("--duration", type=positive_float, default=None, help="simulated seconds to run")
     up.add_argument("--until-done", action="store_true", help="stop when every drone reached its goal")

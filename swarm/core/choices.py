@@ -145,6 +145,14 @@ class Viewer(enum.StrEnum):
     WEB = "web"  # rerun's web viewer, served on this host
 
 
+class Layout(enum.StrEnum):
+    """Where `swarm up` without a scenario puts its N drones and where each flies (`swarm up --layout`)."""
+
+    CIRCLE = "circle"  # a horizontal circle, each to the antipodal point: the head-on default
+    SPHERE = "sphere"  # a sphere, each through the centre to its antipode
+    GRID_SWAP = "grid-swap"  # two facing vertical grids, each drone to its mirror image in the other
+
+
 class AgentSignal(enum.StrEnum):
     """What `swarm kill --signal` sends an agent (the names of the POSIX signals, without SIG)."""
 
