@@ -1,9 +1,10 @@
 """`swarm study montecarlo`: how often do N random drones all arrive, and how close do they come?
 
-C random transitions (starts and goals drawn in the bounds, at least 2.5 safety radii apart, all at one
-height or each at its own), each flown by the whole system in its own process tree (lockstep by default)
-and judged by its summary, for every setting compared (`--set`), on the same transitions. The runs go
-through swarm.analysis.executor: a dask cluster, local by default.
+C random transitions (starts and goals drawn in the bounds, at least 2.5 safety radii apart or `--spacing`,
+all at one height or each at its own: alternately by default, or as `--heights` says), each flown by the
+whole system in its own process tree (lockstep by default) and judged by its summary, for every setting
+compared (`--set`), on the same transitions. The runs go through swarm.analysis.executor: a dask cluster,
+local by default.
 
 The statistics (Wilson's score interval for a success rate, Newcombe's hybrid score interval for the
 difference of two) and the sampling are pure functions, unit-tested.
@@ -12,6 +13,7 @@ difference of two) and the sampling are pure functions, unit-tested.
 from __future__ import annotations
 
 import csv
+import enum
 import math
 import os
 import time
@@ -35,7 +37,22 @@ PILLAR_CLEARANCE_M = 0.45  # from every start and goal, in x-y
 DURATION_S = 20.0  # simulated seconds each transition has to arrive
 MAX_DRAWS = 20_000  # per point before a layout counts as impossible
 KIND = "montecarlo"  # swarm study KIND
-DEFAULTS = {"drones": 8, "count": 40, "seed": 1, "obstacles": 0, "clock": Clock.LOCKSTEP}
+
+
+class Heights(enum.StrEnum):
+    """`--heights`: at which heights a study's transitions put their starts and goals."""
+
+    SAME = "same"  # every start and goal of a run at one height (drawn per run)
+    MIXED = "mixed"  # each start and goal at its own height
+    ALTERNATE = "alternate"  # even runs same, odd runs mixed: the study as it was before --heights
+
+    def same_height(self, run: int) -> bool:
+        """Whether run `run` puts every start and goal at one height."""
+        return self is Heights.SAME or (self is Heights.ALTERNATE and run % 2 == 0)
+
+
+DEFAULTS = {"drones": 8, "count": 40, "seed": 1, "obstacles": 0, "clock": Clock.LOCKSTEP,
+            "heights": Heights.ALTERNATE, "spacing": SPACING_SAFETY_RADII}
 SECTIONS = ("world", "mpc", "planner")  # what --set may change
 
 
@@ -129,14 +146,15 @@ def _draw_apart(rng: np.random.Generator, n: int, low: np.ndarray, high: np.ndar
 
 
 def sample_transition(rng: np.random.Generator, n_drones: int, safety_radius_m: float, same_height: bool,
-                      pillars: int = 0, bounds=DEFAULT_BOUNDS) -> Transition:
+                      pillars: int = 0, bounds=DEFAULT_BOUNDS,
+                      spacing_safety_radii: float = SPACING_SAFETY_RADII) -> Transition:
     """Starts and goals in the bounds (EDGE_MARGIN_M from the sides, z in HEIGHT_RANGE_M), starts pairwise
-    and goals pairwise at least SPACING_SAFETY_RADII safety radii apart, each drone MIN_TRAVEL_M or more
+    and goals pairwise at least spacing_safety_radii safety radii apart, each drone MIN_TRAVEL_M or more
     from start to goal; `pillars` vertical cylinders PILLAR_CLEARANCE_M clear of all of them."""
     lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
     low = np.array([lo[0] + EDGE_MARGIN_M, lo[1] + EDGE_MARGIN_M, max(lo[2], HEIGHT_RANGE_M[0])])
     high = np.array([hi[0] - EDGE_MARGIN_M, hi[1] - EDGE_MARGIN_M, min(hi[2], HEIGHT_RANGE_M[1])])
-    spacing = SPACING_SAFETY_RADII * safety_radius_m
+    spacing = spacing_safety_radii * safety_radius_m
     pillars_xy = np.zeros((0, 2))
     for _ in range(pillars):
         for _ in range(MAX_DRAWS):
@@ -155,6 +173,23 @@ def sample_transition(rng: np.random.Generator, n_drones: int, safety_radius_m: 
 def transition_rng(seed: int, run: int) -> np.random.Generator:
     """The generator of run `run` of a study seeded `seed`: the same transition whatever else changes."""
     return np.random.default_rng([seed, run])
+
+
+def draw_transitions(drones: int, count: int, seed: int, pillars: int = 0, heights: Heights = Heights.ALTERNATE,
+                     spacing_safety_radii: float = SPACING_SAFETY_RADII) -> list[Transition]:
+    """The study's `count` transitions (run i from transition_rng(seed, i)), at the default safety radius;
+    a usage error naming the flags when the drones cannot be placed."""
+    if not spacing_safety_radii > 0:
+        raise UsageError(f"swarm study: --spacing: must be a positive number of safety radii, got {spacing_safety_radii:g}")
+    radius = MpcConfig().safety_radius_m  # the same transitions for every setting
+    transitions = []
+    for run in range(count):
+        try:
+            transitions.append(sample_transition(transition_rng(seed, run), drones, radius, heights.same_height(run),
+                                                 pillars=pillars, spacing_safety_radii=spacing_safety_radii))
+        except ValueError as err:
+            raise UsageError(f"swarm study: --drones {drones} --spacing {spacing_safety_radii:g}: {err}") from None
+    return transitions
 
 
 def transition_scenario(name: str, transition: Transition, setting: dict[str, dict], clock: Clock,
@@ -213,26 +248,30 @@ class Plan:
 
     settings: list[dict]
     cases: list  # swarm.analysis.cases.Case
+    heights: Heights = Heights.ALTERNATE  # the transitions' heights (--heights)
+    spacing_safety_radii: float = SPACING_SAFETY_RADII  # their starts' and goals' spacing (--spacing)
+
+    def layout_text(self) -> str:
+        """The transitions' heights and spacing, as the outputs say them."""
+        spacing_m = self.spacing_safety_radii * MpcConfig().safety_radius_m
+        return f"heights {self.heights}, spacing {self.spacing_safety_radii:g} safety radii ({spacing_m:.3g} m)"
 
 
 def build(out_dir: Path, drones: int, count: int, seed: int, settings_text: list[str], clock: Clock,
-          pillars: int) -> Plan:
-    """Every (setting, run) as a case whose scenario is a TOML file under out_dir/scenarios."""
+          pillars: int, heights: Heights = Heights.ALTERNATE, spacing_safety_radii: float = SPACING_SAFETY_RADII
+          ) -> Plan:
+    """Every (setting, run) as a case whose scenario is a TOML file under out_dir/scenarios (every
+    transition is drawn first: one that cannot be is a usage error before anything is written)."""
     from swarm.analysis.cases import Case
 
     settings = [parse_setting(text) for text in settings_text] or [{}]
     names = [setting_name(s) for s in settings]
     if len(set(names)) != len(names):
         raise UsageError("swarm study: the same --set given twice")
-    radius = MpcConfig().safety_radius_m  # the same transitions for every setting
+    transitions = draw_transitions(drones, count, seed, pillars, heights, spacing_safety_radii)
     (out_dir / "scenarios").mkdir(parents=True, exist_ok=True)
     cases = []
-    for run in range(count):
-        try:
-            transition = sample_transition(transition_rng(seed, run), drones, radius, same_height=run % 2 == 0,
-                                           pillars=pillars)
-        except ValueError as err:
-            raise UsageError(f"swarm study: --drones {drones}: {err}") from None
+    for run, transition in enumerate(transitions):
         for k, setting in enumerate(settings):
             label = f"s{k}-run{run:04d}"
             scenario = transition_scenario(f"montecarlo-{seed}-{run}", transition, setting, clock)
@@ -241,7 +280,7 @@ def build(out_dir: Path, drones: int, count: int, seed: int, settings_text: list
             params = {"setting": names[k], "run": run, "seed": seed,
                       "layout": "same-height" if transition.same_height else "mixed-heights", "obstacles": pillars}
             cases.append(Case(label, params, str(path), {}, str(out_dir / "runs" / label), until_done=True))
-    return Plan(settings, cases)
+    return Plan(settings, cases, heights, spacing_safety_radii)
 
 
 def summarise(rows: list[dict], names: list[str]) -> list[dict]:
@@ -295,8 +334,9 @@ def write_outputs(out_dir: Path, plan: Plan, rows: list[dict], executor_descript
 
     names = [setting_name(s) for s in plan.settings]
     with (out_dir / "montecarlo.csv").open("w", newline="") as stream:
-        stream.write(f"# swarm study montecarlo: {drones} drones, {len(rows)} runs, {clock} clock, on "
-                     f"{executor_description}, {os.cpu_count()} cores here, source {source_version()}\n")
+        stream.write(f"# swarm study montecarlo: {drones} drones, {len(rows)} runs, {clock} clock, "
+                     f"{plan.layout_text()}, on {executor_description}, {os.cpu_count()} cores here, "
+                     f"source {source_version()}\n")
         stream.writelines(f"# {k}: {v}\n" for k, v in DEFINITIONS.items())
         writer = csv.writer(stream)
         writer.writerow(ROW_COLUMNS)
@@ -336,8 +376,8 @@ def write_outputs(out_dir: Path, plan: Plan, rows: list[dict], executor_descript
               _plot_histogram(rows, names, "time_to_goal_s", "time to goal [s]", out_dir / "montecarlo_time_to_goal.png")]
     tables = "\n".join(lines)
     md = ["# swarm study montecarlo", "", f"{drones} drones, {len(rows) // max(len(names), 1)} random transitions per "
-          f"setting, {clock} clock, on {executor_description}. Success rates with Wilson's 95 % score interval; "
-          "differences with Newcombe's hybrid score interval (independent samples: conservative for these "
+          f"setting, {plan.layout_text()}, {clock} clock, on {executor_description}. Success rates with Wilson's "
+          "95 % score interval; differences with Newcombe's hybrid score interval (independent samples: conservative for these "
           "paired runs).", "", tables, "", "## Definitions", ""]
     md += [f"- `{k}`: {v}" for k, v in DEFINITIONS.items()]
     if failed:
@@ -382,11 +422,13 @@ def main(args) -> int:
     seed = DEFAULTS["seed"] if args.seed is None else args.seed
     pillars = args.obstacles or DEFAULTS["obstacles"]
     clock = Clock(args.clock or DEFAULTS["clock"])
+    heights = Heights(getattr(args, "heights", None) or DEFAULTS["heights"])
+    spacing = getattr(args, "spacing", None) or DEFAULTS["spacing"]
     if args.quick:
         drones, count = min(drones, 2), min(count, 4)
     check_cluster(args.cluster)
     out_dir = out_dir_for(args)
-    plan = build(out_dir, drones, count, seed, args.settings or [], clock, pillars)
+    plan = build(out_dir, drones, count, seed, args.settings or [], clock, pillars, heights, spacing)
     err_console, console = Console(stderr=True), Console()
     executor = open_executor(args.cluster, args.jobs or os.cpu_count() or 1)
     started = time.monotonic()
@@ -398,8 +440,9 @@ def main(args) -> int:
     rows = [_row(c, by_label[c.label]) for c in plan.cases if c.label in by_label]
     tables, images = write_outputs(out_dir, plan, rows, executor.description, drones, clock)
     console.print(tables, markup=False, highlight=False, soft_wrap=True)
-    console.print(f"\n{len(rows)} runs in {wall_s:.0f} s ({60 * len(rows) / max(wall_s, 1e-9):.1f} runs per minute) "
-                  f"on {executor.description}", markup=False, highlight=False, soft_wrap=True)
+    console.print(f"\n{len(rows)} runs ({plan.layout_text()}) in {wall_s:.0f} s "
+                  f"({60 * len(rows) / max(wall_s, 1e-9):.1f} runs per minute) on {executor.description}",
+                  markup=False, highlight=False, soft_wrap=True)
     for path in (out_dir / "montecarlo.csv", *images, out_dir / "study.md"):
         console.print(str(path), markup=False, highlight=False, soft_wrap=True)
     return 0 if len(rows) == len(plan.cases) else 1

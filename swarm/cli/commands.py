@@ -337,6 +337,9 @@ def study(args) -> int:
 
     if args.kind == montecarlo.KIND:
         return montecarlo.main(args)
+    for flag in ("heights", "spacing"):  # montecarlo's newer flags (swarm.analysis.study refuses the older ones)
+        if getattr(args, flag, None) is not None:
+            raise UsageError(f"swarm study {args.kind}: --{flag} is for swarm study montecarlo")
     from swarm.analysis import study as sweep_runner
 
     return sweep_runner.main(args)

@@ -133,6 +133,13 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--clock", choices=[c.value for c in Clock], default=None, help=f"default {mc_defaults['clock']}")
     mc.add_argument("--obstacles", type=non_negative_int, default=None,
                     help=f"random pillars per transition (default {mc_defaults['obstacles']})")
+    mc.add_argument("--heights", "--layout", dest="heights", choices=[h.value for h in montecarlo.Heights], default=None,
+                    help=f"{montecarlo.Heights.SAME}: every start and goal of a run at one height; "
+                         f"{montecarlo.Heights.MIXED}: each at its own; {montecarlo.Heights.ALTERNATE} (the default): "
+                         "even runs one height, odd runs mixed")
+    mc.add_argument("--spacing", type=positive_float, default=None, metavar="RADII",
+                    help="least distance between any two starts (and any two goals), in safety radii "
+                         f"(default {mc_defaults['spacing']:g})")
 
     bench = commands.add_parser("bench", help="benchmarks that print JSON")
     bench_kinds = bench.add_subparsers(dest="bench", parser_class=_Parser, required=True)

@@ -1,4 +1,4 @@
-"""swarm.analysis.montecarlo: the intervals against published values, the sampling, the settings."""
+"""swarm.analysis.montecarlo: the intervals against published values, the sampling (heights, spacing), the settings."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 
 from swarm.analysis import montecarlo as mc
 from swarm.core.choices import Clock
-from swarm.core.scenario import DEFAULT_BOUNDS
+from swarm.core.scenario import DEFAULT_BOUNDS, MpcConfig
 from swarm.shell.runtime import UsageError
 
 
@@ -129,3 +129,83 @@ def test_the_default_study_builds_the_transitions_recorded_before_the_heights_an
         drones = load_scenario(case.scenario).drones
         built.append((case.params["layout"], drones[0].start, drones[-1].goal))
     assert built == SEED_1_BUILT
+
+
+def test_heights_alternate_is_the_old_even_odd_rule_and_same_and_mixed_fix_every_run():
+    assert [mc.Heights.ALTERNATE.same_height(run) for run in range(4)] == [True, False, True, False]
+    assert all(mc.Heights.SAME.same_height(run) for run in range(4))
+    assert not any(mc.Heights.MIXED.same_height(run) for run in range(4))
+    assert mc.DEFAULTS["heights"] is mc.Heights.ALTERNATE and mc.DEFAULTS["spacing"] == mc.SPACING_SAFETY_RADII
+
+
+def test_the_default_transitions_drawn_for_a_study_are_the_recorded_ones():
+    transitions = mc.draw_transitions(8, 3, 1)
+    for t, (_run, same_height, start_0, goal_7) in zip(transitions, SEED_1_DRAWS):
+        assert t.same_height == same_height
+        assert t.starts_m[0].tolist() == start_0 and t.goals_m[-1].tolist() == goal_7
+
+
+@pytest.mark.parametrize("heights, spacing", [(mc.Heights.SAME, 2.5), (mc.Heights.MIXED, 2.5), (mc.Heights.SAME, 4.0),
+                                              (mc.Heights.MIXED, 4.0), (mc.Heights.ALTERNATE, 3.0)])
+def test_the_drawn_transitions_keep_the_spacing_and_the_heights_asked_for(heights, spacing):
+    radius = MpcConfig().safety_radius_m
+    transitions = mc.draw_transitions(8, 4, 2, heights=heights, spacing_safety_radii=spacing)
+    for run, t in enumerate(transitions):
+        assert t.same_height == heights.same_height(run)
+        heights_m = np.r_[t.starts_m[:, 2], t.goals_m[:, 2]]
+        assert (np.ptp(heights_m) == 0.0) == t.same_height
+        for points in (t.starts_m, t.goals_m):
+            assert min(np.linalg.norm(a - b) for a, b in itertools.combinations(points, 2)) >= spacing * radius
+    closest = min(np.linalg.norm(a - b) for t in mc.draw_transitions(8, 4, 2, spacing_safety_radii=4.0)
+                  for a, b in itertools.combinations(t.starts_m, 2))
+    assert closest >= 0.8  # wider than the 0.5 m of the default 2.5 radii
+
+
+def test_a_spacing_the_drones_cannot_keep_or_not_above_zero_is_a_one_line_usage_error():
+    with pytest.raises(UsageError) as err:
+        mc.draw_transitions(8, 2, 1, spacing_safety_radii=20.0)
+    assert str(err.value) == "swarm study: --drones 8 --spacing 20: cannot place 8 drones 4.00 m apart in these bounds"
+    for bad in (0.0, -1.0):
+        with pytest.raises(UsageError, match="--spacing: must be a positive number"):
+            mc.draw_transitions(8, 2, 1, spacing_safety_radii=bad)
+
+
+def test_the_same_heights_study_writes_its_heights_and_spacing_and_keeps_the_csv_words(tmp_path, monkeypatch):
+    from swarm.analysis import cases
+
+    monkeypatch.setattr(cases, "source_version", lambda: "test")
+    plan = mc.build(tmp_path, 3, 2, 1, [], Clock.LOCKSTEP, 0, mc.Heights.SAME, 3.0)
+    assert [c.params["layout"] for c in plan.cases] == ["same-height", "same-height"]
+    assert plan.layout_text() == "heights same, spacing 3 safety radii (0.6 m)"
+    rows = [{**c.params, "success": True, "min_separation_m": 0.4, "time_to_goal_s": 5.0, "collisions": 0,
+             "breaches": 0, "run_dir": str(tmp_path / "runs" / c.label)} for c in plan.cases]
+    mc.write_outputs(tmp_path, plan, rows, "local processes", 3, Clock.LOCKSTEP)
+    assert "heights same, spacing 3 safety radii (0.6 m)" in (tmp_path / "study.md").read_text()
+    csv_text = (tmp_path / "montecarlo.csv").read_text()
+    assert "heights same, spacing 3 safety radii" in csv_text.splitlines()[0] and ",same-height," in csv_text
+
+
+@pytest.mark.parametrize("flags, message", [
+    (("--spacing", "0"), "swarm study: argument --spacing: must be a positive number, got 0"),
+    (("--spacing", "-1"), "swarm study: argument --spacing: must be a positive number, got -1"),
+    (("--spacing", "20"), "swarm study: --drones 8 --spacing 20: cannot place 8 drones 4.00 m apart in these bounds"),
+    (("--heights", "tall"), "swarm study: argument --heights/--layout: invalid choice: 'tall' (choose from 'same', "
+                            "'mixed', 'alternate')"),
+])
+def test_bad_montecarlo_layout_flags_are_refused_in_one_line_before_anything_runs(flags, message, tmp_path, capsys):
+    from swarm.cli import parser
+
+    out = tmp_path / "study"
+    assert parser.main(["study", "montecarlo", "--out", str(out), *flags]) == 2
+    assert capsys.readouterr().err.strip() == message
+    assert not out.exists()
+
+
+def test_layout_is_another_spelling_of_heights_and_a_sweep_refuses_both(capsys):
+    from swarm.cli import parser
+
+    args = parser.build_parser().parse_args(["study", "montecarlo", "--layout", "same", "--spacing", "3"])
+    assert args.heights == "same" and args.spacing == 3.0
+    assert parser.main(["study", "horizon", "--layout", "mixed"]) == 2
+    assert capsys.readouterr().err.strip() == "swarm study horizon: --heights is for swarm study montecarlo"
+    assert parser.main(["study", "horizon", "--spacing", "3"]) == 2
