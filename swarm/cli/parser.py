@@ -211,7 +211,7 @@ def _bench_mpc(args) -> int:
     return 0
 
 
-MAX_BENCH_DRONES = 64  # largest count `swarm bench swarm --drones` takes (inclusive)
+MAX_BENCH_DRONES = 128  # largest count `swarm bench swarm --drones` takes (inclusive): 128 agents join on 2 cores
 
 
 def _bench_swarm(args) -> int:
