@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import threading
 import time
@@ -15,9 +16,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from swarm.core.choices import ControlCommand
 from swarm.protocol import access, auth, keys, wire
-from swarm.protocol.bus import Bus, BusConfig
+from swarm.protocol.bus import BATCH_BYTES, MAX_QUEUE_BATCHES, Bus, BusConfig
 from swarm.shell.runtime import OncePerKind, RunDir, process_name, setup_logging, stop_on_signals
 
 PROFILE_DIR_ENV = "SWARM_PROFILE_DIR"
@@ -32,11 +35,36 @@ AGENT_LEASE_S = 30.0
 
 # The world's states go out at real_time priority and are dropped, not waited for, on a link whose
 # queue is full: a stopped agent's link fills and would otherwise hold up the world for everyone.
-# 4 batches of 64 KB (zenoh's default is 2) hold a second of 16 drones' states for a link that is
-# only slow, and no more: what waits there is stale by the time a stopped agent reads it. A put waits
-# at most STATES_DROP_WAIT_US for a full one.
-STATES_QUEUE_BATCHES = 4
+# Each link's queue holds about STATES_QUEUE_S of the run's states (states_queue_batches) for a link
+# that is only slow, and no more: what waits there is stale by the time a stopped agent reads it. A
+# put waits at most STATES_DROP_WAIT_US for a full one.
+STATES_QUEUE_S = 1.0
+# never fewer than the 4 batches every run had before the queue grew with the swarm (zenoh's default is 2)
+STATES_QUEUE_MIN_BATCHES = 4
 STATES_DROP_WAIT_US = 200
+
+
+def states_message_bytes(n_drones: int, trajectory_stages: int) -> int:
+    """The size of one states message of n_drones as the world sends it: every field it fills (each
+    drone's relayed prediction of trajectory_stages points among them), and its attachment of one
+    tag per drone plus the services' one. Measured by packing one, so it follows the wire layout."""
+    zeros = lambda *shape: np.zeros(shape)  # noqa: E731
+    ids = np.arange(n_drones, dtype=np.int32)
+    payload = wire.DroneStates.pack_fields(
+        tick=0, sim_time_s=0.0, ids=ids, position_m=zeros(n_drones, 3), quaternion_xyzw=zeros(n_drones, 4),
+        euler_rad=zeros(n_drones, 3), velocity_mps=zeros(n_drones, 3), body_rates_radps=zeros(n_drones, 3),
+        mode=np.zeros_like(ids), trajectories_m=zeros(n_drones, trajectory_stages, 3), trajectory_tick=ids,
+        command_lag_ticks=ids, rpm_flown=zeros(n_drones, 4), setpoints_flown=zeros(n_drones, 4))
+    return len(payload) + (n_drones + 1) * auth.TAG_BYTES
+
+
+def states_queue_batches(n_drones: int, control_hz: float, trajectory_stages: int) -> int:
+    """Batches of each link's real_time queue (router_config): STATES_QUEUE_S of states of n_drones at
+    control_hz, within STATES_QUEUE_MIN_BATCHES and zenoh's MAX_QUEUE_BATCHES. A message larger than a
+    batch is split over several: at 128 drones one is ~92 KB, and the cap holds 8 to 11 of them (under
+    half a second at 24 Hz)."""
+    queued_bytes = STATES_QUEUE_S * control_hz * states_message_bytes(n_drones, trajectory_stages)
+    return min(MAX_QUEUE_BATCHES, max(STATES_QUEUE_MIN_BATCHES, math.ceil(queued_bytes / BATCH_BYTES)))
 
 
 def service_parser(prog: str, *, hosts_router: bool = False) -> argparse.ArgumentParser:
@@ -148,10 +176,12 @@ def login_config(run_dir: RunDir, role: str, endpoint: str, **kwargs) -> BusConf
     return BusConfig.client(endpoint, user=user, password=password, tls_root_ca=tls_root_ca, **kwargs)
 
 
-def router_config(run_dir: RunDir, run_id: str, listen: list[str]) -> BusConfig:
+def router_config(run_dir: RunDir, run_id: str, listen: list[str],
+                  states_batches: int = STATES_QUEUE_MIN_BATCHES) -> BusConfig:
     """The world's router: it accepts only the run's roles, each limited by swarm.protocol.access in
-    what it may send and how often, drops a message larger than any the run sends, and listens on
-    TLS with the run's certificate for each tls/ endpoint (minted here if missing)."""
+    what it may send and how often, drops a message larger than any the run sends, queues
+    states_batches of real_time messages per link (states_queue_batches), and listens on TLS with
+    the run's certificate for each tls/ endpoint (minted here if missing)."""
     run_dir.create()  # the secrets, if this world was started without `swarm up`
     tls = {}
     if any(endpoint.startswith("tls/") for endpoint in listen):
@@ -165,7 +195,7 @@ def router_config(run_dir: RunDir, run_id: str, listen: list[str]) -> BusConfig:
                             access_control=access.access_control(run_id),
                             downsampling=access.ingress_rate_limits(run_id),
                             max_message_bytes=wire.MAX_MESSAGE_BYTES,
-                            realtime_queue_batches=STATES_QUEUE_BATCHES, drop_wait_us=STATES_DROP_WAIT_US,
+                            realtime_queue_batches=states_batches, drop_wait_us=STATES_DROP_WAIT_US,
                             lease_s=AGENT_LEASE_S, **tls)
 
 

@@ -5,7 +5,7 @@ The parts: `config` (:class:`BusConfig`, the zenoh.Config built from it, endpoin
 config. Only these two modules import zenoh.
 """
 
-from swarm.protocol.bus.config import BusConfig, BusError, free_tcp_endpoint, load_config_file
+from swarm.protocol.bus.config import BATCH_BYTES, MAX_QUEUE_BATCHES, BusConfig, BusError, free_tcp_endpoint, load_config_file
 from swarm.protocol.bus.session import (
     AliveCallback,
     AttachedCallback,
@@ -17,6 +17,8 @@ from swarm.protocol.bus.session import (
 )
 
 __all__ = [
+    "BATCH_BYTES",
+    "MAX_QUEUE_BATCHES",
     "AliveCallback",
     "AttachedCallback",
     "Bus",

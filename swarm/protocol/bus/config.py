@@ -31,6 +31,10 @@ import zenoh
 
 _MODES = ("peer", "client", "router")
 _PEER_DEFAULT_LISTEN = "tcp/127.0.0.1:0"
+# zenoh's batch (transport/link/tx/batch_size, left at its default): a larger message is split over
+# several; and the most batches it allows in one priority's queue of a link
+BATCH_BYTES = 65_535
+MAX_QUEUE_BATCHES = 16
 
 
 class BusError(RuntimeError):
@@ -87,7 +91,7 @@ class BusConfig:
         downsampling: a router's zenoh ``downsampling`` section: at most so many messages a
             second per session and key (swarm.protocol.access.ingress_rate_limits).
         max_message_bytes: a larger message is dropped by zenoh on arrival, before any decoding.
-        realtime_queue_batches: batches (64 KB each, allocated as needed; 1..16) of each link's
+        realtime_queue_batches: batches (BATCH_BYTES each, allocated as needed; 1..MAX_QUEUE_BATCHES) of each link's
             queue for ``real_time`` messages; a ``put`` that would block on a full one drops instead
             after drop_wait_us (a link that reads nothing, e.g. a stopped process, fills it).
     """
@@ -130,6 +134,8 @@ class BusConfig:
             raise ValueError("give both a user and a password, or neither")
         if (self.tls_certificate is None) != (self.tls_private_key is None):
             raise ValueError("a TLS listener needs both its certificate and its private key")
+        if self.realtime_queue_batches is not None and not 1 <= self.realtime_queue_batches <= MAX_QUEUE_BATCHES:
+            raise ValueError(f"realtime_queue_batches must be 1..{MAX_QUEUE_BATCHES}, got {self.realtime_queue_batches}")
 
     @classmethod
     def router(cls, listen: str | Iterable[str], **kwargs) -> BusConfig:
