@@ -28,7 +28,7 @@ from swarm.core.records import FaultRecord
 from swarm.core.scenario import MIN_CONTROL_HZ, Scenario, load_scenario, to_toml
 from swarm.protocol import auth, keys, wire
 from swarm.protocol.bus import Bus, BusError
-from swarm.shell.process import ProcessShell, control_handler, router_config, run_profiled, service_parser
+from swarm.shell.process import ProcessShell, control_handler, router_config, run_profiled, service_parser, states_queue_batches
 from swarm.shell.runtime import OncePerKind, write_json_atomic
 from world.aero import aero_params
 from world.arbiter import COMMAND_DEADLINE_S, HANG_TIMEOUT_S, Arbiter, HoverAt, Report
@@ -61,7 +61,10 @@ class WorldNode:
 
     def __init__(self, scenario: Scenario, run_id: str, bus: Bus, wait_for: int = 0,
                  command_deadline_s: float = COMMAND_DEADLINE_S, hang_timeout_s: float = HANG_TIMEOUT_S,
-                 stop: threading.Event | None = None, service_key: bytes = b"", roster_path: Path | None = None):
+                 stop: threading.Event | None = None, service_key: bytes = b"", roster_path: Path | None = None,
+                 join_timeout_s: float | None = None):
+        """wait_for: the agents that must be ready before time starts; join_timeout_s: how long they may
+        take before the run fails to start (None: until stopped; `swarm up` judges the join itself)."""
         self.scenario = scenario
         self.run_id = run_id
         self.bus = bus
@@ -73,6 +76,7 @@ class WorldNode:
         self.clock = Clock(w.clock)
         self.duration_s = w.duration_s
         self.wait_for = wait_for
+        self.join_timeout_s = join_timeout_s
         self.command_deadline_s = command_deadline_s
         self.arbiter = Arbiter(w.contains, self.control_dt_s, hang_timeout_s, interface=scenario.mpc.interface,
                                join_clearance_m=scenario.mpc.safety_radius_m,
@@ -94,6 +98,7 @@ class WorldNode:
         self.commands_changed = threading.Condition(self.lock)
         self.stop = threading.Event() if stop is None else stop  # set by a shutdown, a signal or the duration
         self.stop_reason = ""
+        self.failed_to_start = False  # its agents did not all join within join_timeout_s
         self.tick = 0
         self.stats = WorldStats()
         self.rejected = OncePerKind(log, "message")
@@ -111,7 +116,7 @@ class WorldNode:
         self._trajectories = np.zeros((0, self._trajectory_len, 3))
         self._scenario_toml = to_toml(scenario)
         # not blocking when a link's queue is full: that link reads nothing (a stopped agent) and would
-        # hold the world up for everyone; a healthy one has seconds of queue (STATES_QUEUE_BATCHES)
+        # hold the world up for everyone; a healthy one has a second of queue (states_queue_batches)
         self._states_pub = bus.publisher(keys.states(run_id), express=True, priority="real_time")
         self._events_pub = bus.publisher(keys.events(run_id), block_when_congested=True)
         # tags the world's own events: it hears them too, and the supervisor acts on the world's
@@ -406,17 +411,22 @@ class WorldNode:
             self.stats.contacts.append({"t": self.tick * self.control_dt_s, "kind": str(kind), "a": int(a), "b": int(b)})
             self._event(EventKind.COLLISION, int(a), describe_contact(kind, a, b))
 
-    def _wait_for_agents(self, timeout_s: float = 60.0) -> None:
-        """Time does not start until the scenario's agents have joined (or the timeout passes)."""
-        deadline = time.monotonic() + timeout_s
-        while not self.stop.is_set() and time.monotonic() < deadline:
-            with self.lock:
-                if self.arbiter.ready_count() >= self.wait_for:
-                    return
+    def _wait_for_agents(self) -> bool:
+        """Time does not start until all `wait_for` agents are ready: True then. False when the run was
+        stopped first, or join_timeout_s passed (the run failed to start): a partial swarm never flies."""
+        deadline = None if self.join_timeout_s is None else time.monotonic() + self.join_timeout_s
+        with self.lock:
+            while not self.stop.is_set():
+                ready = self.arbiter.ready_count()
+                if ready >= self.wait_for:
+                    return True
+                if deadline is not None and time.monotonic() >= deadline:
+                    self.stop_reason, self.failed_to_start = StopReason.STARTUP_FAILED, True
+                    log.error("only %d of %d agents joined within %.0f s: time does not start without all of "
+                              "them", ready, self.wait_for, self.join_timeout_s)
+                    return False
                 self.commands_changed.wait(timeout=0.05)
-        if not self.stop.is_set():
-            log.warning("starting with %d of %d agents ready after %.0f s",
-                        self.arbiter.ready_count(), self.wait_for, timeout_s)
+        return False
 
     def _run_tick(self) -> bool:
         """One tick's phases in the clock's order; False when a stop came while it waited (the tick
@@ -456,9 +466,9 @@ class WorldNode:
 
     def run(self) -> None:
         self._event(EventKind.WORLD_STARTED, -1, f"world up: {self.clock} clock, {self.scenario.world.physics_hz} Hz physics")
-        self._wait_for_agents()
+        started = self._wait_for_agents()
         self._wall_start_s = time.monotonic()
-        while not self.stop.is_set() and self._run_tick():
+        while started and not self.stop.is_set() and self._run_tick():
             self.tick += 1
             self.stats.ticks = self.tick
             if duration_reached(self.tick, self.control_dt_s, self.duration_s):
@@ -510,6 +520,8 @@ def build_parser():
     """The world process's command line."""
     parser = service_parser(Role.WORLD, hosts_router=True)
     parser.add_argument("--wait-for", type=int, default=0, help="agents to wait for before time starts")
+    parser.add_argument("--join-timeout-s", type=float, default=None,
+                        help="fail to start when they have not all joined by then (default: wait until stopped)")
     parser.add_argument("--command-deadline-s", type=float, default=COMMAND_DEADLINE_S,
                         help="lockstep: the longest wait for a tick's answers (s)")
     parser.add_argument("--hang-timeout-s", type=float, default=HANG_TIMEOUT_S,
@@ -522,10 +534,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     shell = ProcessShell.from_args(Role.WORLD, args)
     scenario = load_scenario(str(shell.run_dir.scenario))
-    with Bus(router_config(shell.run_dir, args.run_id, [args.listen]), name=Role.WORLD) as bus:
+    # the states' queue is sized for the scenario's drones, known here before the router opens
+    queue_batches = states_queue_batches(len(scenario.drones), scenario.world.control_hz, scenario.mpc.horizon + 1)
+    with Bus(router_config(shell.run_dir, args.run_id, [args.listen], states_batches=queue_batches),
+             name=Role.WORLD) as bus:
         node = WorldNode(scenario, args.run_id, bus, wait_for=args.wait_for, command_deadline_s=args.command_deadline_s,
                          hang_timeout_s=args.hang_timeout_s, stop=shell.stop,
-                         service_key=shell.run_dir.service_key(), roster_path=shell.run_dir.roster)
+                         service_key=shell.run_dir.service_key(), roster_path=shell.run_dir.roster,
+                         join_timeout_s=args.join_timeout_s)
         try:
             run_profiled(Role.WORLD, node.run)
         finally:
@@ -533,7 +549,7 @@ def main(argv: list[str] | None = None) -> int:
             node.wait_agents_gone()
             node.close()
     log.info("world exits after %d ticks (%s)", node.tick, node.stop_reason)
-    return ExitCode.OK
+    return ExitCode.FAILURE if node.failed_to_start else ExitCode.OK
 
 
 if __name__ == "__main__":

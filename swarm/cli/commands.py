@@ -116,8 +116,10 @@ def _print_summary(console, s: dict, run_dir: RunDir) -> None:
     console.print()
     ok = "[green]success[/]" if s["success"] else f"[red]failed[/]: {s['reason']}"
     solve = s["solve_ms"]
+    # how long the agents took to start and join, until time started (none: it never did)
+    joined = "" if s.get("startup_s") is None else f" · joined in {s['startup_s']:.1f} s"
     console.print(
-        f"{ok} · {s['drones']} drones · sim {s['sim_time_s']:.2f} s in {s['wall_time_s']:.2f} s "
+        f"{ok} · {s['drones']} drones{joined} · sim {s['sim_time_s']:.2f} s in {s['wall_time_s']:.2f} s "
         f"(RTF {s['real_time_factor']}) · collisions {s['collisions']} · min separation {s['min_separation_m']} m · "
         f"solve p50 {solve['p50']} ms p99 {solve['p99']} ms · QP failures {s['qp_failures']} · "
         f"deadline misses {s['deadline_misses']}{_breach_text(s.get('separation_breaches'))}")

@@ -34,7 +34,7 @@ from swarm.services.spool import RowSpool
 from swarm.services.stopping import LossLedger, StopRule, run_limit_s
 from swarm.services.verdict import GoalFigures, KillRecord, Observation, Verdict, WorldReport, judge
 from swarm.shell.process import login_config, write_agent_client
-from swarm.shell.runtime import RunDir, process_name, write_json_atomic
+from swarm.shell.runtime import RunDir, UsageError, process_name, write_json_atomic
 
 log = logging.getLogger(Role.SUPERVISOR)
 
@@ -44,6 +44,43 @@ WORLD_STATS_WAIT_S = 1.0  # how long shutdown() waits for a world that stopped b
 WORLD_LOST_FAULT = "world_lost"  # the supervisor's fault kind when the world vanished
 # an agent's exit that is no loss: a graceful leave, a refused start, or its world was gone
 AGENT_EXITS_NO_LOSS = (ExitCode.OK, ExitCode.USAGE, ExitCode.WORLD_GONE)
+
+# How long the agents may take to join, from their start until the world's first tick (join_timeout_rule_s).
+# On 2 cores an agent takes 0.6 s of CPU to import and build its QP, ~1 s with its interpreter, session,
+# join and path; they start at once and share the cores. JOIN_SLACK covers a machine that is busy
+# with more than the run. The base is the 60 s the world used to wait for any swarm.
+JOIN_BASE_S = 60.0
+AGENT_START_CPU_S = 1.0
+JOIN_SLACK = 3.0
+JOIN_TIMEOUT_ENV = "SWARM_JOIN_TIMEOUT_S"  # seconds: overrides the rule (a slower or busier machine)
+# the world's own deadline for the join comes this much later than ours (it starts waiting before the
+# recorder and planner are up): our failure, which says how many joined, comes first; the world's is
+# for a world whose supervisor is gone
+WORLD_JOIN_MARGIN_S = 120.0
+
+
+def join_timeout_rule_s(n_agents: int, cores: int) -> float:
+    """How long n_agents started at once on `cores` cores may take to join before the run fails to start."""
+    return JOIN_BASE_S + JOIN_SLACK * AGENT_START_CPU_S * n_agents / max(1, cores)
+
+
+def join_failure(ready: int, connected: int, expected: int, waited_s: float) -> str:
+    """The one line of a run whose agents did not all join in time."""
+    return (f"only {ready} of {expected} agents joined within {waited_s:.1f} s ({connected} had connected); time "
+            f"starts only with all of them: give them longer with {JOIN_TIMEOUT_ENV}=SECONDS, or fly fewer drones")
+
+
+def _join_timeout_override() -> float | None:
+    raw = os.environ.get(JOIN_TIMEOUT_ENV, "").strip()
+    if not raw:
+        return None
+    try:
+        seconds = float(raw)
+    except ValueError:
+        seconds = float("nan")
+    if not seconds > 0:
+        raise UsageError(f"swarm up: {JOIN_TIMEOUT_ENV}: expected seconds > 0, got {raw!r}")
+    return seconds
 
 
 def new_run_id() -> str:
@@ -92,9 +129,10 @@ class Supervisor:
 
     def __init__(self, scenario: Scenario, run_dir: RunDir, run_id: str, listen: str | None = None,
                  until_done: bool = False, duration_s: float | None = None, viewer_url: str | None = None,
-                 status_table=None):
+                 status_table=None, join_timeout_s: float | None = None):
         """status_table: None, or a callable taking the supervisor and returning an object with
-        refresh() and close() (the command line's live table), driven from watch()."""
+        refresh() and close() (the command line's live table), driven from watch(). join_timeout_s:
+        how long the agents may take to join (None: $SWARM_JOIN_TIMEOUT_S, else the rule for this machine)."""
         self.scenario = scenario
         self.run_dir = run_dir
         self.run_id = run_id
@@ -104,6 +142,12 @@ class Supervisor:
         self._stop_rule = StopRule(until_done, self.duration_s)
         self.viewer_url = viewer_url
         self.status_table = status_table
+        if join_timeout_s is None:
+            join_timeout_s = _join_timeout_override()
+        if join_timeout_s is None:
+            join_timeout_s = join_timeout_rule_s(len(scenario.drones), len(os.sched_getaffinity(0)))
+        self.join_timeout_s = join_timeout_s
+        self._ready: set[int] = set()  # the agents that said they are ready (under view.lock)
         self.children: list[Child] = []
         spool = lambda name, columns: RowSpool(len(columns), run_dir.path / f".{name}.spool")  # noqa: E731
         self.metrics = RunMetrics(safety_radius_m=scenario.mpc.safety_radius_m,
@@ -217,7 +261,8 @@ class Supervisor:
         rd.register(Role.SUPERVISOR)
         common = ["--run-dir", str(rd.path), "--run-id", self.run_id]
         self._child(Role.WORLD, [sys.executable, "-m", Role.WORLD, *common, "--listen", self.endpoint,
-                              "--wait-for", str(len(self.scenario.drones))])
+                              "--wait-for", str(len(self.scenario.drones)),
+                              "--join-timeout-s", f"{self.join_timeout_s + WORLD_JOIN_MARGIN_S:g}"])
         self.bus = self._connect()
         self._subscribe()
         self._wait_alive(Role.WORLD)
@@ -335,6 +380,8 @@ class Supervisor:
             return
         with self.view.lock:
             self.view.events.append(f"t={ev.sim_time_s:6.2f}s {ev.kind}: {ev.text}")
+            if ev.kind == EventKind.READY and ev.drone_id >= 0:
+                self._ready.add(ev.drone_id)
             del self.view.events[:-6]
         if ev.kind == EventKind.COLLISION:
             self.collisions += 1
@@ -458,11 +505,32 @@ class Supervisor:
                         child.required = False  # refused or misconfigured at start: nothing will fly it
                         self.failure_reason = f"{child.name} could not start (status {code}); see {child.log_path}"
                         self.finish(StopReason.AGENT_START_FAILED)
+                self._check_join()
                 if table:
                     table.refresh()
         finally:
             if table:
                 table.close()
+
+    def _check_join(self) -> None:
+        """Until time starts (the world's first states): the run fails to start when an agent exited
+        before it joined, or the agents have not all joined within join_timeout_s. Never a partial swarm."""
+        if self._first_states is not None or self.stop.is_set():
+            return
+        with self.view.lock:
+            ready = set(self._ready)
+        for child in self.children:
+            code = child.popen.poll()
+            if child.drone_id is not None and child.drone_id not in ready and code not in (None, ExitCode.USAGE):
+                self.failure_reason = (f"{child.name} exited before time started ({describe_exit(code)}); "
+                                       f"see {child.log_path}")
+                self.finish(StopReason.STARTUP_FAILED)
+                return
+        waited_s = time.monotonic() - self.wall_start
+        if waited_s >= self.join_timeout_s:
+            expected = {d.id for d in self.scenario.drones}
+            self.failure_reason = join_failure(len(ready & expected), self.agents_up(), len(expected), waited_s)
+            self.finish(StopReason.STARTUP_FAILED)
 
     def process_usage(self) -> dict[str, dict]:
         """CPU seconds and peak RSS (MB) of each child still running, read from /proc (Linux)."""
