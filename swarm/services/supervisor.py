@@ -46,9 +46,10 @@ WORLD_LOST_FAULT = "world_lost"  # the supervisor's fault kind when the world va
 AGENT_EXITS_NO_LOSS = (ExitCode.OK, ExitCode.USAGE, ExitCode.WORLD_GONE)
 
 # How long the agents may take to join, from their start until the world's first tick (join_timeout_rule_s).
-# On 2 cores an agent takes 0.6 s of CPU to import and build its QP, ~1 s with its interpreter, session,
-# join and path; they start at once and share the cores. JOIN_SLACK covers a machine that is busy
-# with more than the run. The base is the 60 s the world used to wait for any swarm.
+# The agents start at once and share the cores: on this 2-core machine each took 0.66 s of CPU from its
+# start to ready (interpreter, imports, QP, session, join, path; 32 joined in 10.8 s), counted as 1 s
+# for a slower machine. JOIN_SLACK covers one busy with more than the run. The base is the 60 s the
+# world used to wait for any swarm.
 JOIN_BASE_S = 60.0
 AGENT_START_CPU_S = 1.0
 JOIN_SLACK = 3.0
