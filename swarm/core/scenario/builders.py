@@ -199,7 +199,7 @@ def sphere_swap(
                             "antipodes", drones, bounds, safety, overrides, src)
 
 
-def _grid_cells(count: int) -> list[tuple[int, int]]:
+def _grid_cells(count: int) -> list[tuple[int, float]]:
     """(row, column) of count cells filled row by row from the bottom, as square as possible: ceil(sqrt)
     columns, and the last, partial row centred (its columns may be half-integers)."""
     columns = math.ceil(math.sqrt(count))
