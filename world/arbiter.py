@@ -25,6 +25,7 @@ import numpy as np
 from swarm.core.attitude import setpoint_limits
 from swarm.core.choices import ControlInterface, DroneMode, EventKind, HoldReason
 from swarm.core.command_buffer import MAX_DELAY_TICKS, CommandBuffer
+from swarm.core.hold import GUARD_BRAKE_MPS2, GUARD_HEIGHT_M, GUARD_LOOKAHEAD_S
 from swarm.core.scenario import MAX_FAULT_DELAY_MS
 from swarm.core.vehicle import CF2X
 
@@ -62,15 +63,9 @@ LATE_WINDOW_TICKS = 48
 LATE_HOLD_FRACTION = 0.5
 LATE_RESUME_FRACTION = 0.8
 
-# The world's firmware keeps a flown drone off the ground, whoever commands it: one lower than
-# GUARD_HEIGHT_M above the floor of the bounds, or that could not stop above it (GUARD_LOOKAHEAD_S at its
-# present descent rate, to level out, then braking at GUARD_BRAKE_MPS2), is held (hover-hold, at least at
-# the flight floor) until it has hovered there for GUARD_HOLD_S. (Late motor commands on a loaded machine
-# flew a drone down at 2.5 m/s into the ground; one caught at 0.58 m, falling at 1.7 m/s while it flew
-# 3 m/s across, still touched it: the hold levels it out before it can brake the fall.)
-GUARD_HEIGHT_M = 0.1
-GUARD_LOOKAHEAD_S = 0.3
-GUARD_BRAKE_MPS2 = 4.0  # PyBullet, motors at 48 Hz: the hold stops 1.7 m/s in 0.14-0.45 m (level to tilted at 3 m/s)
+# The world's firmware keeps a flown drone off the ground (swarm.core.hold: GUARD_HEIGHT_M, GUARD_LOOKAHEAD_S,
+# GUARD_BRAKE_MPS2, shared with the pilots, which plan no descent it would catch) and holds it until it has
+# hovered at or above the flight floor for GUARD_HOLD_S.
 GUARD_HOLD_S = 0.5
 GUARD_SETTLED_MPS = 0.3
 

@@ -14,9 +14,10 @@ from agents.control.planes import PlaneSettings
 from agents.control.qp import SLACK_LINEAR_PER_QUADRATIC, MpcSettings
 from agents.control.terminal_set import StabilityReport, TerminalSet, check_stability, terminal_set
 from swarm.core.choices import Clock, ControlInterface
+from swarm.core.hold import ground_approach
 from swarm.core.lqr import Lqr
 from swarm.core.scenario import Scenario
-from swarm.core.vehicle import CF2X
+from swarm.core.vehicle import CF2X, MAX_SPEED_MPS
 from swarm.core.wake import wake_vertical_scale
 
 # The planes keep the safety radius and a little more: between two stages a drone cuts the corner of its
@@ -50,10 +51,12 @@ def pilot_config(scenario: Scenario, clock: Clock = Clock.LOCKSTEP) -> PilotConf
     # Neighbour slots are fixed when the QP is built: room for every scenario drone plus two that may
     # join later, up to the scenario's cap (empty slots still cost solver time).
     slots = min(m.max_neighbours, max(len(scenario.drones) - 1, 0) + 2)
+    lookahead_s, ground_clearance_m = ground_approach(MAX_SPEED_MPS)
     mpc = MpcSettings(horizon=m.horizon, constraints=m.constraints, max_neighbours=slots,
                       slack_weight=m.slack_weight, slack_linear_weight=SLACK_LINEAR_PER_QUADRATIC * m.slack_weight,
                       q_diag=q, r_diag=(m.r_input,) * 4,
                       position_lower_m=(-math.inf, -math.inf, scenario.world.flight_floor_m),
+                      ground_lookahead_s=lookahead_s, ground_min_m=scenario.world.bounds[0][2] + ground_clearance_m,
                       time_limit_s=REALTIME_SOLVE_SHARE * dt_s if clock == Clock.REALTIME else None)
     plane_radius_m = PLANE_RADIUS_FACTOR * m.safety_radius_m
     planes = PlaneSettings(safety_radius_m=plane_radius_m, vertical_scale=plane_vertical_scale(scenario, plane_radius_m))

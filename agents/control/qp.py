@@ -54,6 +54,13 @@ class MpcSettings:
     """The state box: speed per axis (m/s)."""
     max_angle_rad: float = MAX_TILT_RAD
     """The state box: roll and pitch (rad)."""
+    max_descent_mps: float | None = None
+    """The state box: the fastest descent (m/s); None: max_speed_mps."""
+    ground_lookahead_s: float | None = None
+    """With ground_min_m: every stage keeps z + ground_lookahead_s * vz >= ground_min_m (soft with the box),
+    so no plan descends faster than it could stop above the ground (the world's ground guard); None: off."""
+    ground_min_m: float = 0.0
+    """The height (m, world z) that z + ground_lookahead_s * vz must keep."""
     thrust_min_weights: float = 0.5  # total thrust bounds as multiples of m g
     """Total thrust bounds as multiples of m g: the lower ..."""
     thrust_max_weights: float = 1.5
@@ -258,7 +265,8 @@ class MpcProblem:
         pos_lo = np.full(3, -np.inf) if s.position_lower_m is None else np.array(s.position_lower_m, float)
         pos_hi = np.full(3, np.inf) if s.position_upper_m is None else np.array(s.position_upper_m, float)
         v, a = s.max_speed_mps, s.max_angle_rad
-        box_lo = np.concatenate([pos_lo, [-v, -v, -v, -a, -a, -np.inf]])
+        descent = v if s.max_descent_mps is None else s.max_descent_mps
+        box_lo = np.concatenate([pos_lo, [-v, -v, -descent, -a, -a, -np.inf]])
         box_hi = np.concatenate([pos_hi, [v, v, v, a, a, np.inf]])
         lower_bounded, upper_bounded = np.flatnonzero(np.isfinite(box_lo)), np.flatnonzero(np.isfinite(box_hi))
         for i in range(1, n + 1):
@@ -268,6 +276,15 @@ class MpcProblem:
                     put(row, box_of(i - 1), np.full((1, 1), sign))
                     row += 1
         rows_state = slice(start, row)
+        # the approach to the ground: z_i + k vz_i + sigma_i >= ground_min (k = ground_lookahead_s), the box's slack
+        start = row
+        if s.ground_lookahead_s is not None:
+            for i in range(1, n + 1):
+                put(row, x_of(i) + 2, np.ones((1, 1)))
+                put(row, x_of(i) + 5, np.full((1, 1), s.ground_lookahead_s))
+                put(row, box_of(i - 1), np.ones((1, 1)))
+                row += 1
+        rows_ground = slice(start, row)
         start = row
         for i in range(n):
             put(row, box_of(i), np.ones((1, 1)))
@@ -329,6 +346,8 @@ class MpcProblem:
         box_index, box_lo_bounded, box_hi_bounded = bounded, box_lo[bounded], box_hi[bounded]
         lower[rows_state] = np.tile(np.r_[box_lo[lower_bounded], np.full(len(upper_bounded), -big)], n)
         upper[rows_state] = np.tile(np.r_[np.full(len(lower_bounded), big), box_hi[upper_bounded]], n)
+        lower[rows_ground] = s.ground_min_m
+        upper[rows_ground] = big
         lower[rows_box_slack] = 0.0
         upper[rows_box_slack] = 0.0  # the box is hard unless a solve cannot keep it (soft mode)
         in_lo = np.r_[model.input_lower, (s.thrust_min_weights - 1.0) * p.weight_n]

@@ -18,6 +18,26 @@ _R_DIAG = 1.0 / np.array([0.1, 2e-3, 2e-3, 1e-3]) ** 2
 _R_DIAG_ATTITUDE = 1.0 / np.array([0.1, 0.2, 0.2, 1.0]) ** 2  # N, rad, rad, rad/s
 
 
+# The world's firmware keeps a flown drone off the ground, whoever commands it: one lower than
+# GUARD_HEIGHT_M above the floor of the bounds, or that could not stop above it (GUARD_LOOKAHEAD_S at its
+# present descent rate, to level out, then braking at GUARD_BRAKE_MPS2), is held (world.arbiter). (Late
+# motor commands on a loaded machine flew a drone down at 2.5 m/s into the ground; one caught at 0.58 m,
+# falling at 1.7 m/s while it flew 3 m/s across, still touched it: the hold levels it out before it can
+# brake the fall.)
+GUARD_HEIGHT_M = 0.1
+GUARD_LOOKAHEAD_S = 0.3
+GUARD_BRAKE_MPS2 = 4.0  # PyBullet, motors at 48 Hz: the hold stops 1.7 m/s in 0.14-0.45 m (level to tilted at 3 m/s)
+# A pilot's plans keep this much above the guard's line, so the firmware never takes a planned descent
+GROUND_APPROACH_MARGIN_M = 0.05
+
+
+def ground_approach(max_descent_mps: float) -> tuple[float, float]:
+    """(k s, h m): a plan whose every stage keeps z + k vz >= floor + h is never caught by the ground guard.
+    The guard holds a drone when height - (|vz| GUARD_LOOKAHEAD_S + vz² / (2 GUARD_BRAKE_MPS2)) < GUARD_HEIGHT_M;
+    with |vz| <= max_descent_mps the square is at most |vz| max_descent_mps / (2 GUARD_BRAKE_MPS2), a line."""
+    return (GUARD_LOOKAHEAD_S + max_descent_mps / (2.0 * GUARD_BRAKE_MPS2),
+            GUARD_HEIGHT_M + GROUND_APPROACH_MARGIN_M)
+
 def wrap_angle(angle_rad):
     return (np.asarray(angle_rad) + np.pi) % (2.0 * np.pi) - np.pi
 

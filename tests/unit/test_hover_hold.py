@@ -144,3 +144,14 @@ def test_a_fast_tilted_spinning_drone_is_caught_without_losing_height(velocity, 
         assert not world.contacts()
     assert lowest > 0.6, lowest
     assert np.linalg.norm(final[:3] - start) < 0.05
+
+
+def test_a_state_on_the_ground_approach_line_is_never_caught_by_the_worlds_ground_guard():
+    from swarm.core.hold import GUARD_BRAKE_MPS2, GUARD_HEIGHT_M, GUARD_LOOKAHEAD_S, ground_approach
+
+    v_max = 2.0
+    k, clearance_m = ground_approach(v_max)
+    for vz in np.linspace(-v_max, 0.0, 41):
+        height_m = clearance_m - k * vz  # on the line: z + k vz = clearance
+        stopping_m = -vz * GUARD_LOOKAHEAD_S + vz * vz / (2.0 * GUARD_BRAKE_MPS2)
+        assert height_m - stopping_m >= GUARD_HEIGHT_M  # the guard's own test of a drone it lets fly

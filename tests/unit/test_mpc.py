@@ -328,3 +328,23 @@ def test_a_soft_plane_leaned_into_is_reported_per_stage_and_published_with_the_n
     assert set(slot.tolist()) == {0}  # the far neighbour's planes are not worth drawing
     leaning = np.einsum("md,md->m", coef, r.states[stage][:, POS]) - b < 0
     assert leaning.all() and len(stage) == np.count_nonzero(r.slack[:, 0] > 0)
+
+
+def test_a_plan_never_descends_faster_than_it_could_stop_above_the_ground():
+    """From 1 m, falling at 1.5 m/s toward a target on the flight floor: every stage keeps the ground
+    approach line (z + k vz >= h), where a plan without it dives past it."""
+    model = LinearModel.hover(1 / 24)
+    k, h = 0.55, 0.15
+    x0 = np.zeros(12)
+    x0[2], x0[5] = 1.0, -1.5  # on the right side of the line: 1.0 - 0.55 * 1.5 = 0.175
+    target = np.array([0.0, 0.0, 0.25])
+
+    def dive(**ground):
+        ctl = RegularMpc(model, target, MpcSettings(horizon=20, max_neighbours=0,
+                                                     position_lower_m=(-np.inf, -np.inf, 0.25), **ground))
+        r = ctl.step(x0)
+        assert r.ok
+        return r.states[1:, 2] + k * r.states[1:, 5]
+
+    assert dive().min() < h - 0.05
+    assert dive(ground_lookahead_s=k, ground_min_m=h).min() >= h - 5e-3  # to the solver's tolerance
