@@ -28,7 +28,8 @@ GUARD_HEIGHT_M = 0.1
 GUARD_LOOKAHEAD_S = 0.3
 GUARD_BRAKE_MPS2 = 4.0  # PyBullet, motors at 48 Hz: the hold stops 1.7 m/s in 0.14-0.45 m (level to tilted at 3 m/s)
 # A pilot's plans keep this much above the guard's line, so the firmware never takes a planned descent
-GROUND_APPROACH_MARGIN_M = 0.05
+# (0.05 cost a 32-drone swap 2 cm of separation in-process, 0.02 none: the chord is conservative already)
+GROUND_APPROACH_MARGIN_M = 0.02
 
 
 def ground_approach(max_descent_mps: float) -> tuple[float, float]:
