@@ -110,21 +110,23 @@ def test_bench_swarm_reports_cpu_per_tick_per_process_with_aero_off_and_on_and_w
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
 
 
-def test_bench_swarm_takes_up_to_64_drones_and_checks_the_plot_path_before_running(tmp_path, monkeypatch, capsys):
+def test_bench_swarm_takes_up_to_its_cap_of_drones_and_checks_the_plot_path_before_running(tmp_path, monkeypatch, capsys):
     from swarm.analysis import bench_swarm
     from swarm.cli import parser
 
     asked = []
     monkeypatch.setattr(bench_swarm, "run", lambda counts, *a, **k: asked.append(counts) or {"results": []})
     monkeypatch.setattr(bench_swarm, "plot", lambda results, path: asked.append(path))
-    assert parser.main(["bench", "swarm", "--drones", "1,64", "--json", "--plot", str(tmp_path / "p.png")]) == 0
-    assert asked == [[1, 64], tmp_path / "p.png"]
-    for bad in (["--drones", "65"], ["--drones", "0"], ["--plot", str(tmp_path / "p.svg")],
+    cap = parser.MAX_BENCH_DRONES
+    assert cap == 128  # 128 agents join on 2 cores
+    assert parser.main(["bench", "swarm", "--drones", f"1,{cap}", "--json", "--plot", str(tmp_path / "p.png")]) == 0
+    assert asked == [[1, cap], tmp_path / "p.png"]
+    for bad in (["--drones", str(cap + 1)], ["--drones", "0"], ["--plot", str(tmp_path / "p.svg")],
                 ["--plot", str(tmp_path / "missing" / "p.png")], ["--interface", "motors@24"],
                 ["--interface", "attitude@7"], ["--interface", "rotors@48"], ["--aero", "on,maybe"]):
         assert parser.main(["bench", "swarm", *bad]) == 2, bad
         assert len(capsys.readouterr().err.strip().splitlines()) == 1
-    assert asked == [[1, 64], tmp_path / "p.png"]  # nothing ran for a bad flag
+    assert asked == [[1, cap], tmp_path / "p.png"]  # nothing ran for a bad flag
 
 
 def test_terminal_set_prints_the_library_s_report_draws_its_slices_and_caches_the_set(tmp_path):
