@@ -13,7 +13,6 @@ difference of two) and the sampling are pure functions, unit-tested.
 from __future__ import annotations
 
 import csv
-import enum
 import math
 import os
 import time
@@ -23,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.core.choices import Clock, ObstacleKind, PlannerAlgorithm
+from swarm.core.choices import Clock, Heights, ObstacleKind, PlannerAlgorithm
 from swarm.core.scenario import DEFAULT_BOUNDS, MpcConfig, Scenario, ScenarioError, scenario_from_dict, to_toml
 from swarm.shell.runtime import UsageError
 
@@ -37,18 +36,6 @@ PILLAR_CLEARANCE_M = 0.45  # from every start and goal, in x-y
 DURATION_S = 20.0  # simulated seconds each transition has to arrive
 MAX_DRAWS = 20_000  # per point before a layout counts as impossible
 KIND = "montecarlo"  # swarm study KIND
-
-
-class Heights(enum.StrEnum):
-    """`--heights`: at which heights a study's transitions put their starts and goals."""
-
-    SAME = "same"  # every start and goal of a run at one height (drawn per run)
-    MIXED = "mixed"  # each start and goal at its own height
-    ALTERNATE = "alternate"  # even runs same, odd runs mixed: the study as it was before --heights
-
-    def same_height(self, run: int) -> bool:
-        """Whether run `run` puts every start and goal at one height."""
-        return self is Heights.SAME or (self is Heights.ALTERNATE and run % 2 == 0)
 
 
 DEFAULTS = {"drones": 8, "count": 40, "seed": 1, "obstacles": 0, "clock": Clock.LOCKSTEP,

@@ -11,7 +11,7 @@ from agents.flags import add_agent_arguments
 from swarm.analysis import montecarlo
 from swarm.analysis.executor import LOCAL, PROCESSES
 from swarm.analysis.sweeps import BUILDERS
-from swarm.core.choices import AgentSignal, Clock, ControlInterface, ExitCode, Layout, Viewer
+from swarm.core.choices import AgentSignal, Clock, ControlInterface, ExitCode, Heights, Layout, Viewer
 from swarm.shell.args import drone_id, endpoint, non_negative_int, positive_float, positive_int, vec3
 from swarm.shell.runtime import UsageError
 
@@ -133,9 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--clock", choices=[c.value for c in Clock], default=None, help=f"default {mc_defaults['clock']}")
     mc.add_argument("--obstacles", type=non_negative_int, default=None,
                     help=f"random pillars per transition (default {mc_defaults['obstacles']})")
-    mc.add_argument("--heights", "--layout", dest="heights", choices=[h.value for h in montecarlo.Heights], default=None,
-                    help=f"{montecarlo.Heights.SAME}: every start and goal of a run at one height; "
-                         f"{montecarlo.Heights.MIXED}: each at its own; {montecarlo.Heights.ALTERNATE} (the default): "
+    mc.add_argument("--heights", "--layout", dest="heights", choices=[h.value for h in Heights], default=None,
+                    help=f"{Heights.SAME}: every start and goal of a run at one height; "
+                         f"{Heights.MIXED}: each at its own; {Heights.ALTERNATE} (the default): "
                          "even runs one height, odd runs mixed")
     mc.add_argument("--spacing", type=positive_float, default=None, metavar="RADII",
                     help="least distance between any two starts (and any two goals), in safety radii "

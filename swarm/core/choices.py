@@ -138,6 +138,18 @@ class FaultKind(enum.StrEnum):
 SIGNAL_FAULTS = (FaultKind.KILL, FaultKind.STOP, FaultKind.RESUME)
 
 
+class Heights(enum.StrEnum):
+    """`swarm study montecarlo --heights`: at which heights a study's transitions put their starts and goals."""
+
+    SAME = "same"  # every start and goal of a run at one height (drawn per run)
+    MIXED = "mixed"  # each start and goal at its own height
+    ALTERNATE = "alternate"  # even runs same, odd runs mixed: the study as it was before --heights
+
+    def same_height(self, run: int) -> bool:
+        """Whether run `run` puts every start and goal at one height."""
+        return self is Heights.SAME or (self is Heights.ALTERNATE and run % 2 == 0)
+
+
 class Viewer(enum.StrEnum):
     """Where `swarm up --viewer` streams the run."""
 
