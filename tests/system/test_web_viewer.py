@@ -86,6 +86,22 @@ def flown_run(tmp_path_factory) -> Path:
     return root / "run"
 
 
+def _stops_serving(port: int, within_s: float = 10.0) -> bool:
+    """Whether nothing serves `port` any more within within_s (the server goes a moment after the viewer)."""
+    deadline = time.monotonic() + within_s
+    while _pids_serving(port) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return not _pids_serving(port)
+
+
+def _stop_for_good(proc: subprocess.Popen, port: int) -> None:
+    """After a test, however it ended: the viewer and any server it left on `port` are gone."""
+    if proc.poll() is None:
+        proc.kill()
+    for pid in _pids_serving(port):
+        os.kill(pid, signal.SIGKILL)
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_the_web_viewer_shows_the_drones_in_a_headless_browser_and_ctrl_c_leaves_nothing(tmp_path, chromium, flown_run):
@@ -113,15 +129,9 @@ def test_the_web_viewer_shows_the_drones_in_a_headless_browser_and_ctrl_c_leaves
         assert _pids_serving(port)
         proc.send_signal(signal.SIGINT)
         assert proc.wait(30) == 0
-        deadline = time.monotonic() + 10
-        while _pids_serving(port) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not _pids_serving(port)
+        assert _stops_serving(port)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        for pid in _pids_serving(port):
-            os.kill(pid, signal.SIGKILL)
+        _stop_for_good(proc, port)
 
 
 @pytest.mark.slow
@@ -162,15 +172,9 @@ def test_a_terminated_web_viewer_leaves_no_server_behind(tmp_path, flown_run):
         assert _pids_serving(port)
         proc.terminate()
         assert proc.wait(30) == 0
-        deadline = time.monotonic() + 10
-        while _pids_serving(port) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not _pids_serving(port)
+        assert _stops_serving(port)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        for pid in _pids_serving(port):
-            os.kill(pid, signal.SIGKILL)
+        _stop_for_good(proc, port)
 
 
 def test_view_flags_are_checked_before_anything_starts(tmp_path):
