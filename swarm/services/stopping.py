@@ -8,10 +8,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from swarm.core.choices import StopReason
+from world.ticks import DURATION_TOLERANCE_S  # the world's own stop, to the same tolerance
 
 UNTIL_DONE_SETTLE_S = 0.25  # --until-done: every drone must stay at its goal this long (sim time)
 DEFAULT_UNTIL_DONE_LIMIT_S = 120.0  # --until-done without a duration: the run's limit (sim time)
-DURATION_TOLERANCE_S = 1e-9  # a run ends at the first states at or past its duration (floating point)
 
 
 def run_limit_s(duration_s: float | None, until_done: bool) -> float | None:
