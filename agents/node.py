@@ -388,7 +388,8 @@ class AgentNode:
         active_slack = result.slack[step.planes.active]
         self._earlier_ticks.append(tick)
         self._earlier_stats.append((float(result.solve_ms), float(result.ok), tracking,
-                                    float(active_slack.max()) if active_slack.size else 0.0, float(step.lead_ticks)))
+                                    float(active_slack.max()) if active_slack.size else 0.0, float(step.lead_ticks),
+                                    float(result.coasted)))
 
     def _publish_plan(self, states: wire.DroneStates, step) -> None:
         result = step.result
@@ -408,7 +409,7 @@ class AgentNode:
             plane_stage=stage, plane_neighbour=step.planes.neighbour_ids[slot],
             slack_m=result.slack[stage - 1, slot] if len(stage) else np.zeros(0),
             solve_ms=float(result.solve_ms), qp_iterations=int(result.iterations), status=result.status[:64],
-            fallback="" if result.ok else str(result.fallback or ""),
+            fallback="" if result.ok else str(result.fallback or ""), coasted=result.coasted,
             goal_m=self.pilot.goal_m, reference_m=step.reference_m, lead_ticks=step.lead_ticks,
             earlier_ticks=earlier_ticks, earlier_stats=earlier_stats))
 

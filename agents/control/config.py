@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from agents.control.coast import CoastSettings
 from agents.control.observer import OBSERVER_GAIN
 from agents.control.pilot import PilotConfig, pilot_model
 from agents.control.planes import PlaneSettings
@@ -64,7 +65,7 @@ def pilot_config(scenario: Scenario, clock: Clock = Clock.LOCKSTEP) -> PilotConf
                        planes=planes, cruise_speed_mps=scenario.planner.max_speed_mps,
                        commands_ahead_ticks=COMMANDS_AHEAD_TICKS[m.interface], controller=m.controller,
                        observer_gain=OBSERVER_GAIN if m.observer else None,
-                       predict_wakes=scenario.world.aero and m.predict_wakes)
+                       predict_wakes=scenario.world.aero and m.predict_wakes, coast=CoastSettings(max_ticks=m.coast_ticks))
 
 
 def plane_vertical_scale(scenario: Scenario, plane_radius_m: float) -> float:

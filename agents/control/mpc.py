@@ -33,6 +33,7 @@ TERMINAL_SET_TOLERANCE = 1e-3
 _OUT_OF_TIME = "run time limit reached"  # OSQP's statuses
 _OUT_OF_BUDGET = {"maximum iterations reached", _OUT_OF_TIME}
 _NO_TIME_LIMIT_S = 1e10  # OSQP's "off" (it takes no 0)
+COASTED = "coasted"  # the status of a step flown on the last plan without a solve (`Mpc.coast`)
 _SHIFT_MIN_CHANGE = 1e-3  # (QP units: m, m/s, rad, scaled inputs) below this a shifted warm start is not made
 
 
@@ -85,6 +86,7 @@ class MpcResult:
     iterations: int
     refactored: bool = False
     box_slack: np.ndarray | None = None  # (N,) how far each stage leaves the state box (0 inside)
+    coasted: bool = False  # flown on the last plan without a solve (`Mpc.coast`)
 
 
 @dataclass
@@ -101,6 +103,7 @@ class MpcCounters:
     terminal_outside: int = 0  # ... whose last stage was outside it (beyond TERMINAL_SET_TOLERANCE)
     extended: int = 0  # solves that went on past max_iter
     extended_iterations: int = 0  # the iterations they took past it
+    coasts: int = 0  # steps flown on the last plan without a solve (agents.control.coast)
     by_status: dict = field(default_factory=dict)
 
 
@@ -136,6 +139,9 @@ class Mpc:
         self._advance = 1  # stages from the previous solve's stage 0 to the next one's
         self._last_solution: tuple[np.ndarray, np.ndarray] | None = None  # solution, its slots' neighbour ids
         self._warm_x = np.zeros(self.qp.n_var)
+        self._last_w = np.zeros(N_STATES)  # the last solve's disturbance on its last step
+        self._coasted = 0  # ticks flown on the last solution since it was solved (its warm start shifts by them too)
+        self._clean = False  # the last plan was accepted with its box and planes as they are: it may be coasted on
         self._solver_ran = False  # OSQP has solved once (its first solve's time includes its setup)
 
     def set_advance(self, stages: int) -> None:
@@ -272,6 +278,7 @@ class Mpc:
             dyn[:] = -w  # A x_k + B du_k - x_{k+1} = -w
             self._upper[N_STATES : qp.rows_dyn.stop] = self._lower[N_STATES : qp.rows_dyn.stop]
             self._affine = step_disturbance is not None
+            self._last_w = w if w.ndim == 1 else w[-1]
         refactored = self._set_planes(planes)
         if self._last_solution is not None and self._steps_since_plan == 0:
             self._shifted_warm_start()
@@ -312,6 +319,7 @@ class Mpc:
         self.counters.solves += 1
         self.counters.by_status[status] = self.counters.by_status.get(status, 0) + 1
         z = res.x
+        self._clean = False
         if status not in _ACCEPTED or z is None or not np.isfinite(z).all():
             self.counters.failures += 1
             result = self._fallback(x0, status, t0, iterations, refactored)
@@ -333,6 +341,9 @@ class Mpc:
         self._last_states, self._last_inputs = states, inputs
         self._last_solution = (z, self._plane_ids.copy())
         self._steps_since_plan = 0
+        self._coasted = 0
+        # (a plan that leans into a plane is not coasted on either: this tick's planes are checked then)
+        self._clean = not relaxed and not planes_relaxed
         wrench = self._saturated_wrench(inputs[0])
         return MpcResult(
             status=status,
@@ -356,7 +367,7 @@ class Mpc:
         gained nothing over the primal alone."""
         assert self._last_solution is not None
         z, old_ids = self._last_solution
-        a = self._advance
+        a = min(self._advance + self._coasted, self.n)
         match = (self._plane_ids[:, None] == old_ids[None, :]) & (self._plane_ids[:, None] >= 0)
         source = np.where(match.any(axis=1), match.argmax(axis=1) if match.size else 0, -1)
         warm = self._warm_x
@@ -372,8 +383,51 @@ class Mpc:
             dst[len(dst) - a :] = src[-1]
         # a plan that hardly moves gains nothing from the shift, and a warm start replaces OSQP's own
         # iterate (its z becomes A x): in a steady hover that cost accuracy (3 mm of offset left)
-        if np.abs(warm - z).max() > _SHIFT_MIN_CHANGE:
+        if np.abs(warm - z).max() > _SHIFT_MIN_CHANGE * a:  # (per stage moved on)
+            if self._coasted:  # the plan flown since, moved on to now (a plain shift by more than a stage
+                # repeats the last one: from that a heavy drone's plans kept sinking)
+                assert self._last_states is not None and self._last_inputs is not None
+                states, inputs = self._rolled(self._last_states, self._last_inputs, self._advance)
+                warm[: self.qp.nx] = states.reshape(-1)
+                warm[self.qp.nx : self.qp.nx + self.qp.nu] = (inputs / self.qp.input_scale).reshape(-1)
             self.solver.warm_start(x=warm)
+
+    def coast_prediction(self) -> np.ndarray | None:
+        """(12,) the state the last plan predicted for the coming step, if that step may coast on it
+        (`coast`): the plan was accepted with neither its box nor its planes relaxed, and the step comes
+        one tick after it; else None."""
+        if not self._clean or self._steps_since_plan or self._advance != 1 or self._last_states is None:
+            return None
+        return self._last_states[1]
+
+    def coast(self, x0: np.ndarray) -> MpcResult:
+        """Fly the last plan moved on by one tick, with the LQR's correction for how far the drone is
+        off it, without a solve (agents.control.coast decides when). The shifted plan becomes the last
+        plan: its last stage is the model's step from the old last one on its last input."""
+        t0 = time.perf_counter()
+        assert self._last_states is not None and self._last_inputs is not None
+        old_x, old_u = self._last_states, self._last_inputs
+        du = old_u[1] - self.lqr.k @ (x0 - old_x[1])
+        states, inputs = self._rolled(old_x, old_u, 1)
+        states[0] = x0
+        self._last_states, self._last_inputs = states, inputs
+        self._coasted += 1
+        self.counters.coasts += 1
+        return MpcResult(status=COASTED, ok=True, fallback=None, wrench=self._saturated_wrench(du), states=states,
+                         inputs=inputs, slack=self._no_slack, solve_ms=(time.perf_counter() - t0) * 1e3,
+                         iterations=0, coasted=True)
+
+    def _rolled(self, states: np.ndarray, inputs: np.ndarray, a: int) -> tuple[np.ndarray, np.ndarray]:
+        """A plan (N+1, 12), (N, 4) moved on by a stages: its last input repeated, and the model's
+        steps on it (with the last solve's disturbance) for the stages past its end."""
+        out_x, out_u = np.empty_like(states), np.empty_like(inputs)
+        n = self.n
+        out_x[: n + 1 - a] = states[a:]
+        out_u[: n - a] = inputs[a:]
+        out_u[n - a :] = inputs[-1]
+        for i in range(n + 1 - a, n + 1):
+            out_x[i] = self.model.a @ out_x[i - 1] + self.model.b @ inputs[-1] + self._last_w
+        return out_x, out_u
 
     def _leaving_box(self, x0: np.ndarray) -> bool:
         """Whether the state, or where it coasts in one step, is outside the state box."""

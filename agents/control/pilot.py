@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from agents.control.coast import CoastSettings, on_plan, plan_arrives, planes_clear, reference_moved_on
 from agents.control.delay import MAX_DELAY_TICKS, InputSchedule, predict_ahead
 from agents.control.mpc import MpcResult, OutputMpc, RegularMpc
 from agents.control.observer import OBSERVER_GAIN, DisturbanceObserver
@@ -61,12 +62,16 @@ class PilotConfig:
     hard constraints on the last stage around its target; None: off."""
     predict_wakes: bool = _WORLD.aero and _MPC.predict_wakes
     """Predict the neighbours' wakes over the horizon as a known disturbance (agents.control.wake)."""
+    coast: CoastSettings = field(default_factory=CoastSettings)
+    """When a tick flies the last plan on without a solve (agents.control.coast)."""
 
     @classmethod
     def paper(cls, **changes) -> PilotConfig:
-        """The paper's pilot: motor speeds at 48 Hz on the hover model, no wake prediction (a still plant)
+        """The paper's pilot: motor speeds at 48 Hz on the hover model, no wake prediction (a still plant),
+        a solve every tick
         (`swarm bench mpc` and the controller's unit tests fly it, so their figures stay comparable)."""
-        fields = {"dt_s": 1.0 / 48.0, "interface": ControlInterface.MOTORS, "predict_wakes": False, **changes}
+        fields = {"dt_s": 1.0 / 48.0, "interface": ControlInterface.MOTORS, "predict_wakes": False,
+                  "coast": CoastSettings(max_ticks=0), **changes}
         return cls(**fields)
 
 
@@ -120,10 +125,14 @@ class Pilot:
         self._du_plan = np.zeros((self.n, 4))
         self._last_aim_tick: int | None = None
         self._prev_tick = -2
+        self._coasted = 0  # ticks in a row flown on the last plan
+        self._last_window = np.full((self.n + 1, 3), np.nan)  # the reference window of the last step
+        self._plan_wakes: np.ndarray | None = None  # (N, 12) the wakes the last solve predicted
         self.set_path(np.vstack([np.asarray(start_m, float), self.goal_m]))
 
     def set_path(self, waypoints_m: np.ndarray) -> None:
         """Follow a new path (W, 3) from its start; its last point becomes the goal."""
+        self._coasted = self.config.coast.max_ticks  # a new path is solved for at once
         ref = polyline_reference(waypoints_m, self.config.cruise_speed_mps, self.config.cruise_accel_mps2, self.config.dt_s)
         self.goal_m = ref.goal_m.copy()
         self.tracker = ReferenceTracker(ref, self.config.max_lag_m)
@@ -133,6 +142,7 @@ class Pilot:
     def set_reference(self, reference: Reference) -> None:
         """Follow a ready-made (e.g. timed, space-time) reference as it is, without re-timing it; its
         last sample becomes the goal. Progress is still held back while the drone lags (max_lag_m)."""
+        self._coasted = self.config.coast.max_ticks
         self.goal_m = reference.goal_m.copy()
         self.tracker = ReferenceTracker(reference, self.config.max_lag_m)
         if isinstance(self.controller, RegularMpc):
@@ -158,6 +168,26 @@ class Pilot:
         if not accel[:-1].any():
             return None
         return accel[:-1, None] * self.model.disturbance_b[:, 2][None, :]
+
+    def _may_coast(self, x_plan: np.ndarray, window_m: np.ndarray, ego_m: np.ndarray, planes: PlaneSet) -> bool:
+        """Whether this step flies the last plan on (agents.control.coast): fewer than max_ticks in a
+        row so far, the drone on that plan, the reference moved on as planned, and this tick's planes clear
+        of the plan (ego_m (N+1, 3): the plan shifted, as the planes were built around)."""
+        rule = self.config.coast
+        if self._coasted >= rule.max_ticks:
+            return False
+        mpc = self.controller.mpc
+        predicted = mpc.coast_prediction()
+        if predicted is None or not on_plan(predicted, x_plan, rule):
+            return False
+        if isinstance(self.controller, RegularMpc):
+            window_m = self.controller.x_ref[:, POS]
+        elif not reference_moved_on(self._last_window, window_m, rule):
+            return False
+        if not plan_arrives(ego_m, window_m, rule):
+            return False
+        return planes_clear(planes.world_coefficients(planes.normals_scaled), planes.offsets(planes.normals_scaled),
+                            planes.active, ego_m[1:], rule.clearance_m)
 
     def step(self, tick: int, state: np.ndarray, neighbours: Neighbours | list[NeighbourTrack], delay_ticks: int = 0,
              flown_wrench: np.ndarray | None = None) -> PilotStep:
@@ -188,12 +218,27 @@ class Pilot:
         if self.config.predict_wakes and not isinstance(neighbours, Neighbours):
             neighbours = Neighbours.from_tracks(neighbours)
         planes = self.planes.build(self.drone_id, ego, tick + d, neighbours, lead_ticks=d)
-        wakes = self._predicted_wakes(ego, tick + d, d, neighbours) if self.config.predict_wakes else None
-        if isinstance(self.controller, RegularMpc):  # the paper's regular MPC: the goal, no path, no observer
+        window = y_all[d:]
+        coast = self._may_coast(x_plan, window, ego, planes)
+        self._last_window[:] = window
+        wakes = (self._predicted_wakes(ego, tick + d, d, neighbours) if self.config.predict_wakes and not coast
+                 else None)
+        if coast:
+            result = mpc.coast(x_plan)
+            self._coasted += 1
+            plan_wakes = self._plan_wakes  # the last solve's, moved on by the ticks since
+            step_wake = None if plan_wakes is None else plan_wakes[min(self._coasted, len(plan_wakes) - 1)]
+            if isinstance(self.controller, RegularMpc):
+                y_all[:] = self.goal_m
+        elif isinstance(self.controller, RegularMpc):  # the paper's regular MPC: the goal, no path, no observer
             result = self.controller.step(x_plan, planes)
             y_all[:] = self.goal_m
         else:
             result = self.controller.step(x_plan, y_all[d:], v_all[d:], planes, disturbance, known_steps=wakes)
+        if not coast:
+            self._coasted = 0
+            self._plan_wakes = wakes
+            step_wake = None if wakes is None else wakes[0]
         hover = self.model.params.hover_input
         du_plan = self._du_plan
         du_plan[:] = result.inputs
@@ -201,7 +246,7 @@ class Pilot:
         self.schedule.store(tick + d, du_plan)
         if self.observer is not None:
             # unless the plant says otherwise; the wake it expects is not for the estimate to learn
-            self.observer.predict(state, self.schedule.at(tick), None if wakes is None else wakes[0])
+            self.observer.predict(state, self.schedule.at(tick), step_wake)
             self._prev_tick = tick
         # a failed solve has no plan worth flying open loop: the world's own hold bridges its gaps
         k = min(self.config.commands_ahead_ticks, self.n - 1) if result.ok else 0

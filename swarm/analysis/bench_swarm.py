@@ -183,6 +183,8 @@ def run_one(n_drones: int, duration_s: float, clock: str, root: Path, flight: Fl
         "wall_time_s": s["wall_time_s"],
         "real_time_factor": s["real_time_factor"],
         "solve_ms": {"p50": s["solve_ms"]["p50"], "p99": s["solve_ms"]["p99"]},
+        # the share of answered ticks flown on the last plan without a solve (agents.control.coast)
+        "coasted_share": round(s["coasted_ticks"] / s["plans"], 3) if s.get("plans") else None,
         "deadline_misses": s["deadline_misses"],
         "deadline_miss_rate": round(s["deadline_misses"] / (ticks * n_drones), 5) if s["deadline_misses"] is not None else None,
         "collisions": s["collisions"],

@@ -73,7 +73,7 @@ def fly_floor(scenario: Scenario, duration_s: float) -> FloorRun:
         plan_ticks = np.full(n, -1, dtype=np.int64)
         attitude = config.interface is ControlInterface.ATTITUDE
         ticks = int(round(duration_s / w.control_dt_s))
-        solve_ms = np.zeros(ticks * n)
+        solve_ms = np.full(ticks * n, np.nan)  # NaN: coasted (no solve)
         min_sep = np.inf
         flown = None
         others_of = ~np.eye(n, dtype=bool)  # row i: every drone but i
@@ -87,7 +87,8 @@ def fly_floor(scenario: Scenario, duration_s: float) -> FloorRun:
                 neighbours = Neighbours.at_tick(tick, ids[others], st.position[others], st.velocity[others],
                                                 plans_m=trajectories[others], plan_ticks=plan_ticks[others])
                 step = pilot.step(tick, x[i], neighbours, 0, None if flown is None else flown[i])
-                solve_ms[tick * n + i] = step.result.solve_ms
+                if not step.result.coasted:
+                    solve_ms[tick * n + i] = step.result.solve_ms
                 if attitude:
                     physics.set_setpoint(int(ids[i]), step.command)
                 else:
@@ -103,7 +104,7 @@ def fly_floor(scenario: Scenario, duration_s: float) -> FloorRun:
     finally:
         physics.close()
     return FloorRun(sim_time_s=ticks * w.control_dt_s, wall_time_s=wall, min_separation_m=float(min_sep),
-                    final_positions_m=final, solve_ms_p50=float(np.median(solve_ms)) if len(solve_ms) else 0.0,
+                    final_positions_m=final, solve_ms_p50=float(np.nanmedian(solve_ms)) if np.isfinite(solve_ms).any() else 0.0,
                     ticks=ticks)
 
 

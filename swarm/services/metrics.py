@@ -41,6 +41,7 @@ class DroneTrack:
     lead_max_ticks: int = 0  # how far ahead of its states it planned, for the command delay
     lead_sum_ticks: int = 0
     plans: int = 0
+    coasts: int = 0  # answered ticks flown on the last plan without a solve
     failures: int = 0
     fallbacks: int = 0
     mode: int = 0
@@ -56,6 +57,11 @@ def percentiles_ms(samples) -> dict:
     a = np.asarray(samples)
     return {"p50": round(float(np.percentile(a, 50)), 4), "p99": round(float(np.percentile(a, 99)), 4),
             "max": round(float(a.max()), 4)}
+
+
+def _solved(solve_ms: np.ndarray) -> np.ndarray:
+    """The solve times of the ticks that solved (a coasted tick's is NaN)."""
+    return solve_ms[~np.isnan(solve_ms)]
 
 
 STATE_COLUMNS = ("tick", "sim_time_s", "id", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "mode")
@@ -143,11 +149,14 @@ class RunMetrics:
 
     def add_plan(self, drone_id: int, solve_ms: float, ok: bool, fallback: bool, goal_m=None,
                  tracking_error_m: float | None = None, slack_max_m: float = 0.0, tick: int = -1,
-                 lead_ticks: int = 0) -> None:
+                 lead_ticks: int = 0, coasted: bool = False) -> None:
+        """One answered tick's solver figures. A coasted tick (flown on the last plan, no solve) has no
+        solve time: its solve_ms is NaN in the plan table and counts in `coasted_ticks` instead."""
         tr = self.track(drone_id)
+        tr.coasts += coasted
         tr.lead_max_ticks = max(tr.lead_max_ticks, lead_ticks)
         tr.lead_sum_ticks += lead_ticks
-        self.plans.append(np.array([tick, drone_id, solve_ms, float(ok),
+        self.plans.append(np.array([tick, drone_id, np.nan if coasted else solve_ms, float(ok),
                                     np.nan if tracking_error_m is None else tracking_error_m]))
         tr.plans += 1
         tr.failures += not ok
@@ -205,8 +214,9 @@ class RunMetrics:
             "planned_ahead_ticks": {key(i): {
                 "mean": round(tr[i].lead_sum_ticks / tr[i].plans, 3) if tr[i].plans else None,
                 "max": tr[i].lead_max_ticks} for i in ids},
-            "solve_ms": percentiles_ms(self.plans.column(PLAN_COLUMNS.index("solve_ms"))),
+            "solve_ms": percentiles_ms(_solved(self.plans.column(PLAN_COLUMNS.index("solve_ms")))),
             "qp_failures": int(sum(t.failures for t in tr.values())),
             "fallbacks": int(sum(t.fallbacks for t in tr.values())),
             "plans": int(sum(t.plans for t in tr.values())),
+            "coasted_ticks": int(sum(t.coasts for t in tr.values())),
         }

@@ -173,7 +173,8 @@ class RecorderNode:
             rec.log_scalars(msg.tick, msg.sim_time_s, dict(self.solve_ms), min_pairwise_distance(msg.position_m))
             self.solve_ms.clear()
         elif isinstance(msg, wire.Plan):
-            self.solve_ms[msg.drone_id] = msg.solve_ms
+            if not msg.coasted:  # (a coasted tick solved nothing)
+                self.solve_ms[msg.drone_id] = msg.solve_ms
             if msg.tick % self.plan_every:
                 return
             stages = msg.positions_m[np.minimum(msg.plane_stage, len(msg.positions_m) - 1)]

@@ -360,13 +360,14 @@ class Supervisor:
             tracking = float(np.linalg.norm(plan.positions_m[0] - plan.reference_m[0]))
         with self._metrics_lock:
             # the ticks answered since the agent's previous plan, then this one
-            for tick, (solve_ms, row_ok, row_tracking, slack_max, lead) in zip(plan.earlier_ticks, plan.earlier_stats):
+            for tick, (solve_ms, row_ok, row_tracking, slack_max, lead, coasted) in zip(plan.earlier_ticks,
+                                                                                        plan.earlier_stats):
                 self.metrics.add_plan(plan.drone_id, float(solve_ms), bool(row_ok), not row_ok, plan.goal_m,
                                       None if row_tracking < 0 else float(row_tracking), float(slack_max),
-                                      tick=int(tick), lead_ticks=int(lead))
+                                      tick=int(tick), lead_ticks=int(lead), coasted=bool(coasted))
             self.metrics.add_plan(plan.drone_id, plan.solve_ms, ok, not ok, plan.goal_m, tracking,
                                   float(plan.slack_m.max()) if len(plan.slack_m) else 0.0, tick=plan.tick,
-                                  lead_ticks=plan.lead_ticks)
+                                  lead_ticks=plan.lead_ticks, coasted=plan.coasted)
 
     def _on_event(self, _key: str, payload: bytes, attachment: bytes | None = None) -> None:
         try:
@@ -654,7 +655,7 @@ class Supervisor:
             **{k: m[k] for k in ("min_separation_m", "min_separation_pair", "separation_breaches", "reached_goal",
                                  "time_to_goal_s", "path_length_m", "final_position_m", "tracking_error_m", "slack_max_m",
                                  "planned_ahead_ticks", "solve_ms", "qp_failures",
-                                 "fallbacks", "plans")},
+                                 "fallbacks", "plans", "coasted_ticks")},
             "deadline_misses": world.get("deadline_misses"),
             "too_late_commands": world.get("too_late_commands"),
             "watchdog_trips": world.get("watchdog_trips", 0),

@@ -80,7 +80,7 @@ class RunDir:
     @property
     def states(self) -> Path:
         """states.npz: `states` (rows, 10) with `columns`; `separation` (ticks, 2) [sim_time_s, m];
-        `plans` (plans, 5) with `plan_columns`: tick, id, solve_ms, ok, tracking_error_m."""
+        `plans` (plans, 5) with `plan_columns`: tick, id, solve_ms (NaN: coasted, no solve), ok, tracking_error_m."""
         return self.path / "states.npz"
 
     @property

@@ -42,10 +42,11 @@ def test_the_default_neighbour_slots_are_the_scenarios():
     assert MpcSettings().max_neighbours == MpcConfig().max_neighbours
 
 
-def test_the_paper_pilot_differs_only_in_interface_rate_and_wake_prediction():
+def test_the_paper_pilot_differs_only_in_interface_rate_wake_prediction_and_coasting():
     paper, default = dataclasses.asdict(PilotConfig.paper()), dataclasses.asdict(PilotConfig())
     differ = {k for k in default if paper[k] != default[k]}
-    assert differ == {"dt_s", "interface", "predict_wakes"}
+    assert differ == {"dt_s", "interface", "predict_wakes", "coast"}
+    assert PilotConfig.paper().coast.max_ticks == 0 < PilotConfig().coast.max_ticks == MpcConfig().coast_ticks
     assert PilotConfig.paper().interface is ControlInterface.MOTORS and PilotConfig.paper().dt_s == 1 / 48
 
 

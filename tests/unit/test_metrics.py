@@ -123,3 +123,14 @@ def test_breaches_are_counted_against_the_radius_given_and_vectorised_for_64_dro
     assert s["separation_breaches"]["pair_ticks"] == int((expected < 0.3).sum())
     assert s["separation_breaches"]["worst_m"] == pytest.approx(expected.min(), abs=1e-4)
     assert s["min_separation_m"] == pytest.approx(expected.min(), abs=1e-4)
+
+
+def test_a_coasted_tick_counts_as_answered_but_not_as_a_solve():
+    m = RunMetrics()
+    for k in range(10):
+        m.add_plan(1, solve_ms=1.0 + k if k % 2 == 0 else 0.01, ok=True, fallback=False, tick=k, coasted=k % 2 == 1)
+    s = m.summary()
+    assert s["plans"] == 10 and s["coasted_ticks"] == 5
+    assert s["solve_ms"]["p50"] == pytest.approx(5.0) and s["solve_ms"]["max"] == 9.0  # the solves only
+    solve_ms = Table(m.plan_table(), RunMetrics.PLAN_COLUMNS).column("solve_ms")
+    assert np.isnan(solve_ms[1::2]).all() and np.isfinite(solve_ms[::2]).all()

@@ -541,7 +541,7 @@ def test_command_lags_need_one_entry_per_drone_and_plans_a_bounded_lead():
 
 
 def test_plans_carry_the_solver_figures_of_the_ticks_in_between():
-    earlier = np.array([[0.5, 1.0, 0.02, 0.0, 0.0], [0.7, 0.0, -1.0, 0.01, 1.0], [0.6, 1.0, 0.03, 0.0, 0.0]])
+    earlier = np.array([[0.5, 1.0, 0.02, 0.0, 0.0, 0.0], [0.7, 0.0, -1.0, 0.01, 1.0, 0.0], [0.02, 1.0, 0.03, 0.0, 0.0, 1.0]])
     plan = dataclasses.replace(make_plan(), earlier_ticks=np.array([96, 97, 98], np.int32), earlier_stats=earlier)
     back = wire.Plan.unpack(plan.pack())
     np.testing.assert_array_equal(back.earlier_ticks, [96, 97, 98])
@@ -551,7 +551,7 @@ def test_plans_carry_the_solver_figures_of_the_ticks_in_between():
         dataclasses.replace(make_plan(), earlier_ticks=np.array([96, 97], np.int32), earlier_stats=earlier)
     assert info.value.kind == "shape"
     with pytest.raises(wire.WireError):
-        dataclasses.replace(make_plan(), earlier_ticks=np.array([96], np.int32), earlier_stats=np.zeros((1, 4)))
+        dataclasses.replace(make_plan(), earlier_ticks=np.array([96], np.int32), earlier_stats=np.zeros((1, 5)))
 
 
 def test_a_plan_says_which_fallback_it_flies_as_a_field_of_its_own():

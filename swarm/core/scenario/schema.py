@@ -148,6 +148,11 @@ class MpcConfig:
     # with [world] aero: predict the neighbours' wakes over the horizon (agents.control.wake)
     predict_wakes: bool = True
     """Predict the neighbours' wakes (with [world] aero)."""
+    # a tick whose drone flies its last plan as predicted, tracks its reference and has its planes clear
+    # flies that plan on without a solve, at most this many in a row (agents.control.coast); 0: solve
+    # every tick
+    coast_ticks: int = 2
+    """Ticks in a row an agent may fly its last plan on without a solve; 0: solve every tick."""
 
 
 # The slowest control rate each interface flies: motor commands close the attitude through the bus
@@ -474,6 +479,7 @@ def _parse_mpc(raw: Any) -> MpcConfig:
         terminal_set=_check_bool(t.get("terminal_set"), t.key("terminal_set")),
         observer=_check_bool(t.get("observer"), t.key("observer")),
         predict_wakes=_check_bool(t.get("predict_wakes"), t.key("predict_wakes")),
+        coast_ticks=t.int("coast_ticks", _Range(0, 400)),
     )
 
 

@@ -40,7 +40,7 @@ MAX_SCENARIO_CHARS = 256 * 1024
 PLANES_EVERY_TICKS = 4  # an agent publishes its plan (with planes) on ticks divisible by this
 MAX_EARLIER_TICKS = 64  # a plan's `earlier_*` rows: the solver figures of the ticks since the last plan
 # the columns of a plan's `earlier_stats`: one row per answered tick since the agent's previous plan
-EARLIER_STATS_COLUMNS = ("solve_ms", "ok", "tracking_error_m", "slack_max_m", "lead_ticks")
+EARLIER_STATS_COLUMNS = ("solve_ms", "ok", "tracking_error_m", "slack_max_m", "lead_ticks", "coasted")
 MAX_LEAD_TICKS = 64  # how far past the answered tick a command may aim, and its planned rpm reach
 
 PATH_STATUSES = tuple(PathStatus)
@@ -260,6 +260,9 @@ class Plan(Message):
                                       default_factory=_empty(0, len(EARLIER_STATS_COLUMNS)))
     # what the drone flies instead when the solve was not accepted (FallbackKind), "" when it was
     fallback: str = _wire(_Str(choices=FALLBACK_KINDS), default="")
+    # this tick flew the agent's last plan on, moved by a tick, without a solve (solve_ms is then the
+    # time that took, and qp_iterations 0)
+    coasted: bool = _wire(_Bool(), default=False)
 
     def _check(self) -> None:
         if self.dt_s <= 0.0:
