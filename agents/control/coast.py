@@ -33,7 +33,10 @@ class CoastSettings:
     """... and its velocity by at most this (per axis)."""
     reference_m: float = 0.002
     """The reference window may differ from the last one, moved on by a tick, by at most this (per axis)."""
-    clearance_m: float = 0.02
+    # two drones closing at their top speed (1 m/s each) come 8 cm nearer in a tick at 24 Hz: a neighbour
+    # that leaves its relayed plan can take that much before the next tick's planes see it (with 2 cm, 64
+    # drones through one point came to 0.170 m, against 0.193 m solving every tick)
+    clearance_m: float = 0.08
     """Every active plane of this tick keeps the shifted plan at least this far on its own side."""
     arrival_m: float = 0.005
     """The shifted plan must end within this of the reference's last stage (per axis): a plan that does not
