@@ -92,6 +92,7 @@ class AgentNode:
         self.clock = Clock.LOCKSTEP
         # realtime: how late the commands reach the world, so the pilot plans for when they are flown
         self.latency = LatencyEstimator()
+        self._speed = 1.0  # realtime: the world clock's fraction of real time, as its states say
 
     # ---- bus callbacks -------------------------------------------------------------------------
 
@@ -330,13 +331,17 @@ class AgentNode:
             t0 = time.perf_counter()
             neighbours = self._neighbours(states)
             delay_ticks = self.clock.answer_lead_ticks
-            if self.clock == Clock.REALTIME and len(states.command_lag_ticks):
-                self.latency.observe(int(states.command_lag_ticks[rows[0]]), skipped_ticks=skipped_ticks)
-                delay_ticks = self.latency.ticks
+            late_ticks = 0
+            if self.clock == Clock.REALTIME:
+                if states.speed != self._speed:
+                    self._pace_solves(states.speed)
+                if len(states.command_lag_ticks):
+                    self.latency.observe(int(states.command_lag_ticks[rows[0]]), skipped_ticks=skipped_ticks)
+                    delay_ticks, late_ticks = self.latency.ticks, self.latency.late_ticks
             flown_wrench = self._flown(states, rows[0])
             t1 = time.perf_counter()
             c1 = time.thread_time()
-            step = self.pilot.step(states.tick, x0, neighbours, delay_ticks, flown_wrench)
+            step = self.pilot.step(states.tick, x0, neighbours, delay_ticks, flown_wrench, late_ticks)
             self.maybe_replan(x0)
             t2 = time.perf_counter()
             c2 = time.thread_time()
@@ -349,6 +354,13 @@ class AgentNode:
             timing[4] += time.thread_time() - c2
             timing[5] += 1
         return ExitCode.WORLD_GONE if self.world_lost else ExitCode.OK
+
+    def _pace_solves(self, speed: float) -> None:
+        """The world's clock runs at `speed` of real time (0: paced by the answers): a solve may take
+        that much longer in wall time."""
+        self._speed = speed
+        budget_s = self.pilot.config.mpc.time_limit_s
+        self.pilot.controller.mpc.time_limit_s = None if budget_s is None or speed <= 0.0 else budget_s / speed
 
     def _flown(self, states: wire.DroneStates, row: int) -> np.ndarray | None:
         """What the world flew in the step before these states, as this agent's model input (None
@@ -410,6 +422,7 @@ class AgentNode:
             slack_m=result.slack[stage - 1, slot] if len(stage) else np.zeros(0),
             solve_ms=float(result.solve_ms), qp_iterations=int(result.iterations), status=result.status[:64],
             fallback="" if result.ok else str(result.fallback or ""), coasted=result.coasted,
+            lateness_s=step.lateness_s,
             goal_m=self.pilot.goal_m, reference_m=step.reference_m, lead_ticks=step.lead_ticks,
             earlier_ticks=earlier_ticks, earlier_stats=earlier_stats))
 

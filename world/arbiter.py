@@ -28,6 +28,7 @@ from swarm.core.command_buffer import MAX_DELAY_TICKS, CommandBuffer
 from swarm.core.hold import GUARD_BRAKE_MPS2, GUARD_HEIGHT_M, GUARD_LOOKAHEAD_S
 from swarm.core.scenario import MAX_FAULT_DELAY_MS
 from swarm.core.vehicle import CF2X
+from world.hold_point import HOLD_LOOKAHEAD_S, hold_point, predicted_positions
 
 COMMAND_DEADLINE_S = 2.0  # lockstep: the longest the world waits for a tick's answers (wall clock)
 # An agent whose last command is older than this goes to hover-hold (and is no longer waited for):
@@ -156,6 +157,8 @@ class Slot:
     first_command_tick: int = -1  # the tick its first flown command since it (re)joined aims at
     key: bytes = b""  # its agent's key (swarm.protocol.auth): what it sends carries this key's tag
     guard_since_s: float = 0.0  # when the ground guard caught it
+    place_hold: bool = False  # just held: its hold point is chosen clear of the others at the next decide()
+    hold_choice: str = ""  # which (world.hold_point.HOLD_CHOICES), for the event and the tests
 
 
 @dataclass(frozen=True)
@@ -239,7 +242,8 @@ class Arbiter:
     def __init__(self, contains: Callable[[tuple[float, ...]], bool], control_dt_s: float,
                  hang_timeout_s: float = HANG_TIMEOUT_S, max_rpm: float = CF2X.max_rpm,
                  warm_up_answers: int = WARM_UP_ANSWERS, interface: ControlInterface = ControlInterface.MOTORS,
-                 join_clearance_m: float = 0.0, scenario_starts: dict[int, np.ndarray] | None = None):
+                 join_clearance_m: float = 0.0, scenario_starts: dict[int, np.ndarray] | None = None,
+                 hold_volume_m: tuple[np.ndarray, np.ndarray] | None = None, hold_keep_m: float = 0.0):
         self.contains = contains  # whether a start position lies inside the world's bounds
         self.control_dt_s = control_dt_s
         # how late (world ticks past the tick answered) a command may come and still be taken
@@ -252,7 +256,13 @@ class Arbiter:
         self.interface = interface  # the run's: how a drone is held before its agent has said otherwise
         self.join_clearance_m = join_clearance_m  # a new drone keeps this far from every other (0: no rule)
         self.scenario_starts = {} if scenario_starts is None else dict(scenario_starts)
+        # a held drone's hold point lies in this volume (lower, upper corners) and keeps hold_keep_m from the
+        # others' predicted positions where it can (world.hold_point); 0: held where it is, as it was
+        self.hold_volume_m = (np.full(3, -np.inf), np.full(3, np.inf)) if hold_volume_m is None else hold_volume_m
+        self.hold_keep_m = hold_keep_m
+        self._lookahead_ticks = max(1, round(HOLD_LOOKAHEAD_S / control_dt_s))
         self.watchdog_reports: list[Report] = []  # of the last decide(): attitude loops out of setpoints
+        self._hang_base_s = hang_timeout_s  # at 1x real time (set_speed scales them)
         self.hang_timeout_s = hang_timeout_s
         self.hang_grace_s = min(ANSWER_GRACE_S, hang_timeout_s)
         self.warm_up_answers = warm_up_answers  # answers an agent may give slowly after it joins
@@ -263,6 +273,13 @@ class Arbiter:
         self._asked: tuple[int, float] = (-1, 0.0)  # lockstep: the tick awaited, and when it was asked
         self._unanswered: set[int] = set()  # lockstep: the drones awaited at the ask that have not answered
         self._slowest_answer_s = np.zeros(SLOW_ANSWER_WINDOW_TICKS)  # per tick (ring): its slowest answer
+
+    def set_speed(self, speed: float) -> None:
+        """A realtime clock at `speed` of real time: an agent has 1 / speed times as long to answer
+        before it counts as silent (the lateness hold counts ticks: it scales by itself)."""
+        scale = 1.0 / speed if speed > 0.0 else 1.0
+        self.hang_timeout_s = self._hang_base_s * scale
+        self.hang_grace_s = min(ANSWER_GRACE_S, self._hang_base_s) * scale
 
     # ---- messages ---------------------------------------------------------------------------------
 
@@ -624,6 +641,8 @@ class Arbiter:
         self.open_tick = tick + 1
         self.watchdog_reports = []
         flights: list[Flight] = []
+        if any(s.place_hold for s in self.slots.values()):
+            self._place_holds(tick, ids, state12)
         for row, drone_id in enumerate(ids):
             slot = self.slots[int(drone_id)]
             flown = slot.state is SlotState.FLOWN
@@ -655,6 +674,32 @@ class Arbiter:
         return flights
 
     # ---- helpers ----------------------------------------------------------------------------------
+
+    def _place_holds(self, tick: int, ids: np.ndarray, state12: np.ndarray) -> None:
+        """The hold points of the drones just held, clear of where the others are going to be: a held
+        one's hold point, a flown one's relayed trajectory (else its velocity now held), in turn, so
+        that drones held at once keep apart."""
+        steps = self._lookahead_ticks
+        predicted = predicted_positions(state12[:, :3], state12[:, 3:6], steps, self.control_dt_s)
+        slots = [self.slots[int(i)] for i in ids]
+        for row, slot in enumerate(slots):
+            if slot.state is not SlotState.FLOWN and slot.hold_position_m is not None and not slot.place_hold:
+                predicted[:, row] = slot.hold_position_m
+            elif slot.state is SlotState.FLOWN and slot.trajectory_m is not None and slot.trajectory_tick >= 0:
+                k = np.clip(tick - slot.trajectory_tick + np.arange(steps + 1), 0, len(slot.trajectory_m) - 1)
+                predicted[:, row] = slot.trajectory_m[k]
+        lower, upper = self.hold_volume_m
+        for row, slot in enumerate(slots):
+            if not slot.place_hold:
+                continue
+            slot.place_hold = False
+            if slot.state is SlotState.FLOWN:
+                continue  # given back meanwhile
+            others = np.delete(predicted, row, axis=1)
+            point, slot.hold_choice = hold_point(state12[row, :3], state12[row, 3:6], others, self.hold_keep_m,
+                                                 lower, upper)
+            slot.hold_position_m = point
+            predicted[:, row] = point
 
     def _planned_point(self, slot: Slot, tick: int) -> tuple[np.ndarray, np.ndarray] | None:
         """Where the agent's latest predicted trajectory puts its drone at `tick`, and how fast it moves
@@ -688,6 +733,7 @@ class Arbiter:
         else:
             slot.hold_position_m = state[:3].copy()
             slot.hold_yaw_rad = float(state[_YAW])
+            slot.place_hold = self.hold_keep_m > 0.0
         return Report(EventKind(reason), slot.drone_id, text, fault=True)
 
     def _resume(self, slot: Slot, tick: int, text: str) -> Report:

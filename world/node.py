@@ -31,15 +31,21 @@ from swarm.protocol.bus import Bus, BusError
 from swarm.shell.process import ProcessShell, control_handler, router_config, run_profiled, service_parser, states_queue_batches
 from swarm.shell.runtime import OncePerKind, write_json_atomic
 from world.aero import aero_params
-from world.arbiter import COMMAND_DEADLINE_S, HANG_TIMEOUT_S, Arbiter, HoverAt, Report
+from world.arbiter import COMMAND_DEADLINE_S, HANG_TIMEOUT_S, Arbiter, HoverAt, Report, SlotState
 from world.link_faults import DelayLine, LinkFaults
+from world.pace import RealtimePace, SpeedGovernor
 from world.physics import PhysicsWorld
-from world.ticks import ContactEdges, Phase, describe_contact, due_wall_s, duration_reached, tick_phases
+from world.ticks import ContactEdges, Phase, describe_contact, duration_reached, tick_phases
 
 log = logging.getLogger(Role.WORLD)
 
 # The events after which drones.json is rewritten: a drone came, went or lost its agent.
 ROSTER_KINDS = frozenset({EventKind.JOIN, EventKind.REJOIN, EventKind.LEAVE, EventKind.AGENT_LOST})
+
+# A held drone's hold point keeps this many safety radii from the others' predicted positions where it can,
+# and this far inside the flight volume (world.hold_point)
+HOLD_KEEP_RADII = 2.0
+HOLD_INSET_M = 0.1
 
 # A join waits this long for the agent's liveliness token to be seen, then is refused without it.
 JOIN_TOKEN_WAIT_S = 1.0
@@ -78,9 +84,13 @@ class WorldNode:
         self.wait_for = wait_for
         self.join_timeout_s = join_timeout_s
         self.command_deadline_s = command_deadline_s
+        lower, upper = (np.array(corner, float) for corner in w.bounds)
+        lower[2] = w.flight_floor_m
         self.arbiter = Arbiter(w.contains, self.control_dt_s, hang_timeout_s, interface=scenario.mpc.interface,
                                join_clearance_m=scenario.mpc.safety_radius_m,
-                               scenario_starts={d.id: np.array(d.start, float) for d in scenario.drones})
+                               scenario_starts={d.id: np.array(d.start, float) for d in scenario.drones},
+                               hold_volume_m=(lower + HOLD_INSET_M, upper - HOLD_INSET_M),
+                               hold_keep_m=HOLD_KEEP_RADII * scenario.mpc.safety_radius_m)
         self._positions: tuple[np.ndarray, np.ndarray] = (np.zeros(0, np.int64), np.zeros((0, 3)))  # last states
         self.physics = PhysicsWorld(physics_hz=w.physics_hz, bounds=w.bounds, aero=w.aero,
                                     aero_params=aero_params(w.wake_strength))
@@ -105,8 +115,15 @@ class WorldNode:
         self.link_faults = LinkFaults.from_scenario(scenario)
         self._delay_line = DelayLine("link-faults") if self.link_faults.faults else None
         self._contacts = ContactEdges()
+        # realtime: at [world] speed, or the one the machine holds (world.pace)
+        self.governor = SpeedGovernor(self.control_dt_s, w.speed, drones=len(scenario.drones))
+        self.pace = RealtimePace(self.control_dt_s, self.governor.speed)
+        self._tick_started_s = 0.0
+        self._misses_before = 0  # the arbiter's deadline misses before this tick's judgement
         # what the phases of one tick hand on to each other (world.ticks)
         self._wall_start_s = 0.0  # realtime: when time started
+        self._end_wall_s = 0.0  # when it stopped
+        self._paced_from = (0, 0.0)  # realtime: the tick and wall time the wall-clock pacing started at
         self._asked_wall_s = 0.0  # when the states of the tick last asked went out
         self._state12 = np.zeros((0, 12))
         self._ids = np.zeros(0, dtype=np.int64)
@@ -354,7 +371,8 @@ class WorldNode:
             tick=self.tick, sim_time_s=self.tick * self.control_dt_s, ids=st.ids, position_m=st.position,
             quaternion_xyzw=st.quaternion, euler_rad=st.euler, velocity_mps=st.velocity,
             body_rates_radps=st.body_rates, mode=modes, trajectories_m=trajectories, trajectory_tick=ticks,
-            command_lag_ticks=lags, rpm_flown=self.physics.all_rpm(), setpoints_flown=self.physics.all_setpoints())
+            command_lag_ticks=lags, rpm_flown=self.physics.all_rpm(), setpoints_flown=self.physics.all_setpoints(),
+            speed=self.governor.wire_speed(self.tick) if self.clock is Clock.REALTIME else 1.0)
         # one tag per drone, in the order of `ids`, with its agent's key: each agent can tell these
         # states are the world's, and none can make states another agent would take
         # (and one more, the last, with the run's service key for its recorder and supervisor)
@@ -430,12 +448,39 @@ class WorldNode:
 
     def _run_tick(self) -> bool:
         """One tick's phases in the clock's order; False when a stop came while it waited (the tick
-        then ends there, unstepped)."""
-        for phase in tick_phases(self.clock, self.tick):
+        then ends there, unstepped). A realtime world measuring its speed (world.pace) ticks as lockstep."""
+        measuring = self.clock is Clock.REALTIME and self.governor.measuring(self.tick)
+        self._tick_started_s = time.monotonic()
+        self._misses_before = self.arbiter.counts.deadline_misses
+        for phase in tick_phases(Clock.LOCKSTEP if measuring else self.clock, self.tick):
             self._run_phase(phase)
             if phase.waits and self.stop.is_set():
                 return False
+        if self.clock is Clock.REALTIME:
+            self._govern_speed()
         return True
+
+    def _govern_speed(self) -> None:
+        """Realtime, after each tick: tell the governor how it went, and follow a change of speed."""
+        with self.lock:
+            flown = sum(s.state is SlotState.FLOWN and s.agent_alive for s in self.arbiter.slots.values())
+            missed = self.arbiter.counts.deadline_misses - self._misses_before
+        before = self.governor.speed
+        was_measuring = self.governor.measuring(self.tick)
+        line = self.governor.tick_done(self.tick, time.monotonic() - self._tick_started_s, flown, missed)
+        if was_measuring and not self.governor.measuring(self.tick + 1) or self.governor.speed != before:
+            now = time.monotonic()
+            if was_measuring:
+                self.pace.speed = self.governor.speed
+                self.pace.start(now, self.tick + 1)
+                self._paced_from = (self.tick + 1, now)
+            else:
+                self.pace.change(self.tick + 1, self.governor.speed, now)
+            with self.lock:
+                self.arbiter.set_speed(self.governor.speed)
+        if line:
+            log.warning("%s", line)
+            self._event(EventKind.SPEED, -1, line)
 
     def _run_phase(self, phase: Phase) -> None:
         """Carry out one phase of the tick (world.ticks says which, in which order)."""
@@ -453,7 +498,7 @@ class WorldNode:
         elif phase is Phase.COLLECT:
             self._collect_commands(self.tick, self._asked_wall_s)
         elif phase is Phase.WAIT_DUE:
-            due_s = due_wall_s(self._wall_start_s, self.tick, self.control_dt_s)
+            due_s = self.pace.due_wall_s(self.tick)
             with self.lock:
                 self.commands_changed.wait_for(self.stop.is_set, timeout=max(0.0, due_s - time.monotonic()))
                 self._report(self.arbiter.judge_realtime(self.tick, time.monotonic(), self._state_of))
@@ -468,12 +513,17 @@ class WorldNode:
         self._event(EventKind.WORLD_STARTED, -1, f"world up: {self.clock} clock, {self.scenario.world.physics_hz} Hz physics")
         started = self._wait_for_agents()
         self._wall_start_s = time.monotonic()
+        self.pace.start(self._wall_start_s)
+        self._paced_from = (0, 0.0 if self.governor.measuring(0) else self._wall_start_s)  # tick, wall s
+        with self.lock:
+            self.arbiter.set_speed(self.governor.speed)
         while started and not self.stop.is_set() and self._run_tick():
             self.tick += 1
             self.stats.ticks = self.tick
             if duration_reached(self.tick, self.control_dt_s, self.duration_s):
                 self.stop_reason = StopReason.DURATION
                 break
+        self._end_wall_s = time.monotonic()
         self._event(EventKind.WORLD_STOPPED, -1, f"world stopped at tick {self.tick}: {self.stop_reason or 'stopped'}")
         if not self.stop.is_set():  # it stopped by itself: say so before its token vanishes (no "world lost")
             shutdown = wire.Control(command=ControlCommand.SHUTDOWN, reason=self.stop_reason)
@@ -513,7 +563,18 @@ class WorldNode:
                 "contacts": self.stats.contacts, "faults": [f.to_json() for f in self.stats.faults], "joins": counts.joins,
                 "leaves": counts.leaves, "rejected_messages": dict(self.rejected.counts),
                 "losses": self._loss_counts(),
+                "speed": self._speed_summary(),
                 "stop_reason": str(self.stop_reason)}
+
+    def _speed_summary(self) -> dict | None:
+        """Realtime: the speed flown (world.pace); None for the stepped clocks."""
+        if self.clock is not Clock.REALTIME:
+            return None
+        first_tick, first_wall_s = self._paced_from
+        if not first_wall_s:
+            return self.governor.summary(0.0, 0.0)
+        wall_s = (self._end_wall_s or time.monotonic()) - first_wall_s
+        return self.governor.summary((self.tick - first_tick) * self.control_dt_s, wall_s)
 
 
 def build_parser():

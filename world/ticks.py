@@ -51,11 +51,6 @@ def tick_phases(clock: Clock, tick: int) -> tuple[Phase, ...]:
     return phases
 
 
-def due_wall_s(wall_start_s: float, tick: int, control_dt_s: float) -> float:
-    """Realtime: the wall-clock time (time.monotonic) by which tick `tick` must have been stepped."""
-    return wall_start_s + (tick + 1) * control_dt_s
-
-
 def duration_reached(ticks_done: int, control_dt_s: float, duration_s: float | None) -> bool:
     """Whether a run of duration_s (None: unbounded) is over after ticks_done ticks."""
     return duration_s is not None and ticks_done * control_dt_s >= duration_s - DURATION_TOLERANCE_S

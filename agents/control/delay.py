@@ -18,16 +18,19 @@ from swarm.core.vehicle import N_INPUTS, N_STATES, LinearModel
 
 
 class LatencyEstimator:
-    """The command delay d [ticks] to plan for: the largest lag the world reported over a short window,
-    or none while this agent is itself falling behind.
+    """The command delay d [ticks] to plan for, and the lateness left over that the plan cannot undo.
 
     A lag is the world tick at which a command arrived minus the state tick it answers (0: in time for
     its own tick). The largest recent lag rather than a mean: planning a tick too far ahead costs a
     little prediction error, a tick too short costs a command that misses the tick it was planned for.
     But an agent that skips states (its machine is too busy to answer every tick) has lags that are
-    jitter, not a delay of the link: predicting across them made every plan start from a wrong guess
-    and, measured with 8 agents on 2 cores, put drones on the ground. It then plans from the state it
-    measured, and the world bridges what it misses.
+    jitter, not a delay of the link: predicting across the largest of them made every plan start from
+    a wrong guess and, measured with 8 agents on 2 cores, put drones on the ground. It then plans
+    ahead by the smallest recent lag only, the lateness every one of its recent commands had.
+
+    What the planned lead does not cover (`late_ticks`: the largest recent lag beyond it, or the most
+    states skipped in a row) is lateness the pilot must be careful about instead (agents.control.pilot:
+    wider planes, a slower reference).
     """
 
     def __init__(self, window_ticks: int = 24, max_ticks: int = MAX_DELAY_TICKS):
@@ -37,6 +40,7 @@ class LatencyEstimator:
         self.window_ticks = window_ticks
         self._lags = np.zeros(window_ticks, dtype=np.int64)
         self._next = 0
+        self._skips = np.zeros(window_ticks, dtype=np.int64)  # the states skipped before each answer
         self._busy_for = 0  # observations left before skipped states are forgotten
 
     def observe(self, lag_ticks: int, skipped_ticks: int = 0) -> None:
@@ -48,12 +52,24 @@ class LatencyEstimator:
             self._busy_for -= 1
         if lag_ticks >= 0:
             self._lags[self._next] = min(int(lag_ticks), self.max_ticks)
+            self._skips[self._next] = min(max(int(skipped_ticks), 0), self.max_ticks)
             self._next = (self._next + 1) % len(self._lags)
 
     @property
-    def ticks(self) -> int:
-        return 0 if self._busy_for else int(self._lags.max())
+    def busy(self) -> bool:
+        """Whether this agent skipped states within the last window."""
+        return self._busy_for > 0
 
+    @property
+    def ticks(self) -> int:
+        """The lead to plan for."""
+        return int(self._lags.min()) if self._busy_for else int(self._lags.max())
+
+    @property
+    def late_ticks(self) -> int:
+        """How many ticks later than planned for a command of this agent may reach the world, or how
+        many ticks in a row the world recently had to fly without a fresh one (skipped states), if more."""
+        return max(int(self._lags.max()) - self.ticks, int(self._skips.max()))
 
 class InputSchedule:
     """The deviation inputs this agent expects the world to fly at each coming tick.

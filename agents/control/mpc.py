@@ -143,6 +143,9 @@ class Mpc:
         self._coasted = 0  # ticks flown on the last solution since it was solved (its warm start shifts by them too)
         self._clean = False  # the last plan was accepted with its box and planes as they are: it may be coasted on
         self._solver_ran = False  # OSQP has solved once (its first solve's time includes its setup)
+        # the wall-clock budget of a solve (None: none); a realtime clock that runs slower gives more
+        self.time_limit_s: float | None = settings.time_limit_s
+        self._limit_in_solver = False  # the solver holds a time limit from an earlier solve
 
     def set_advance(self, stages: int) -> None:
         """How many control ticks the next solve's stage 0 lies after the previous one's (1 unless a
@@ -438,9 +441,13 @@ class Mpc:
         """(result, status, iterations): max_iter iterations, extended when still unfinished, all within
         the time limit (if any) counted from started_s (perf_counter)."""
         # (not the solver's first solve: OSQP counts its setup, the factorisation, into that one's time)
-        limit_s = self.settings.time_limit_s if self._solver_ran else None
+        limit_s = self.time_limit_s if self._solver_ran else None
         if limit_s is not None:
             self.solver.update_settings(time_limit=max(limit_s - (time.perf_counter() - started_s), 1e-4))
+            self._limit_in_solver = True
+        elif self._limit_in_solver:
+            self.solver.update_settings(time_limit=_NO_TIME_LIMIT_S)
+            self._limit_in_solver = False
         res = self._osqp.solve()
         self._solver_ran = True
         status = str(res.info.status)

@@ -64,6 +64,10 @@ class PilotConfig:
     """Predict the neighbours' wakes over the horizon as a known disturbance (agents.control.wake)."""
     coast: CoastSettings = field(default_factory=CoastSettings)
     """When a tick flies the last plan on without a solve (agents.control.coast)."""
+    late_pace_per_tick: float = 0.5
+    """A late agent's reference moves at 1 / (1 + this * its late ticks) of its speed."""
+    max_late_ticks: int = MAX_DELAY_TICKS
+    """Lateness beyond this many ticks is taken as this many (the world holds such an agent's drone)."""
 
     @classmethod
     def paper(cls, **changes) -> PilotConfig:
@@ -95,6 +99,7 @@ class PilotStep:
     # (N+1, 3) predicted positions from the state's tick on
     trajectory_m: np.ndarray = field(default_factory=lambda: _NO_TRAJECTORY)
     tick: int = 0  # the state's tick
+    lateness_s: float = 0.0  # how much later than planned the command may be flown: what the planes grew for
 
     @property
     def lead_ticks(self) -> int:
@@ -190,13 +195,17 @@ class Pilot:
                             planes.active, ego_m[1:], rule.clearance_m)
 
     def step(self, tick: int, state: np.ndarray, neighbours: Neighbours | list[NeighbourTrack], delay_ticks: int = 0,
-             flown_wrench: np.ndarray | None = None) -> PilotStep:
+             flown_wrench: np.ndarray | None = None, late_ticks: int = 0) -> PilotStep:
         """state: (12,) measured at `tick`; neighbours: what is known of the others at this tick;
         delay_ticks: how many ticks late the command will be flown (agents.control.delay). With a delay the
         MPC plans from the state predicted for tick + delay_ticks (with the inputs already sent).
         flown_wrench: (4,) what was really flown from tick - 1 to tick, if the plant says (the
-        disturbance estimate must not take a late command or a hold for a disturbance)."""
+        disturbance estimate must not take a late command or a hold for a disturbance).
+        late_ticks: how much later than that the command may be flown (an agent falling behind): the
+        planes grow by what a neighbour covers meanwhile, and the reference slows down."""
         mpc = self.controller.mpc
+        late = min(max(int(late_ticks), 0), self.config.max_late_ticks)
+        lateness_s = late * self.config.dt_s
         d = min(max(int(delay_ticks), 0), MAX_DELAY_TICKS, self.n - 1)
         disturbance = None
         if self.observer is not None:
@@ -206,7 +215,8 @@ class Pilot:
                 self.observer.flown(flown_wrench - self.model.params.hover_input)
             self.observer.update(state)
             disturbance = self.observer.step_term
-        y_all, v_all = self.tracker.window(state[POS], self.n + d)
+        pace = 1.0 / (1.0 + self.config.late_pace_per_tick * late) if late else 1.0
+        y_all, v_all = self.tracker.window(state[POS], self.n + d, pace)
         x_plan = state
         if d:
             ahead = predict_ahead(self.model, state, self.schedule, tick, d, disturbance, out=self._ahead)
@@ -217,7 +227,7 @@ class Pilot:
         ego = mpc.ego_guess(x_plan, self._ego_guess)
         if self.config.predict_wakes and not isinstance(neighbours, Neighbours):
             neighbours = Neighbours.from_tracks(neighbours)
-        planes = self.planes.build(self.drone_id, ego, tick + d, neighbours, lead_ticks=d)
+        planes = self.planes.build(self.drone_id, ego, tick + d, neighbours, lead_ticks=d, lateness_s=lateness_s)
         window = y_all[d:]
         coast = self._may_coast(x_plan, window, ego, planes)
         self._last_window[:] = window
@@ -262,4 +272,4 @@ class Pilot:
             trajectory[:d] = ahead[:d, POS]
         trajectory[d:] = result.states[: self.n + 1 - d, POS]
         return PilotStep(result=result, command=command, planes=planes, reference_m=y_all[d:], aim_tick=tick + d,
-                         command_ahead=command_ahead, trajectory_m=trajectory, tick=tick)
+                         command_ahead=command_ahead, trajectory_m=trajectory, tick=tick, lateness_s=lateness_s)

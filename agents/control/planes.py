@@ -9,7 +9,8 @@ head-on pair slides past instead of deadlocking.
 A *cooperative* neighbour (one that shares a fresh plan and applies the same rule) takes half of the
 margin: the plane passes r/2 from the midpoint of the two predicted positions (buffered Voronoi cell).
 Any other neighbour gets the whole margin r from its predicted position. Either way the margin grows
-by v_max * age of the neighbour's data, since it may have moved that far unseen.
+by v_max * age of the neighbour's data, since it may have moved that far unseen, and by what it can
+cover while this drone's command is late (`lateness_s`: |v| t + a t^2 / 2 at its speed now).
 """
 
 from __future__ import annotations
@@ -19,11 +20,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarm.core.scenario import MpcConfig
-from swarm.core.vehicle import MAX_SPEED_MPS
+from swarm.core.vehicle import CF2X, MAX_SPEED_MPS, MAX_TILT_RAD
 
 _RUN_DEFAULTS = MpcConfig()  # a scenario's [mpc] defaults: the library's too
 SLOT_RANKS = ("approach", "distance")  # PlaneSettings.slot_rank
 PLAN_FRESH_TICKS = 6  # a neighbour's plan older than this is not used (it is treated as uncooperative)
+# how fast a neighbour's velocity may change while this drone's command is late: what its tilt limit gives
+LATE_ACCEL_MPS2 = CF2X.gravity_mps2 * float(np.tan(MAX_TILT_RAD))
 
 
 @dataclass
@@ -263,9 +266,12 @@ class PlaneBuilder:
         tick_now: int,
         neighbours: Neighbours | list[NeighbourTrack],
         lead_ticks: int = 0,
+        lateness_s: float = 0.0,
     ) -> PlaneSet:
         """ego_predicted_m: (N+1, 3) the ego drone's own best guess of its positions at ticks tick_now..;
-        lead_ticks: how far tick_now lies past the caller's present (planning ahead is no data age)."""
+        lead_ticks: how far tick_now lies past the caller's present (planning ahead is no data age);
+        lateness_s: how much later than planned this drone's command may be flown (its agent falls behind):
+        every margin grows by what the neighbour can cover meanwhile."""
         st = self.settings
         planes = PlaneSet.empty(self.n_stages, self.n_slots, self.scale)
         if not isinstance(neighbours, Neighbours):
@@ -305,7 +311,11 @@ class PlaneBuilder:
         planes.anchors_scaled[:, slots] = np.where(coop, 0.5 * (ego + others), others)
         age_s = np.maximum(0.0, age_ticks - st.expected_lag_ticks) * self.dt_s
         margin = np.where(cooperative, 0.5 * st.safety_radius_m, st.safety_radius_m)
-        planes.margins_m[:, slots] = (margin + st.max_speed_mps * age_s)[None, :]
+        margin = margin + st.max_speed_mps * age_s
+        if lateness_s > 0.0:
+            speed = _norms(neighbours.velocities_mps[order], axis=1)
+            margin = margin + speed * lateness_s + 0.5 * LATE_ACCEL_MPS2 * lateness_s * lateness_s
+        planes.margins_m[:, slots] = margin[None, :]
         planes.active[:, slots] = True
         return planes
 

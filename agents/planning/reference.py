@@ -87,22 +87,42 @@ class ReferenceTracker:
         self.reference = reference
         self.max_lag_m = max_lag_m
         self.index = 0
+        self._fraction = 0.0  # progress past `index`, in samples (a slowed reference)
         self._positions = np.empty((0, 3))
         self._velocities = np.empty((0, 3))
 
-    def window(self, position_m: np.ndarray, n_stages: int) -> tuple[np.ndarray, np.ndarray]:
+    def window(self, position_m: np.ndarray, n_stages: int, pace: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
         """(n_stages+1, 3) reference positions and velocities from the current progress on (one call
-        per control tick: progress moves at most one sample per call)."""
+        per control tick: progress moves at most one sample per call). pace < 1 slows the reference
+        (an agent that falls behind): progress moves on by that fraction of a sample per call, the
+        window spans pace samples a stage and its velocities are scaled by it."""
         ref = self.reference
         last = len(ref.positions_m) - 1
+        slow = pace < 1.0
         if self.index < last and self._advances(position_m):
-            self.index += 1
+            if slow or self._fraction:
+                self._fraction += max(pace, 0.0)
+                whole = int(self._fraction)
+                self.index = min(self.index + whole, last)
+                self._fraction -= whole
+                if self.index >= last:
+                    self._fraction = 0.0
+            else:
+                self.index += 1
         if self._positions.shape[0] != n_stages + 1:
             self._positions = np.empty((n_stages + 1, 3))
             self._velocities = np.empty((n_stages + 1, 3))
-        idx = np.minimum(self.index + np.arange(n_stages + 1), last)
-        np.take(ref.positions_m, idx, axis=0, out=self._positions)
-        np.take(ref.velocities_mps, idx, axis=0, out=self._velocities)
+        if not slow and not self._fraction:
+            idx = np.minimum(self.index + np.arange(n_stages + 1), last)
+            np.take(ref.positions_m, idx, axis=0, out=self._positions)
+            np.take(ref.velocities_mps, idx, axis=0, out=self._velocities)
+            return self._positions, self._velocities
+        at = np.minimum(self.index + self._fraction + pace * np.arange(n_stages + 1), last)
+        lower = np.floor(at).astype(np.int64)
+        upper = np.minimum(lower + 1, last)
+        w = (at - lower)[:, None]
+        self._positions[:] = (1.0 - w) * ref.positions_m[lower] + w * ref.positions_m[upper]
+        self._velocities[:] = pace * ((1.0 - w) * ref.velocities_mps[lower] + w * ref.velocities_mps[upper])
         return self._positions, self._velocities
 
     def _advances(self, position_m: np.ndarray) -> bool:

@@ -145,11 +145,12 @@ def parse_aero(text: str) -> list[bool | None]:
 
 
 def run_one(n_drones: int, duration_s: float, clock: str, root: Path, flight: Flight = DEFAULT_FLIGHTS[0],
-            aero: bool | None = None, floor: bool = False) -> dict:
+            aero: bool | None = None, floor: bool = False, speed: float | str | None = None) -> dict:
     """aero: the world's aerodynamics on or off (None: the scenario's default); floor: also fly the same
-    drones in one process on one core (swarm.analysis.floor) and add floor_* and distribution_overhead."""
+    drones in one process on one core (swarm.analysis.floor) and add floor_* and distribution_overhead;
+    speed: a realtime clock's (None: the scenario's, 1)."""
     scenario = with_overrides(circle_swap(n_drones), clock=clock, duration_s=duration_s,
-                              interface=flight.interface, control_hz=flight.control_hz, aero=aero)
+                              interface=flight.interface, control_hz=flight.control_hz, aero=aero, speed=speed)
     run_id = new_run_id()
     probe: TickingProbe | None = None
 
@@ -186,6 +187,7 @@ def run_one(n_drones: int, duration_s: float, clock: str, root: Path, flight: Fl
         # the share of answered ticks flown on the last plan without a solve (agents.control.coast)
         "coasted_share": round(s["coasted_ticks"] / s["plans"], 3) if s.get("plans") else None,
         "deadline_misses": s["deadline_misses"],
+        "speed": s.get("speed"),  # realtime: the speed flown and its changes (world.pace)
         "deadline_miss_rate": round(s["deadline_misses"] / (ticks * n_drones), 5) if s["deadline_misses"] is not None else None,
         "collisions": s["collisions"],
         "min_separation_m": s["min_separation_m"],
@@ -214,7 +216,7 @@ def run_one(n_drones: int, duration_s: float, clock: str, root: Path, flight: Fl
 
 def run(counts: list[int], duration_s: float, clock: str = "lockstep", progress=None,
         flights: tuple[Flight, ...] | list[Flight] = DEFAULT_FLIGHTS, aero: list[bool | None] | None = None,
-        floor: bool = False) -> dict:
+        floor: bool = False, speed: float | str | None = None) -> dict:
     results = []
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as tmp:
         for flight in flights:
@@ -223,7 +225,7 @@ def run(counts: list[int], duration_s: float, clock: str = "lockstep", progress=
                     if progress:
                         said = "" if with_aero is None else f", aero {'on' if with_aero else 'off'}"
                         progress(f"{n} drones, {flight.label}{said}, {duration_s:g} s simulated, {clock}")
-                    results.append(run_one(n, duration_s, clock, Path(tmp), flight, with_aero, floor))
+                    results.append(run_one(n, duration_s, clock, Path(tmp), flight, with_aero, floor, speed))
     return {"results": results}
 
 

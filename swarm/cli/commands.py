@@ -11,7 +11,7 @@ import threading
 import time
 from pathlib import Path
 
-from swarm.core.choices import Viewer
+from swarm.core.choices import Clock, Viewer
 from swarm.recording.viewer import WebViewer, rerun_executable, start_native_viewer
 from swarm.shell.runtime import RUNS_DIR, RunDir, UsageError, latest_run
 
@@ -45,6 +45,11 @@ def _resolve_scenario(args):
         changes = {}
         if args.clock:
             changes["clock"] = args.clock
+        speed = getattr(args, "speed", None)
+        if speed is not None:
+            if (args.clock or scenario.world.clock) != Clock.REALTIME:
+                raise UsageError("swarm up: --speed needs --clock realtime (the stepped clocks wait for every answer)")
+            changes["speed"] = speed
         if args.duration:
             changes["duration_s"] = args.duration
         return with_overrides(scenario, **changes) if changes else scenario
@@ -128,6 +133,13 @@ def _print_summary(console, s: dict, run_dir: RunDir) -> None:
     restarts = ", ".join(f"{r['process']} ({r['exit']})" for r in s.get("restarts", []))
     if restarts:
         console.print(f"restarted: {restarts}")
+    speed = s.get("speed")
+    if speed:
+        changes = "; ".join(f"{c['speed']:g}x from t={c['t_s']:g} s" for c in speed["changes"])
+        console.print(f"realtime speed {speed['setting']}: flew {speed['flown']}x real time"
+                      + (f" ({changes})" if changes else ""), markup=False)
+        if speed["admission"]:
+            console.print(f"[yellow]{speed['admission']}[/]")
     late = sorted({f["id"] for f in s.get("faults", []) if f.get("kind") == "agent_late"})
     if late:
         console.print(f"[yellow]realtime: the agents of drone(s) {', '.join(map(str, late))} could not keep up on this "

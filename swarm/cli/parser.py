@@ -12,7 +12,7 @@ from swarm.analysis import montecarlo
 from swarm.analysis.executor import LOCAL, PROCESSES
 from swarm.analysis.sweeps import BUILDERS
 from swarm.core.choices import AgentSignal, Clock, ControlInterface, ExitCode, Heights, Layout, Viewer
-from swarm.shell.args import drone_id, endpoint, non_negative_int, positive_float, positive_int, vec3
+from swarm.shell.args import drone_id, endpoint, non_negative_int, positive_float, positive_int, speed, vec3
 from swarm.shell.runtime import UsageError
 
 UP_DRONES = 4  # `swarm up` without --scenario: a circle swap of this many drones
@@ -64,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
                          f"to the antipode), {Layout.SPHERE} (each through the centre to its antipode) or "
                          f"{Layout.GRID_SWAP} (two facing grids flying through each other; even --drones)")
     up.add_argument("--clock", choices=[c.value for c in Clock], default=None)
+    up.add_argument("--speed", type=speed, default=None, metavar="auto|S",
+                    help="realtime: fly at S (0.05..1) of real time, or auto: measure what this machine holds over "
+                         "the first 2 s and fly that, slower whenever agents fall behind (default: the scenario's, 1)")
     up.add_argument("--duration", type=positive_float, default=None, help="simulated seconds to run")
     up.add_argument("--until-done", action="store_true", help="stop when every drone reached its goal")
     up.add_argument("--viewer", nargs="?", const=Viewer.NATIVE.value, choices=[v.value for v in Viewer], default=None,
@@ -155,6 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--drones", default="1,4,16", help="comma-separated drone counts")
     sw.add_argument("--duration", type=positive_float, default=10.0)
     sw.add_argument("--clock", choices=[c.value for c in Clock], default=Clock.LOCKSTEP.value)
+    sw.add_argument("--speed", type=speed, default=None, metavar="auto|S",
+                    help="with --clock realtime: the fraction of real time to fly at, or auto (default 1)")
     sw.add_argument("--interface", default=f"{ControlInterface.MOTORS}@48,{ControlInterface.ATTITUDE}@24",
                     metavar="INTERFACE@HZ,...",
                     help="what the agents send and how often, each flown at every drone count (default %(default)s)")
@@ -236,7 +241,10 @@ def _bench_swarm(args) -> int:
         raise UsageError(f"swarm bench swarm: --aero: {err}") from None
     plot = _png_path("swarm", args.plot)
     progress = _progress(args)
-    result = bench_swarm.run(counts, args.duration, args.clock, progress, flights, aero, floor=args.floor)
+    if args.speed is not None and args.clock != Clock.REALTIME:
+        raise UsageError("swarm bench swarm: --speed needs --clock realtime")
+    result = bench_swarm.run(counts, args.duration, args.clock, progress, flights, aero, floor=args.floor,
+                             speed=args.speed)
     if plot is not None:
         bench_swarm.plot(result["results"], plot)
     _print_json(result, args)

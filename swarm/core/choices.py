@@ -119,6 +119,7 @@ class EventKind(enum.StrEnum):
     GROUND_GUARD = "ground_guard"
     WATCHDOG = "watchdog"  # an attitude loop ran out of setpoints: levelled and held along its plan
     RESUME = "resume"
+    SPEED = "speed"  # the realtime clock changed speed, or the machine cannot keep up at the one set (world.pace)
     RESTART = "restart"
     FAULT_INJECTED = "fault_injected"
     WORLD_STARTED = "world_started"

@@ -13,6 +13,7 @@ Definitions (also in docs/design.md, "The summary's fields"):
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -91,6 +92,9 @@ class RunMetrics:
     states: RowSpool = field(default_factory=lambda: RowSpool(len(STATE_COLUMNS)))
     plans: RowSpool = field(default_factory=lambda: RowSpool(len(PLAN_COLUMNS)))
     separation: RowSpool = field(default_factory=lambda: RowSpool(len(SEPARATION_COLUMNS)))
+    # how much later than planned the agents expected their commands to be flown, per published plan
+    # (agents.control.pilot: what their planes grew for), as counts per value (few values: ticks of dt)
+    lateness_counts: Counter = field(default_factory=Counter)
 
     def track(self, drone_id: int) -> DroneTrack:
         if drone_id not in self.drones:
@@ -149,10 +153,13 @@ class RunMetrics:
 
     def add_plan(self, drone_id: int, solve_ms: float, ok: bool, fallback: bool, goal_m=None,
                  tracking_error_m: float | None = None, slack_max_m: float = 0.0, tick: int = -1,
-                 lead_ticks: int = 0, coasted: bool = False) -> None:
+                 lead_ticks: int = 0, coasted: bool = False, lateness_s: float | None = None) -> None:
         """One answered tick's solver figures. A coasted tick (flown on the last plan, no solve) has no
-        solve time: its solve_ms is NaN in the plan table and counts in `coasted_ticks` instead."""
+        solve time: its solve_ms is NaN in the plan table and counts in `coasted_ticks` instead.
+        lateness_s: a published plan's (the ticks between plans do not say)."""
         tr = self.track(drone_id)
+        if lateness_s is not None:
+            self.lateness_counts[round(float(lateness_s), 4)] += 1
         tr.coasts += coasted
         tr.lead_max_ticks = max(tr.lead_max_ticks, lead_ticks)
         tr.lead_sum_ticks += lead_ticks
@@ -219,4 +226,14 @@ class RunMetrics:
             "fallbacks": int(sum(t.fallbacks for t in tr.values())),
             "plans": int(sum(t.plans for t in tr.values())),
             "coasted_ticks": int(sum(t.coasts for t in tr.values())),
+            "lateness_planned_s": self._lateness(),
         }
+
+    def _lateness(self) -> dict:
+        """{p50, max} of the lateness the published plans were made for (None without plans)."""
+        if not self.lateness_counts:
+            return {"p50": None, "max": None}
+        values = sorted(self.lateness_counts)
+        counts = np.cumsum([self.lateness_counts[v] for v in values])
+        median = values[int(np.searchsorted(counts, 0.5 * counts[-1]))]
+        return {"p50": median, "max": values[-1]}

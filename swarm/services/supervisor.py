@@ -367,7 +367,7 @@ class Supervisor:
                                       tick=int(tick), lead_ticks=int(lead), coasted=bool(coasted))
             self.metrics.add_plan(plan.drone_id, plan.solve_ms, ok, not ok, plan.goal_m, tracking,
                                   float(plan.slack_m.max()) if len(plan.slack_m) else 0.0, tick=plan.tick,
-                                  lead_ticks=plan.lead_ticks, coasted=plan.coasted)
+                                  lead_ticks=plan.lead_ticks, coasted=plan.coasted, lateness_s=plan.lateness_s)
 
     def _on_event(self, _key: str, payload: bytes, attachment: bytes | None = None) -> None:
         try:
@@ -655,10 +655,11 @@ class Supervisor:
             **{k: m[k] for k in ("min_separation_m", "min_separation_pair", "separation_breaches", "reached_goal",
                                  "time_to_goal_s", "path_length_m", "final_position_m", "tracking_error_m", "slack_max_m",
                                  "planned_ahead_ticks", "solve_ms", "qp_failures",
-                                 "fallbacks", "plans", "coasted_ticks")},
+                                 "fallbacks", "plans", "coasted_ticks", "lateness_planned_s")},
             "deadline_misses": world.get("deadline_misses"),
             "too_late_commands": world.get("too_late_commands"),
             "watchdog_trips": world.get("watchdog_trips", 0),
+            "speed": world.get("speed"),  # realtime: the speed flown (world.pace); None for the stepped clocks
             "faults": verdict.faults,
             "rejected_messages": world.get("rejected_messages", {}),
             "losses": world.get("losses", {}),

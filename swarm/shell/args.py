@@ -53,6 +53,23 @@ def drone_id(text: str) -> int:
     return value
 
 
+def speed(text: str) -> float | str:
+    """--speed: "auto" or a fraction of real time (swarm.core.scenario.parse_speed)."""
+    from swarm.core.scenario import parse_speed
+
+    try:
+        return parse_speed(_number(text))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _number(text: str) -> float | str:
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
 def endpoint(text: str) -> str:
     if not text.startswith(ENDPOINT_SCHEMES) or ":" not in text:
         raise argparse.ArgumentTypeError(f"expected a Zenoh endpoint like tcp/127.0.0.1:7447, got {text!r}")

@@ -17,26 +17,29 @@ from swarm.core.vehicle import ANG, POS, RATE, LinearModel
 DT = 1.0 / 48.0
 
 
-def test_latency_is_the_largest_recent_lag_and_none_while_the_agent_skips_states():
+def test_latency_is_the_largest_recent_lag_and_the_smallest_while_the_agent_skips_states():
     est = LatencyEstimator(window_ticks=4, max_ticks=3)
-    assert est.ticks == 0
+    assert est.ticks == 0 and est.late_ticks == 0
     est.observe(-1)  # nothing arrived yet: no information
     assert est.ticks == 0
     for lag in (0, 2, 0, 1):
         est.observe(lag)
-    assert est.ticks == 2
+    assert est.ticks == 2 and est.late_ticks == 0  # planned for: nothing late beyond it
     est.observe(9)
     assert est.ticks == 3  # capped
     for _ in range(4):
         est.observe(1)
     assert est.ticks == 1  # the old lags left the window
     est.observe(2, skipped_ticks=3)  # a busy agent: its lags are jitter, not a slow link
-    assert est.ticks == 0
-    for _ in range(3):
+    # the smallest recent lag (every command had at least that); 2 - 1 late, and 3 states skipped in a row
+    assert est.busy and est.ticks == 1 and est.late_ticks == 3
+    est.observe(0)
+    assert est.ticks == 0 and est.late_ticks == 3  # one command came in time: nothing to plan ahead for
+    for _ in range(2):
         est.observe(2)
-    assert est.ticks == 0  # still within a window of the skip
+    assert est.busy and est.ticks == 0  # still within a window of the skip
     est.observe(2)
-    assert est.ticks == 2
+    assert not est.busy and est.ticks == 2 and est.late_ticks == 0  # the skip has left the window
     with pytest.raises(ValueError):
         LatencyEstimator(window_ticks=0)
 

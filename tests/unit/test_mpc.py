@@ -269,7 +269,7 @@ def test_a_solve_out_of_time_flies_a_bounded_command_and_the_next_goes_on_from_i
     target = steady_reference(ctl.n, [1.0, 0.0, 1.0])
     assert ctl.solve(hover_state([0.0, 0.0, 1.0]), target).ok
     # knocked 0.4 m aside: the last plan is far from consistent, and there is no time to mend it
-    ctl.settings = MpcSettings(max_neighbours=0, time_limit_s=1e-7)
+    ctl.time_limit_s = 1e-7  # (what a realtime agent sets as its clock's speed changes)
     ctl.counters = type(ctl.counters)()
     x0 = hover_state([0.0, 0.4, 1.0])
     r = ctl.solve(x0, target)
@@ -277,8 +277,10 @@ def test_a_solve_out_of_time_flies_a_bounded_command_and_the_next_goes_on_from_i
     assert np.all(np.isfinite(r.wrench)) and np.all(r.wrench[:1] >= 0.0)
     assert ctl.counters.by_status == {"run time limit reached": 1} and ctl.counters.failures == 1
     # with time to spare, the same problem is solved from there
-    ctl.settings = MpcSettings(max_neighbours=0, time_limit_s=1.0)
+    ctl.time_limit_s = 1.0
     assert ctl.solve(x0, target).ok
+    ctl.time_limit_s = None  # paced by the answers: no limit at all (the solver's own is taken off)
+    assert ctl.solve(x0, target).ok and ctl.counters.by_status.get("run time limit reached") == 1
 
 
 def test_the_first_solve_is_not_cut_by_the_time_limit_which_would_count_the_solvers_setup():

@@ -3,7 +3,7 @@
 import pytest
 
 from swarm.core.choices import Clock, ContactKind
-from world.ticks import ContactEdges, Phase, describe_contact, due_wall_s, duration_reached, tick_phases
+from world.ticks import ContactEdges, Phase, describe_contact, duration_reached, tick_phases
 
 P = Phase
 
@@ -35,11 +35,6 @@ def test_every_clock_flies_after_its_answers_and_checks_contacts_after_the_step(
     assert len(waits) == 1 and waits[0] < phases.index(P.APPLY)
     assert phases[-3:] == (P.APPLY, P.STEP_PHYSICS, P.CHECK_CONTACTS)
     assert phases[0] is P.ADMIT and len(set(phases)) == len(phases)
-
-
-def test_a_realtime_tick_is_due_one_period_after_its_start():
-    assert due_wall_s(100.0, 0, 0.25) == 100.25
-    assert due_wall_s(100.0, 3, 0.25) == 101.0
 
 
 def test_a_timed_run_stops_at_the_first_tick_at_its_duration_despite_rounding():

@@ -44,6 +44,9 @@ MAX_FAULT_DELAY_MS = 10_000.0
 # Every predicted position of a drone's MPC stays this far above the floor of world.bounds (the ground):
 # a dive to dodge a neighbour, flown late on a loaded machine, otherwise ends on the ground.
 FLOOR_CLEARANCE_M = 0.25
+# [world] speed: a realtime clock runs at this fraction of real time, or finds the one the machine holds
+SPEED_AUTO = "auto"
+MIN_SPEED = 0.05  # slower than this is no longer realtime flight: use a stepped clock
 
 
 class ScenarioError(ValueError):
@@ -70,6 +73,10 @@ class WorldConfig:
     """Control ticks per second: each agent answers every one."""
     clock: Clock = Clock.LOCKSTEP
     """lockstep, pipelined or realtime (swarm.core.choices.Clock)."""
+    # realtime: a tick every control_dt_s / speed of wall time; "auto" measures the swarm's tick cost
+    # over the first seconds and flies at what the machine holds (world.pace); stepped clocks ignore it
+    speed: float | str = 1.0
+    """The realtime clock's fraction of real time (MIN_SPEED..1), or "auto"."""
     duration_s: float | None = None
     """Sim time after which the run stops, None: until stopped (or done)."""
     bounds: Bounds = DEFAULT_BOUNDS
@@ -87,6 +94,16 @@ class WorldConfig:
     @property
     def physics_dt_s(self) -> float:
         return 1.0 / self.physics_hz
+
+    @property
+    def auto_speed(self) -> bool:
+        """Whether the realtime clock finds its own speed."""
+        return self.speed == SPEED_AUTO
+
+    @property
+    def start_speed(self) -> float:
+        """The realtime clock's speed at the start (1 for "auto", which measures before it chooses)."""
+        return 1.0 if self.auto_speed else float(self.speed)
 
     @property
     def control_dt_s(self) -> float:
@@ -454,12 +471,32 @@ def _parse_world(raw: Any) -> WorldConfig:
         physics_hz=physics_hz,
         control_hz=control_hz,
         clock=t.choice("clock", Clock, "clock"),
+        speed=_check_speed(t.get("speed"), t.key("speed")),
         duration_s=t.optional_num("duration_s", _Range(0, 86400, lo_open=True)),
         bounds=_parse_bounds(t.get("bounds"), t.key("bounds")),
         obstacles=tuple(_parse_obstacle(o, f"{t.key('obstacles')}[{i}]") for i, o in enumerate(obstacles)),
         aero=_check_bool(t.get("aero"), t.key("aero")),
         wake_strength=t.num("wake_strength", _Range(0, 10)),
     )
+
+
+def parse_speed(value: Any) -> float | str:
+    """A realtime clock's speed (the command line's --speed): "auto", or a number in [MIN_SPEED, 1];
+    ValueError with the reason otherwise."""
+    try:
+        return _check_speed(value, "speed")
+    except _Invalid as err:
+        raise ValueError(err.reason) from None
+
+
+def _check_speed(value: Any, path: str) -> float | str:
+    if value == SPEED_AUTO:
+        return SPEED_AUTO
+    number = None if isinstance(value, str) else _finite_float(value)
+    if number is None or not MIN_SPEED <= number <= 1.0:
+        raise _Invalid(path, f'must be "{SPEED_AUTO}" or a number in [{_num(MIN_SPEED)}, 1] (the fraction of real '
+                             f"time), got {_show(value)}")
+    return number
 
 
 def _parse_mpc(raw: Any) -> MpcConfig:

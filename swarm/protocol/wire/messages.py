@@ -100,6 +100,10 @@ class DroneStates(Message):
     # attitude loop flew in that step (an attitude_command's, or the hover-hold's); zeros for a drone
     # flown by motor_command
     setpoints_flown: np.ndarray = _wire(_Array(_F64, (_N_SETPOINTS_FLOWN, 4)), default_factory=_empty(0, 4))
+    # realtime: the fraction of real time the world's clock runs at (a tick every control_dt_s / speed of
+    # wall time; agents scale their wall-clock solve budget by it); 0 while it is paced by the answers
+    # (the measuring start of `--speed auto`); realtime only
+    speed: float = _wire(_Float(nonneg=True), default=1.0)
 
     def _check(self) -> None:
         if self.trajectories_m.shape[0] not in (0, self.ids.shape[0]):
@@ -263,6 +267,9 @@ class Plan(Message):
     # this tick flew the agent's last plan on, moved by a tick, without a solve (solve_ms is then the
     # time that took, and qp_iterations 0)
     coasted: bool = _wire(_Bool(), default=False)
+    # how much later than its lead the agent expected this command to be flown (it falls behind): its
+    # planes grew by what a neighbour covers in that time, and its reference slowed (agents.control.pilot)
+    lateness_s: float = _wire(_Float(nonneg=True), default=0.0)
 
     def _check(self) -> None:
         if self.dt_s <= 0.0:
