@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.control.config import PLANES_SHOWN_WITHIN_M, pilot_config
-from agents.control.delay import LatencyEstimator
+from agents.control.delay import LatencyEstimator, SolveBudget
 from agents.control.pilot import Pilot
 from agents.control.planes import Neighbours, as_upper_bounds
 from agents.flags import add_agent_arguments
@@ -92,7 +92,7 @@ class AgentNode:
         self.clock = Clock.LOCKSTEP
         # realtime: how late the commands reach the world, so the pilot plans for when they are flown
         self.latency = LatencyEstimator()
-        self._speed = 1.0  # realtime: the world clock's fraction of real time, as its states say
+        self._budget: SolveBudget | None = None  # realtime: the wall-clock budget of a solve (from the join)
 
     # ---- bus callbacks -------------------------------------------------------------------------
 
@@ -162,6 +162,8 @@ class AgentNode:
         if self.scenario.mpc.terminal_set:
             config = dataclasses.replace(config, terminal_set=cached_terminal_set(config))
         self.pilot = Pilot(self.drone_id, self.start_m, self.goal_m, config)
+        if self.clock == Clock.REALTIME:
+            self._budget = SolveBudget(config.mpc.time_limit_s)
         self.mixer = self.pilot.model.mixer
         self.flies_attitude = self.pilot.model.interface is ControlInterface.ATTITUDE
         self.request_path()
@@ -332,9 +334,10 @@ class AgentNode:
             neighbours = self._neighbours(states)
             delay_ticks = self.clock.answer_lead_ticks
             late_ticks = 0
-            if self.clock == Clock.REALTIME:
-                if states.speed != self._speed:
-                    self._pace_solves(states.speed)
+            budget = self._budget
+            if budget is not None:
+                budget.set_speed(states.speed)
+                self.pilot.controller.mpc.time_limit_s = budget.limit_s
                 if len(states.command_lag_ticks):
                     self.latency.observe(int(states.command_lag_ticks[rows[0]]), skipped_ticks=skipped_ticks)
                     delay_ticks, late_ticks = self.latency.ticks, self.latency.late_ticks
@@ -354,13 +357,6 @@ class AgentNode:
             timing[4] += time.thread_time() - c2
             timing[5] += 1
         return ExitCode.WORLD_GONE if self.world_lost else ExitCode.OK
-
-    def _pace_solves(self, speed: float) -> None:
-        """The world's clock runs at `speed` of real time (0: paced by the answers): a solve may take
-        that much longer in wall time."""
-        self._speed = speed
-        budget_s = self.pilot.config.mpc.time_limit_s
-        self.pilot.controller.mpc.time_limit_s = None if budget_s is None or speed <= 0.0 else budget_s / speed
 
     def _flown(self, states: wire.DroneStates, row: int) -> np.ndarray | None:
         """What the world flew in the step before these states, as this agent's model input (None

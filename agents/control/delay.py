@@ -112,3 +112,26 @@ def predict_ahead(model: LinearModel, state: np.ndarray, schedule: InputSchedule
         if step_term is not None:
             out[k + 1] += step_term
     return out
+
+
+class SolveBudget:
+    """The wall-clock budget of a realtime agent's solve: a share of the control period at the clock's
+    speed (a clock at half speed gives twice the wall time; paced by the answers, none at all).
+
+    Tried and dropped: stretching it by this agent's wall time per CPU time (its slice of a machine with
+    more agents than cores). Fewer solves ran out of time (16-81 against ~290 in a realtime swap16), but
+    the longer solves made the commands later, the late agents more careful and slower, and the misses
+    grew three- to sevenfold: one run of two did not arrive in 30 s.
+    """
+
+    def __init__(self, base_s: float | None):
+        self.base_s = base_s  # None: no budget (the stepped clocks)
+        self.speed = 1.0
+
+    def set_speed(self, speed: float) -> None:
+        """The world's clock runs at `speed` of real time (0: paced by the answers)."""
+        self.speed = speed
+
+    @property
+    def limit_s(self) -> float | None:
+        return None if self.base_s is None or self.speed <= 0.0 else self.base_s / self.speed
