@@ -3,7 +3,7 @@
 Pure numpy. A held drone used to hover at the point where it was held: at speed it overshoots that
 point and comes back, and nothing kept it from its neighbours, held or flown. Now the world picks,
 from a few candidates, the hold point that stays farthest from where the others are going to be:
-- "brake": where it comes to rest braking along its velocity now (the last plan's direction);
+- "brake": where it comes to rest braking along its velocity now (swarm.core.hold.BRAKE_MPS2);
 - "here": where it is (back against its velocity);
 - "climb" and "descend": the brake point one step up or down, inside the flight volume.
 The first candidate, in that order, that keeps `keep_m` from every other drone's predicted positions
@@ -16,16 +16,11 @@ from __future__ import annotations
 
 import numpy as np
 
-HOLD_BRAKE_MPS2 = 2.0  # a gentle stop: the hover-hold brakes well within this at the speeds flown
+from swarm.core.hold import brake_point
+
 HOLD_LOOKAHEAD_S = 1.0  # how far ahead the others' predictions are looked at
 HOLD_STEP_M = 0.4  # the climb or descent of those candidates: two safety radii
 HOLD_CHOICES = ("brake", "here", "climb", "descend")
-
-
-def brake_point(position_m: np.ndarray, velocity_mps: np.ndarray, brake_mps2: float = HOLD_BRAKE_MPS2) -> np.ndarray:
-    """(3,) where a drone at position_m moving at velocity_mps comes to rest braking at brake_mps2."""
-    speed = float(np.linalg.norm(velocity_mps))
-    return np.asarray(position_m, float) + np.asarray(velocity_mps, float) * speed / (2.0 * brake_mps2)
 
 
 def hold_point(position_m: np.ndarray, velocity_mps: np.ndarray, others_m: np.ndarray, keep_m: float,

@@ -468,7 +468,7 @@ class WorldNode:
         before = self.governor.speed
         was_measuring = self.governor.measuring(self.tick)
         line = self.governor.tick_done(self.tick, time.monotonic() - self._tick_started_s, flown, missed)
-        if was_measuring and not self.governor.measuring(self.tick + 1) or self.governor.speed != before:
+        if (was_measuring and not self.governor.measuring(self.tick + 1)) or self.governor.speed != before:
             now = time.monotonic()
             if was_measuring:
                 self.pace.speed = self.governor.speed

@@ -19,7 +19,7 @@ from agents.control.ots import TargetSelector
 from agents.control.planes import PlaneSet
 from agents.control.qp import MpcProblem, MpcSettings
 from swarm.core.choices import FallbackKind
-from swarm.core.hold import HoverHold
+from swarm.core.hold import HoverHold, brake_path, brake_point
 from swarm.core.lqr import Lqr
 from swarm.core.vehicle import ANG, N_INPUTS, N_STATES, POS, VEL, LinearModel
 
@@ -33,6 +33,9 @@ TERMINAL_SET_TOLERANCE = 1e-3
 _OUT_OF_TIME = "run time limit reached"  # OSQP's statuses
 _OUT_OF_BUDGET = {"maximum iterations reached", _OUT_OF_TIME}
 _NO_TIME_LIMIT_S = 1e10  # OSQP's "off" (it takes no 0)
+# A failed solve's previous plan that leans more than this into one of this tick's planes is not flown
+# shifted: the drone brakes instead (Mpc._fallback)
+BRAKE_LEAN_M = 0.02
 COASTED = "coasted"  # the status of a step flown on the last plan without a solve (`Mpc.coast`)
 _SHIFT_MIN_CHANGE = 1e-3  # (QP units: m, m/s, rad, scaled inputs) below this a shifted warm start is not made
 
@@ -98,6 +101,7 @@ class MpcCounters:
     fallbacks: int = 0
     refactorisations: int = 0
     box_relaxed: int = 0  # solves repeated with the state box soft
+    brakes: int = 0  # fallbacks that braked: the previous plan would have crossed this tick's planes
     planes_relaxed: int = 0  # hard-constrained solves whose planes were soft (drones already inside the margin)
     terminal_checked: int = 0  # accepted solves with a terminal set ...
     terminal_outside: int = 0  # ... whose last stage was outside it (beyond TERMINAL_SET_TOLERANCE)
@@ -325,7 +329,7 @@ class Mpc:
         self._clean = False
         if status not in _ACCEPTED or z is None or not np.isfinite(z).all():
             self.counters.failures += 1
-            result = self._fallback(x0, status, t0, iterations, refactored)
+            result = self._fallback(x0, status, t0, iterations, refactored, planes)
             if status != _OUT_OF_TIME or z is None or not np.isfinite(z).all():
                 self._warm_start_from(result)
             # else the next solve goes on from where the clock stopped this one (a starved agent
@@ -432,6 +436,31 @@ class Mpc:
             out_x[i] = self.model.a @ out_x[i - 1] + self.model.b @ inputs[-1] + self._last_w
         return out_x, out_u
 
+    def _crosses(self, planes: PlaneSet, states: np.ndarray, age: int) -> bool:
+        """Whether the plan `states` (N+1, 12), shifted by `age` stages (its last stage held), leans more
+        than BRAKE_LEAN_M into any of this tick's active planes."""
+        active = planes.active
+        if not active.any():
+            return False
+        idx = np.minimum(np.arange(1, self.n + 1) + age, self.n)
+        reach = np.einsum("nkd,nd->nk", planes.world_coefficients(planes.normals_scaled), states[idx][:, POS])
+        return bool(np.any(reach[active] < planes.offsets(planes.normals_scaled)[active] - BRAKE_LEAN_M))
+
+    def _brake(self, x0: np.ndarray, status: str, t0: float, iterations: int, refactored: bool) -> MpcResult:
+        """The brake fallback: an LQR hold at where braking along the velocity stops the drone, its
+        prediction the braking path."""
+        n = self.n
+        path = brake_path(x0[POS], x0[VEL], np.arange(n + 1) * self.model.dt_s)
+        wrench = self.model.realised(self.hold.wrench(x0, brake_point(x0[POS], x0[VEL]), yaw_rad=0.0))
+        states = np.zeros((n + 1, N_STATES))
+        states[:, POS] = path
+        states[1:, VEL] = np.diff(path, axis=0) / self.model.dt_s
+        states[0] = x0
+        self.counters.brakes += 1
+        return MpcResult(status=status, ok=False, fallback=FallbackKind.BRAKE, wrench=wrench, states=states,
+                         inputs=np.zeros((n, N_INPUTS)), slack=np.zeros((n, self.k_slots)),
+                         solve_ms=(time.perf_counter() - t0) * 1e3, iterations=iterations, refactored=refactored)
+
     def _leaving_box(self, x0: np.ndarray) -> bool:
         """Whether the state, or where it coasts in one step, is outside the state box."""
         coast = (self.model.a @ x0)[self.qp.box_index]
@@ -494,13 +523,19 @@ class Mpc:
     def _saturated_wrench(self, du: np.ndarray) -> np.ndarray:
         return self.model.realised(self.model.params.hover_input + du)
 
-    def _fallback(self, x0: np.ndarray, status: str, t0: float, iterations: int, refactored: bool) -> MpcResult:
-        """A safe command when the QP gave nothing usable: the previous plan shifted, else LQR hold."""
+    def _fallback(self, x0: np.ndarray, status: str, t0: float, iterations: int, refactored: bool,
+                  planes: PlaneSet | None = None) -> MpcResult:
+        """A safe command when the QP gave nothing usable: the previous plan shifted, else LQR hold; and
+        when the previous plan would cross this tick's planes (it was made against older ones: a starved
+        agent's solves run out of time tick after tick), an LQR hold where braking stops the drone."""
         self.counters.fallbacks += 1
         self._steps_since_plan += self._advance
         age = self._steps_since_plan
         n = self.n
-        if self._last_inputs is not None and self._last_states is not None and age < n and np.isfinite(x0).all():
+        shifted = self._last_inputs is not None and self._last_states is not None and age < n and np.isfinite(x0).all()
+        if shifted and planes is not None and self._crosses(planes, self._last_states, age):
+            return self._brake(x0, status, t0, iterations, refactored)
+        if shifted:
             # the plan's input for now, corrected by the LQR gain for how far the drone is off the plan:
             # open loop, an unstable attitude would drift off for the whole rest of the horizon
             du = self._last_inputs[age] - self.lqr.k @ (x0 - self._last_states[age])

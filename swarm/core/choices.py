@@ -198,6 +198,7 @@ class FallbackKind(enum.StrEnum):
 
     SHIFTED = "shifted"  # the previous plan, one tick on
     HOLD = "hold"  # an LQR position hold where the drone is
+    BRAKE = "brake"  # the previous plan would cross this tick's planes: an LQR hold where braking stops the drone
 
 
 class ControlCommand(enum.StrEnum):

@@ -31,6 +31,28 @@ GUARD_BRAKE_MPS2 = 4.0  # PyBullet, motors at 48 Hz: the hold stops 1.7 m/s in 0
 # (0.05 cost a 32-drone swap 2 cm of separation in-process, 0.02 none: the chord is conservative already)
 GROUND_APPROACH_MARGIN_M = 0.02
 
+# A drone brought to a stop (an agent's brake fallback, the world's hold of a drone it takes over) comes to
+# rest where braking at this deceleration along its velocity brings it: gentle, and well within what the
+# hover-hold does at the speeds flown
+BRAKE_MPS2 = 2.0
+
+
+def brake_path(position_m: np.ndarray, velocity_mps: np.ndarray, times_s: np.ndarray,
+               brake_mps2: float = BRAKE_MPS2) -> np.ndarray:
+    """(len(times_s), 3) positions of a drone braking to rest at brake_mps2 along its velocity; the last
+    row of a long enough time span is where it stops."""
+    velocity = np.asarray(velocity_mps, float)
+    speed = float(np.linalg.norm(velocity))
+    t = np.minimum(np.asarray(times_s, float), speed / brake_mps2)[:, None]
+    direction = velocity / speed if speed > 0.0 else np.zeros(3)
+    return np.asarray(position_m, float)[None, :] + velocity[None, :] * t - 0.5 * brake_mps2 * t * t * direction[None, :]
+
+
+def brake_point(position_m: np.ndarray, velocity_mps: np.ndarray, brake_mps2: float = BRAKE_MPS2) -> np.ndarray:
+    """(3,) where a drone at position_m moving at velocity_mps comes to rest braking at brake_mps2."""
+    speed = float(np.linalg.norm(velocity_mps))
+    return np.asarray(position_m, float) + np.asarray(velocity_mps, float) * speed / (2.0 * brake_mps2)
+
 
 def ground_approach(max_descent_mps: float) -> tuple[float, float]:
     """(k s, h m): a plan whose every stage keeps z + k vz >= floor + h is never caught by the ground guard.

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from swarm.core.choices import HoldReason
+from swarm.core.hold import BRAKE_MPS2, brake_path, brake_point
 from world.arbiter import Arbiter, HoverAt, SlotState
-from world.hold_point import HOLD_BRAKE_MPS2, HOLD_STEP_M, brake_point, hold_point, predicted_positions
+from world.hold_point import HOLD_STEP_M, hold_point, predicted_positions
 
 LOWER, UPPER = np.array([-2.0, -2.0, 0.35]), np.array([2.0, 2.0, 2.4])
 KEEP = 0.4
@@ -13,7 +14,9 @@ KEEP = 0.4
 
 def test_a_moving_drone_holds_where_braking_brings_it_to_rest():
     point = brake_point(np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]))
-    assert point == pytest.approx([1.0 / (2 * HOLD_BRAKE_MPS2), 0.0, 1.0])
+    assert point == pytest.approx([1.0 / (2 * BRAKE_MPS2), 0.0, 1.0])
+    path = brake_path(np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.linspace(0.0, 2.0, 41))
+    assert path[-1] == pytest.approx(point) and np.all(np.diff(path[:, 0]) >= 0.0)  # slows down, never back
     point, choice = hold_point(np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.zeros((1, 0, 3)), KEEP,
                                LOWER, UPPER)
     assert choice == "brake" and point[0] > 0.0

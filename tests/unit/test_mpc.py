@@ -5,6 +5,7 @@ from agents.control.mpc import Mpc, OutputMpc, RegularMpc, steady_reference
 from agents.control.planes import NeighbourTrack, PlaneBuilder
 from agents.control.qp import MpcSettings, plane_stages, slack_blocks
 from agents.planning.reference import polyline_reference
+from swarm.core.hold import BRAKE_MPS2
 from swarm.core.vehicle import CF2X, POS, VEL, LinearModel, NonlinearQuadrotor
 
 DT = 1 / 48
@@ -153,6 +154,28 @@ def test_a_failed_solve_reports_its_status_and_falls_back_to_the_shifted_plan_th
         kinds.append(r.fallback)
     assert kinds[0] == "shifted" and kinds[-1] == "hold"
     assert ctl.counters.failures == ctl.n + 2
+
+
+def test_a_failed_solve_whose_last_plan_crosses_this_ticks_planes_brakes_instead_of_flying_it():
+    """A starved agent's solves run out of time tick after tick: its last plan, made before a neighbour
+    turned up ahead, is not flown on into that neighbour."""
+    model = LinearModel.hover(DT)
+    ctl = Mpc(model, MpcSettings(max_neighbours=2))
+    x0 = hover_state([0.0, 0.0, 1.0])
+    x0[3] = 1.0  # at 1 m/s along x, planned on to x = 1 m
+    ahead = steady_reference(ctl.n, np.array([1.0, 0.0, 1.0]))
+    assert ctl.solve(x0, ahead).ok
+    builder = PlaneBuilder(ctl.n, ctl.k_slots, DT)
+    clear = builder.build(0, ctl.ego_guess(x0), 1, [NeighbourTrack(1, np.array([0.0, 1.5, 1.0]), np.zeros(3), 1)])
+    blocking = builder.build(0, ctl.ego_guess(x0), 1, [NeighbourTrack(1, np.array([0.45, 0.0, 1.0]), np.zeros(3), 1)])
+    ctl.time_limit_s = 1e-7
+    assert ctl.solve(x0, ahead, planes=clear).fallback == "shifted"  # nothing in the way: the plan flies on
+    r = ctl.solve(x0, ahead, planes=blocking)
+    assert not r.ok and r.fallback == "brake" and ctl.counters.brakes == 1
+    stop_x = 1.0 / (2 * BRAKE_MPS2)  # where it comes to rest (the horizon may end before)
+    assert 0.0 < r.states[-1, 0] <= stop_x + 1e-9 and np.all(np.diff(r.states[:, 0]) >= -1e-12)
+    assert r.wrench[1:].any() or r.wrench[0] != model.params.hover_input[0]  # it acts: it brakes, toward the stop
+    assert np.all(np.isfinite(r.wrench))
 
 
 def test_hard_planes_a_drone_is_already_inside_are_soft_for_that_solve_and_push_it_out():

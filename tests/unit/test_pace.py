@@ -67,7 +67,7 @@ def test_auto_lowers_the_speed_when_misses_stay_above_the_limit_and_never_raises
         lines.append(governor.tick_done(tick, 0.01, 10, 2))
         tick += 1
     lowered = governor.speed
-    assert lowered < start and [line for line in lines if line][0].endswith(f"slows to {lowered:g}x real time")
+    assert lowered < start and next(line for line in lines if line).endswith(f"slows to {lowered:g}x real time")
     for _ in range(3 * governor.window_ticks):  # no misses at all: it stays where it is
         assert governor.tick_done(tick, 0.001, 10, 0) == ""
         tick += 1

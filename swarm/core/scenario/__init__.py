@@ -28,8 +28,8 @@ from swarm.core.scenario.schema import (
     ScenarioError,
     Vec3,
     WorldConfig,
-    scenario_from_dict,
     parse_speed,
+    scenario_from_dict,
     scenario_to_dict,
     validate_scenario,
 )
