@@ -527,13 +527,16 @@ class Mpc:
                   planes: PlaneSet | None = None) -> MpcResult:
         """A safe command when the QP gave nothing usable: the previous plan shifted, else LQR hold; and
         when the previous plan would cross this tick's planes (it was made against older ones: a starved
-        agent's solves run out of time tick after tick), an LQR hold where braking stops the drone."""
+        agent's solves run out of time tick after tick), or it has run out with a neighbour near, an LQR
+        hold where braking stops the drone."""
         self.counters.fallbacks += 1
         self._steps_since_plan += self._advance
         age = self._steps_since_plan
         n = self.n
         shifted = self._last_inputs is not None and self._last_states is not None and age < n and np.isfinite(x0).all()
-        if shifted and planes is not None and self._crosses(planes, self._last_states, age):
+        if planes is not None and np.isfinite(x0).all() and (
+                self._crosses(planes, self._last_states, age) if shifted else planes.active.any()):
+            # (the hold below flies to where the last plan ended, straight through whatever is in between)
             return self._brake(x0, status, t0, iterations, refactored)
         if shifted:
             # the plan's input for now, corrected by the LQR gain for how far the drone is off the plan:

@@ -162,7 +162,8 @@ def test_an_infeasible_hard_problem_still_returns_a_bounded_setpoint():
     planes.neighbour_ids[:] = 7
     ref = np.tile(x[POS], (n + 1, 1))
     result = ctl.step(x, ref, None, planes)
-    assert not result.ok and result.fallback == "hold"  # its first step: it has no plan of its own to shift
+    # its first step: no plan of its own to shift, and a neighbour's planes active: it brakes where it is
+    assert not result.ok and result.fallback == "brake"
     lower, upper = setpoint_limits()
     assert np.all(np.isfinite(result.wrench))
     assert np.all(result.wrench >= lower - 1e-9) and np.all(result.wrench <= upper + 1e-9)
