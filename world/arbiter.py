@@ -158,6 +158,7 @@ class Slot:
     key: bytes = b""  # its agent's key (swarm.protocol.auth): what it sends carries this key's tag
     guard_since_s: float = 0.0  # when the ground guard caught it
     place_hold: bool = False  # just held: its hold point is chosen clear of the others at the next decide()
+    gap_braked: bool = False  # this gap's bridging would have closed on another drone: it stopped instead
     hold_choice: str = ""  # which (world.hold_point.HOLD_CHOICES), for the event and the tests
 
 
@@ -641,8 +642,9 @@ class Arbiter:
         self.open_tick = tick + 1
         self.watchdog_reports = []
         flights: list[Flight] = []
+        predicted = None  # the others' predictions, when a hold or a bridge needs them (rarely)
         if any(s.place_hold for s in self.slots.values()):
-            self._place_holds(tick, ids, state12)
+            predicted = self._place_holds(tick, ids, state12)
         for row, drone_id in enumerate(ids):
             slot = self.slots[int(drone_id)]
             flown = slot.state is SlotState.FLOWN
@@ -650,6 +652,7 @@ class Arbiter:
             if values is not None:
                 slot.misses_in_row = 0 if fresh else slot.misses_in_row
                 slot.gap_hold_m = None
+                slot.gap_braked = False
                 flights.append(FlyRow(slot.drone_id, slot.interface, values))
                 continue
             velocity = None
@@ -663,7 +666,18 @@ class Arbiter:
                             f"{self.watchdog_ticks * self.control_dt_s:.2f} s: levelled and held", fault=True))
                     slot.gap_hold_m, slot.gap_yaw_rad = state12[row, :3].copy(), float(state12[row, _YAW])
                 hold, yaw = slot.gap_hold_m, slot.gap_yaw_rad
-                planned = self._planned_point(slot, tick)
+                planned = None if slot.gap_braked else self._planned_point(slot, tick)
+                if planned is not None and self.hold_keep_m > 0.0:
+                    if predicted is None:
+                        predicted = self._predictions(tick, ids, state12)
+                    if not self._bridge_clear(slot, row, tick, predicted):
+                        # its plan, bridged, would close on another drone: it stops clear of them instead
+                        slot.gap_braked, planned = True, None
+                        slot.gap_hold_m, slot.hold_choice = hold_point(
+                            state12[row, :3], state12[row, 3:6], np.delete(predicted, row, axis=1), self.hold_keep_m,
+                            *self.hold_volume_m)
+                        hold = slot.gap_hold_m
+                        predicted[:, row] = hold
                 if planned is not None:
                     hold, velocity = planned
                     slot.gap_hold_m = hold  # where it stops if the plan runs out
@@ -675,19 +689,34 @@ class Arbiter:
 
     # ---- helpers ----------------------------------------------------------------------------------
 
-    def _place_holds(self, tick: int, ids: np.ndarray, state12: np.ndarray) -> None:
-        """The hold points of the drones just held, clear of where the others are going to be: a held
-        one's hold point, a flown one's relayed trajectory (else its velocity now held), in turn, so
-        that drones held at once keep apart."""
+    def _predictions(self, tick: int, ids: np.ndarray, state12: np.ndarray) -> np.ndarray:
+        """(steps + 1, n, 3) where each drone (rows of state12) is going to be over the hold lookahead: a
+        held one at its hold point, a flown one along its relayed trajectory, else at its velocity now."""
         steps = self._lookahead_ticks
         predicted = predicted_positions(state12[:, :3], state12[:, 3:6], steps, self.control_dt_s)
-        slots = [self.slots[int(i)] for i in ids]
-        for row, slot in enumerate(slots):
+        for row, drone_id in enumerate(ids):
+            slot = self.slots[int(drone_id)]
             if slot.state is not SlotState.FLOWN and slot.hold_position_m is not None and not slot.place_hold:
                 predicted[:, row] = slot.hold_position_m
             elif slot.state is SlotState.FLOWN and slot.trajectory_m is not None and slot.trajectory_tick >= 0:
                 k = np.clip(tick - slot.trajectory_tick + np.arange(steps + 1), 0, len(slot.trajectory_m) - 1)
                 predicted[:, row] = slot.trajectory_m[k]
+        return predicted
+
+    def _bridge_clear(self, slot: Slot, row: int, tick: int, predicted: np.ndarray) -> bool:
+        """Whether bridging the gap along the slot's trajectory (its own row of `predicted`) keeps half
+        the hold distance (a safety radius) from every other drone's prediction."""
+        gap = predicted - predicted[:, row:row + 1]
+        distance = np.sqrt(np.add.reduce(gap * gap, axis=2))
+        distance[:, row] = np.inf
+        return bool(distance.min(initial=np.inf) >= 0.5 * self.hold_keep_m)
+
+    def _place_holds(self, tick: int, ids: np.ndarray, state12: np.ndarray) -> np.ndarray:
+        """The hold points of the drones just held, clear of where the others are going to be (their
+        predictions, `_predictions`), in turn, so that drones held at once keep apart; returns the
+        predictions with the new hold points in."""
+        predicted = self._predictions(tick, ids, state12)
+        slots = [self.slots[int(i)] for i in ids]
         lower, upper = self.hold_volume_m
         for row, slot in enumerate(slots):
             if not slot.place_hold:
@@ -700,6 +729,7 @@ class Arbiter:
                                                  lower, upper)
             slot.hold_position_m = point
             predicted[:, row] = point
+        return predicted
 
     def _planned_point(self, slot: Slot, tick: int) -> tuple[np.ndarray, np.ndarray] | None:
         """Where the agent's latest predicted trajectory puts its drone at `tick`, and how fast it moves

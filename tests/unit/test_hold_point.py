@@ -75,3 +75,29 @@ def test_two_drones_held_at_once_closing_on_each_other_keep_apart():
         arbiter._hold(arbiter.slots[drone_id], HoldReason.AGENT_LATE, lambda i: states[i - 1])
     flights = arbiter.decide(1, ids, states)
     assert [list(f.position_m) for f in flights] == [list(states[0, :3]), list(states[1, :3])]
+
+
+def test_a_gap_bridged_along_a_plan_that_closes_on_another_drone_stops_clear_of_it_instead():
+    """Drone 1's agent falls silent while its last plan flies it at 1 m/s into drone 2, hovering 0.55 m
+    ahead (held there): the world does not fly that plan on."""
+    from swarm.protocol import wire
+
+    def run(keep_m: float):
+        arbiter = _arbiter(keep_m)
+        arbiter._hold(arbiter.slots[2], HoldReason.AGENT_SILENT, lambda i: states[i - 1])
+        arbiter.slots[2].place_hold = False  # held where it is (a held drone would move out of the way itself)
+        trajectory = np.array([0.0, 0.0, 1.0]) + np.outer(np.arange(21), [1.0 / 24, 0.0, 0.0])
+        cmd = wire.MotorCommand(drone_id=1, tick=0, rpm=np.full(4, 15000.0), seq=0, trajectory_m=trajectory)
+        arbiter.accept_command(cmd, tick=0, now=0.0)
+        return [arbiter.decide(tick, ids, states)[0] for tick in range(0, 6)], arbiter
+
+    states = np.zeros((2, 12))
+    states[0, :3], states[0, 3] = [0.0, 0.0, 1.0], 1.0
+    states[1, :3] = [0.55, 0.0, 1.0]
+    ids = np.array([1, 2])
+    flights, arbiter = run(KEEP)
+    bridged = [f for f in flights if isinstance(f, HoverAt)]
+    assert bridged and all(f.velocity_mps is None for f in bridged) and arbiter.slots[1].gap_braked
+    assert all(np.linalg.norm(f.position_m - states[1, :3]) >= 0.5 * KEEP for f in bridged)
+    flights, arbiter = run(0.0)  # as the world did before: the plan is bridged whatever is ahead
+    assert any(isinstance(f, HoverAt) and f.velocity_mps is not None for f in flights)
