@@ -452,6 +452,8 @@ class WorldNode:
         measuring = self.clock is Clock.REALTIME and self.governor.measuring(self.tick)
         self._tick_started_s = time.monotonic()
         self._misses_before = self.arbiter.counts.deadline_misses
+        if self.clock is Clock.REALTIME and not measuring and self.pace.begin(self.tick, self._tick_started_s):
+            self.governor.slipped_ticks += 1
         for phase in tick_phases(Clock.LOCKSTEP if measuring else self.clock, self.tick):
             self._run_phase(phase)
             if phase.waits and self.stop.is_set():

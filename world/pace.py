@@ -25,6 +25,7 @@ HEADROOM = 1.25  # auto flies at period / (tick cost * this): the bus, the recor
 MISS_LIMIT = 0.05  # more of the flown drones' ticks missed than this (over MISS_WINDOW_S) is falling behind
 MISS_WINDOW_S = 2.0
 SPEED_STEP = 0.05  # an auto speed is a multiple of this (a figure one can pass to --speed)
+SLIP_AFTER = 0.25  # a tick starting later than this share of a period past its time slips the schedule
 
 
 def step_down(speed: float) -> float:
@@ -48,6 +49,16 @@ class RealtimePace:
     def due_wall_s(self, tick: int) -> float:
         """By when tick `tick` must have been stepped."""
         return self._anchor_wall_s + (tick + 1 - self._anchor_tick) * self.control_dt_s / self.speed
+
+    def begin(self, tick: int, wall_s: float) -> bool:
+        """Tick `tick` starts at wall_s. A world more than SLIP_AFTER of a period behind its schedule
+        slips it (the tick is due a full period from now) and says so: racing to catch up would fly
+        ticks that give the agents no time to answer, turning the world's lateness into theirs."""
+        period_s = self.control_dt_s / self.speed
+        if wall_s - self.due_wall_s(tick - 1) <= SLIP_AFTER * period_s:
+            return False
+        self.start(wall_s, tick)
+        return True
 
     def change(self, tick: int, speed: float, wall_s: float) -> None:
         """From tick `tick` on (starting at wall_s, or when the tick before was due if that is later),
@@ -79,6 +90,7 @@ class SpeedGovernor:
     changes: list[SpeedChange] = field(default_factory=list)
     tick_cost_ms: float | None = None  # measured: auto's wall time of a tick paced by the answers
     admission: str = ""  # the start's one line when the machine cannot keep up ("" when it can)
+    slipped_ticks: int = 0  # wall-paced ticks that started so late that the schedule slipped (RealtimePace.begin)
 
     def __post_init__(self) -> None:
         self.auto = self.setting == SPEED_AUTO
@@ -89,6 +101,7 @@ class SpeedGovernor:
         self._missed = 0  # drone-ticks missed (and flown) since the window opened
         self._flown = 0
         self._window_from = 0  # the tick the miss window opened at
+        self._wall_s = 0.0  # the wall time of the window's ticks
 
     def measuring(self, tick: int) -> bool:
         """Whether tick `tick` is paced by the answers (auto's first MEASURE_S) instead of the wall clock."""
@@ -107,18 +120,23 @@ class SpeedGovernor:
             return self._measured(tick + 1) if tick == self.measure_ticks - 1 else ""
         self._flown += flown
         self._missed += missed
+        self._wall_s += wall_s
         if tick + 1 - self._window_from < self.window_ticks:
             return ""
         flown_ticks, missed_ticks = self._flown, self._missed
-        self._window_from, self._flown, self._missed = tick + 1, 0, 0
+        mean_wall_s = self._wall_s / (tick + 1 - self._window_from)
+        self._window_from, self._flown, self._missed, self._wall_s = tick + 1, 0, 0, 0.0
         share = missed_ticks / flown_ticks if flown_ticks else 0.0
-        if share <= MISS_LIMIT:
-            return ""
         if not self.auto:
             if tick + 1 != self.window_ticks:
                 return ""  # said once, at the start
-            self.admission = self._cannot_keep_up(share)
+            period_s = self.control_dt_s / self.speed
+            if share <= MISS_LIMIT and mean_wall_s <= period_s * (1.0 + MISS_LIMIT):
+                return ""
+            self.admission = self._cannot_keep_up(share, mean_wall_s)
             return self.admission
+        if share <= MISS_LIMIT:
+            return ""
         lowered = step_down(min(self.speed * (1.0 - share) / HEADROOM, self.speed - SPEED_STEP))
         if lowered >= self.speed:
             return ""  # already as slow as it goes
@@ -141,16 +159,19 @@ class SpeedGovernor:
         return self._set(next_tick, speed, f"realtime speed auto: a tick costs {self.tick_cost_ms:.1f} ms of wall "
                                            f"against a {period_ms:.1f} ms period: flying at 1x real time")
 
-    def _cannot_keep_up(self, share: float) -> str:
-        """The admission line of a fixed speed the machine does not hold."""
-        period_ms = 1e3 * self.control_dt_s / self.speed
+    def _cannot_keep_up(self, share: float, mean_wall_s: float) -> str:
+        """The admission line of a fixed speed the machine does not hold: its agents miss ticks, or the
+        world's own ticks take longer than a period (it then slips its schedule, RealtimePace.begin)."""
+        period_s = self.control_dt_s / self.speed
         answered = max(1.0 - share, 1e-3)
-        self.tick_cost_ms = period_ms / answered  # each drone got a command in time once in 1/answered ticks
-        would = step_down(self.speed * answered / HEADROOM)
-        return (f"this machine cannot fly {self.drones} drones at {self.speed:g}x real time: {100 * share:.0f} % of "
-                f"their ticks were missed over the first {MEASURE_S:g} s (a tick costs about {self.tick_cost_ms:.0f} ms "
-                f"of wall against a {period_ms:.1f} ms period); flying on at {self.speed:g}x, the world holding the "
-                f"drones whose agents fall behind (--speed auto would fly about {would:g}x)")
+        cost_s = max(period_s / answered, mean_wall_s)  # each drone got a command in time once in 1/answered ticks
+        self.tick_cost_ms = 1e3 * cost_s
+        would = step_down(self.speed * period_s / (cost_s * HEADROOM))
+        flown = self.speed * min(1.0, period_s / mean_wall_s) if mean_wall_s > 0 else self.speed
+        return (f"this machine cannot fly {self.drones} drones at {self.speed:g}x real time: over the first "
+                f"{MEASURE_S:g} s {100 * share:.0f} % of their ticks were missed and a tick took {1e3 * mean_wall_s:.0f} ms "
+                f"of wall against a {1e3 * period_s:.1f} ms period (it flew {flown:.2g}x); flying on, the world "
+                f"holding the drones whose agents fall behind (--speed auto would fly about {would:g}x)")
 
     def _set(self, next_tick: int, speed: float, why: str) -> str:
         self.speed = speed
@@ -160,9 +181,10 @@ class SpeedGovernor:
 
     def summary(self, sim_time_s: float, wall_time_s: float) -> dict:
         """The summary's `speed`: the setting, the speed at the end, the fraction of real time flown
-        (sim over wall time, paced by the wall clock), the measured tick cost, the admission line and the
-        changes."""
+        (sim over wall time, paced by the wall clock), the measured tick cost, the admission line, the
+        ticks that slipped the schedule and the changes."""
         return {"setting": self.setting, "final": round(self.speed, 3),
                 "flown": round(sim_time_s / wall_time_s, 3) if wall_time_s > 0 else None,
                 "tick_cost_ms": None if self.tick_cost_ms is None else round(self.tick_cost_ms, 2),
-                "admission": self.admission, "changes": [c.to_json() for c in self.changes]}
+                "admission": self.admission, "slipped_ticks": self.slipped_ticks,
+                "changes": [c.to_json() for c in self.changes]}

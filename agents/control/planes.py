@@ -27,6 +27,10 @@ SLOT_RANKS = ("approach", "distance")  # PlaneSettings.slot_rank
 PLAN_FRESH_TICKS = 6  # a neighbour's plan older than this is not used (it is treated as uncooperative)
 # how fast a neighbour's velocity may change while this drone's command is late: what its tilt limit gives
 LATE_ACCEL_MPS2 = CF2X.gravity_mps2 * float(np.tan(MAX_TILT_RAD))
+# A drone that plans ahead or answers late keeps, at the stages whose predicted pair has swapped sides,
+# the side of the neighbour it is on now (within this range, scaled m): predictions that lag reality
+# can cross, and planes between crossed predictions push in any direction (PlaneBuilder._keep_sides).
+KEEP_SIDE_RANGE_M = 1.0
 
 
 @dataclass
@@ -242,6 +246,7 @@ class PlaneBuilder:
         # (by approach), else None: the wake prediction takes its rows from it instead of a second prediction
         self.everyone_paths_m: np.ndarray | None = None
         self._slot_ids = np.full(n_slots, -1, dtype=np.int64)  # the neighbour in each slot at the last build
+        self.sides_kept = 0  # stage-slot planes turned to keep the side of a neighbour (_keep_sides), so far
 
     def _slots_for(self, ids: np.ndarray) -> np.ndarray:
         """(k,) a slot for each of these neighbour ids: the one it had at the last build if it had one,
@@ -309,6 +314,8 @@ class PlaneBuilder:
         planes.normals_scaled[:, slots] = (diff / norm[..., None]) @ self._turn.T
         coop = cooperative[None, :, None]
         planes.anchors_scaled[:, slots] = np.where(coop, 0.5 * (ego + others), others)
+        if lead_ticks > 0 or lateness_s > 0.0:
+            self._keep_sides(planes, slots, ego_predicted_m[0] * self.scale, paths[0] * self.scale, diff, cooperative)
         age_s = np.maximum(0.0, age_ticks - st.expected_lag_ticks) * self.dt_s
         margin = np.where(cooperative, 0.5 * st.safety_radius_m, st.safety_radius_m)
         margin = margin + st.max_speed_mps * age_s
@@ -318,6 +325,29 @@ class PlaneBuilder:
         planes.margins_m[:, slots] = margin[None, :]
         planes.active[:, slots] = True
         return planes
+
+    def _keep_sides(self, planes: PlaneSet, slots: np.ndarray, ego_now: np.ndarray, others_now: np.ndarray,
+                    diff: np.ndarray, cooperative: np.ndarray) -> None:
+        """Ahead of time or late, the predictions of a pair may cross where the drones are not (the ego's
+        plan from a state it has not reached, a neighbour's from ticks ago): at each stage whose predicted
+        pair lies on the other side of where the two are at stage 0, the plane separates them as they are
+        there (a buffered Voronoi cell: the midpoint, or the neighbour's predicted position when it does
+        not cooperate), so a drone keeps its side instead of being pushed through its neighbour.
+        ego_now (3,), others_now (k, 3), diff (N, k, 3): scaled; slots (k,) where the rows go."""
+        now = ego_now[None, :] - others_now  # (k, 3)
+        gap = _norms(now, axis=1)
+        near = (gap <= KEEP_SIDE_RANGE_M) & (gap > 1e-6)
+        swapped = (np.einsum("nkd,kd->nk", diff, now) < 0.0) & near[None, :]
+        if not swapped.any():
+            return
+        self.sides_kept += int(np.count_nonzero(swapped))
+        stage_idx, slot_idx = np.nonzero(swapped)
+        unit = (now / np.where(near, gap, 1.0)[:, None]) @ self._turn.T
+        columns = slots[slot_idx]
+        planes.normals_scaled[stage_idx, columns] = unit[slot_idx]
+        middle = 0.5 * (ego_now[None, :] + others_now)
+        planes.anchors_scaled[stage_idx, columns] = np.where(cooperative[slot_idx, None], middle[slot_idx],
+                                                             planes.anchors_scaled[stage_idx, columns])
 
     def _by_distance(self, ego_m: np.ndarray, distances: np.ndarray, neighbours: Neighbours, tick_now: int,
                      lead_ticks: int):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from agents.control.pilot import Pilot, PilotConfig
-from agents.control.planes import LATE_ACCEL_MPS2, NeighbourTrack
+from agents.control.planes import LATE_ACCEL_MPS2, NeighbourTrack, PlaneBuilder
 from agents.planning.reference import ReferenceTracker, polyline_reference
 from swarm.core.vehicle import POS
 
@@ -85,3 +85,36 @@ def test_an_agent_in_time_flies_exactly_as_before():
         assert np.array_equal(sa.command, sb.command) and np.array_equal(sa.planes.margins_m, sb.planes.margins_m)
         x = x.copy()
         x[POS] = sa.trajectory_m[1]
+
+
+def _diving_past_a_hoverer(lead_ticks: int, lateness_s: float = 0.0):
+    """Planes of a drone 0.3 m above a hovering neighbour whose predicted path (its last plan, from a state
+    it has not reached) dives through that neighbour's height."""
+    builder = PlaneBuilder(20, 4, DT)
+    ego = np.c_[np.zeros(21), np.zeros(21), np.linspace(1.3, 0.5, 21)]
+    hoverer = NeighbourTrack(1, np.array([0.05, 0.0, 1.0]), np.zeros(3), 0)
+    return builder, builder.build(0, ego, 0, [hoverer], lead_ticks=lead_ticks, lateness_s=lateness_s)
+
+
+def test_a_drone_planning_ahead_or_late_keeps_its_side_where_its_predicted_pair_has_swapped():
+    on_time_builder, on_time = _diving_past_a_hoverer(0)
+    below = np.linspace(1.3, 0.5, 21)[1:] < 1.0  # stages the prediction puts under the hoverer
+    assert on_time.normals_scaled[below, 0, 2].max() < 0.0  # on time: pushed on down, through it
+    assert on_time_builder.sides_kept == 0
+    for lead_ticks, lateness_s in ((1, 0.0), (0, 2 * DT)):
+        builder, planes = _diving_past_a_hoverer(lead_ticks, lateness_s)
+        assert builder.sides_kept == int(below.sum())
+        assert planes.normals_scaled[below, 0, 2].min() > 0.98  # up: it stays above the hoverer
+        a, b = planes.world_coefficients(planes.normals_scaled)[below, 0], planes.offsets(planes.normals_scaled)[below, 0]
+        hovering_under = np.array([0.05, 0.0, 1.0])  # every kept stage asks for at least a margin above it
+        assert np.all(a @ hovering_under < b)
+        # the stages still above it are as on time
+        assert np.allclose(planes.normals_scaled[~below, 0], on_time.normals_scaled[~below, 0])
+
+
+def test_a_far_neighbour_is_not_a_reason_to_keep_sides():
+    builder = PlaneBuilder(20, 4, DT)
+    ego = np.c_[np.linspace(0.0, 3.0, 21), np.zeros(21), np.ones(21)]
+    far = NeighbourTrack(1, np.array([1.5, 0.0, 1.0]), np.zeros(3), 0)  # passed through, 1.5 m off now
+    builder.build(0, ego, 0, [far], lead_ticks=2)
+    assert builder.sides_kept == 0

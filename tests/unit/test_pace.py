@@ -27,6 +27,18 @@ def test_a_change_of_speed_starts_from_the_tick_before_or_from_now_when_the_worl
     assert pace.due_wall_s(6) == pytest.approx(111.0)
 
 
+def test_a_world_far_behind_its_schedule_slips_it_so_the_tick_still_gives_a_full_period():
+    pace = RealtimePace(0.25)
+    pace.start(100.0)
+    assert not pace.begin(3, 100.75 + 0.05)  # a little late (under SLIP_AFTER): it catches up
+    assert pace.due_wall_s(3) == 101.0
+    assert pace.begin(4, 101.2)  # tick 3 was due at 101.0: 0.2 s late is past a quarter period
+    assert pace.due_wall_s(4) == pytest.approx(101.45) and pace.due_wall_s(5) == pytest.approx(101.7)
+    half = RealtimePace(0.25, speed=0.5)
+    half.start(100.0)
+    assert not half.begin(1, 100.6) and half.begin(1, 100.7)  # at half speed a period is 0.5 s of wall
+
+
 def test_speeds_step_down_to_multiples_of_a_twentieth_within_their_range():
     assert step_down(0.57) == pytest.approx(0.55)
     assert step_down(0.6) == pytest.approx(0.6)
@@ -84,16 +96,25 @@ def test_a_fixed_speed_says_once_at_the_start_when_the_machine_cannot_hold_it_an
     lines = [governor.tick_done(t, 0.04, 32, 16) for t in range(3 * governor.window_ticks)]
     said = [line for line in lines if line]
     assert len(said) == 1 and lines.index(said[0]) == governor.window_ticks - 1
-    assert "cannot fly 32 drones at 1x real time: 50 % of their ticks were missed" in said[0]
+    assert "cannot fly 32 drones at 1x real time: over the first 2 s 50 % of their ticks were missed" in said[0]
     assert "--speed auto would fly about 0.4x" in said[0]
     assert governor.speed == 1.0 and governor.changes == []
+
+
+def test_a_fixed_speed_whose_world_ticks_take_longer_than_a_period_says_so_even_without_misses():
+    governor = SpeedGovernor(DT, 1.0, drones=48)
+    lines = [governor.tick_done(t, 3 * DT, 48, 0) for t in range(2 * governor.window_ticks)]
+    said = [line for line in lines if line]
+    assert len(said) == 1 and "0 % of their ticks were missed and a tick took 125 ms" in said[0]
+    assert "(it flew 0.33x)" in said[0] and "--speed auto would fly about 0.25x" in said[0]
+    assert governor.tick_cost_ms == pytest.approx(125.0)
 
 
 def test_a_fixed_speed_the_machine_holds_says_nothing():
     governor = SpeedGovernor(DT, 0.5, drones=4)
     assert all(governor.tick_done(t, 0.01, 4, 0) == "" for t in range(100))
     assert governor.summary(5.0, 10.0) == {"setting": 0.5, "final": 0.5, "flown": 0.5, "tick_cost_ms": None,
-                                           "admission": "", "changes": []}
+                                           "admission": "", "slipped_ticks": 0, "changes": []}
 
 
 @pytest.mark.parametrize("bad", [0.0, 1.5, -1, "fast", True])
