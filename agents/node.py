@@ -493,8 +493,9 @@ def run(args: argparse.Namespace) -> int:
             counters = node.pilot.controller.mpc.counters
             log.info("solver statuses: %s; %d solves went past max_iter, for %d iterations more; %d with the "
                      "planes soft (inside a neighbour's margin, hard constraints); %d fallbacks braked (the last "
-                     "plan crossed the planes)", dict(counters.by_status), counters.extended,
-                     counters.extended_iterations, counters.planes_relaxed, counters.brakes)
+                     "plan crossed the planes); %d stage planes kept a near neighbour's side (planning ahead or "
+                     "late)", dict(counters.by_status), counters.extended, counters.extended_iterations,
+                     counters.planes_relaxed, counters.brakes, node.pilot.planes.sides_kept)
             if counters.terminal_checked:
                 log.info("terminal set: %d solves, %d with the last stage outside it", counters.terminal_checked,
                          counters.terminal_outside)
