@@ -533,17 +533,19 @@ class Mpc:
         self._steps_since_plan += self._advance
         age = self._steps_since_plan
         n = self.n
-        shifted = self._last_inputs is not None and self._last_states is not None and age < n and np.isfinite(x0).all()
+        last_states, last_inputs = self._last_states, self._last_inputs
+        shifted = last_inputs is not None and last_states is not None and age < n and bool(np.isfinite(x0).all())
         if planes is not None and np.isfinite(x0).all() and (
-                self._crosses(planes, self._last_states, age) if shifted else planes.active.any()):
+                self._crosses(planes, last_states, age) if shifted and last_states is not None
+                else planes.active.any()):
             # (the hold below flies to where the last plan ended, straight through whatever is in between)
             return self._brake(x0, status, t0, iterations, refactored)
-        if shifted:
+        if shifted and last_states is not None and last_inputs is not None:
             # the plan's input for now, corrected by the LQR gain for how far the drone is off the plan:
             # open loop, an unstable attitude would drift off for the whole rest of the horizon
-            du = self._last_inputs[age] - self.lqr.k @ (x0 - self._last_states[age])
-            states = np.vstack([self._last_states[age:], np.repeat(self._last_states[-1:], age, axis=0)])
-            inputs = np.vstack([self._last_inputs[age:], np.zeros((age, N_INPUTS))])
+            du = last_inputs[age] - self.lqr.k @ (x0 - last_states[age])
+            states = np.vstack([last_states[age:], np.repeat(last_states[-1:], age, axis=0)])
+            inputs = np.vstack([last_inputs[age:], np.zeros((age, N_INPUTS))])
             kind = FallbackKind.SHIFTED
             wrench = self._saturated_wrench(du)
         else:
