@@ -21,6 +21,7 @@ import pytest
 
 from swarm.protocol import keys, wire
 from swarm.protocol.bus import Bus, BusConfig, BusError, free_tcp_endpoint
+from swarm.protocol.bus.config import RUNTIME_THREADS
 from tests.helpers import REPO_ROOT, wait_until
 
 pytestmark = pytest.mark.timeout(60)
@@ -431,3 +432,35 @@ def test_close_is_idempotent_and_final(open_bus, run_id):
         bus.subscribe(keys.events(run_id), Inbox())
     with pytest.raises(BusError):
         bus.query(keys.planner(run_id), b"", 0.1)
+
+
+_THREADS_CHILD = r"""
+import os, sys, time
+from swarm.protocol.bus import Bus, BusConfig
+bus = Bus(BusConfig.client(sys.argv[1]), name="child")
+bus.subscribe("swarm/threads-probe/**", lambda *_: None)
+time.sleep(0.5)
+names = sorted(open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task"))
+print(os.environ.get("ZENOH_RUNTIME", ""), "|", " ".join(names), flush=True)
+bus.close()
+"""
+
+
+@pytest.mark.slow  # a child process, for a runtime of its own
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="thread names come from /proc")
+@pytest.mark.parametrize("user_runtime", [None, "(app: (worker_threads: 2))"])
+def test_a_session_hands_zenoh_s_receive_tasks_to_its_application_worker_unless_the_user_says(
+        router_endpoint, user_runtime):
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("ZENOH_RUNTIME", None)
+    if user_runtime is not None:
+        env["ZENOH_RUNTIME"] = user_runtime
+    out = subprocess.run([sys.executable, "-c", _THREADS_CHILD, router_endpoint], env=env, cwd=REPO_ROOT,
+                         capture_output=True, text=True, timeout=30)
+    runtime, _, threads = out.stdout.strip().partition(" | ")
+    assert out.returncode == 0, out.stderr[-2000:]
+    if user_runtime is None:
+        assert runtime == RUNTIME_THREADS
+        assert "app-0" in threads.split() and not any(name.startswith("rx-") for name in threads.split()), threads
+    else:  # the user's own setting is kept: zenoh's receive workers run as it says
+        assert runtime == user_runtime and any(name.startswith("rx-") for name in threads.split()), threads

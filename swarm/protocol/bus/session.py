@@ -39,6 +39,7 @@ Delivery
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 import traceback
@@ -47,7 +48,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from swarm.protocol.bus.config import BusConfig, BusError
+from swarm.protocol.bus.config import RUNTIME_ENV, RUNTIME_THREADS, BusConfig, BusError
 
 log = logging.getLogger("swarm.protocol.bus")  # the package's name, as before the split: log filters keep working
 
@@ -191,6 +192,7 @@ class Bus:
         self._publishers: dict[tuple, Publisher] = {}
         self._errors = _ErrorStats()
         self._closing = threading.Event()
+        os.environ.setdefault(RUNTIME_ENV, RUNTIME_THREADS)  # read when zenoh's runtimes first start
         try:
             self._session = zenoh.open(config.to_zenoh())
         except zenoh.ZError as exc:
