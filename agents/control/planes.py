@@ -220,9 +220,19 @@ def as_upper_bounds(coefficients: np.ndarray, offsets: np.ndarray) -> tuple[np.n
     return -coefficients / norms[:, None], -offsets / norms
 
 
+def _squares(vectors: np.ndarray) -> np.ndarray:
+    """Squared Euclidean norms of 3-vectors along the last axis: x² + y² + z² added in the order
+    np.add.reduce adds three (the same bits), at a fifth of its time on arrays this size (its reduction
+    over a short inner axis is the slow path; three plain adds are not)."""
+    squared = vectors * vectors
+    return squared[..., 0] + squared[..., 1] + squared[..., 2]
+
+
 def _norms(vectors: np.ndarray, axis: int) -> np.ndarray:
     """Euclidean norms along axis: what np.linalg.norm computes for real arrays (the same sums, so the
     same bits), without its checks and dispatch, which cost more than the sums at these sizes."""
+    if vectors.shape[axis] == 3 and axis in (-1, vectors.ndim - 1):
+        return np.sqrt(_squares(vectors))
     return np.sqrt(np.add.reduce(vectors * vectors, axis=axis))
 
 
@@ -373,7 +383,7 @@ class PlaneBuilder:
         self.everyone_paths_m = paths
         scaled = np.concatenate((ego_m[:, None, :], paths), axis=1) * self.scale  # (N+1, m+1, 3), us first
         gap = scaled[:, 1:] - scaled[:, :1]
-        approach = np.sqrt(np.add.reduce(gap * gap, axis=2).min(axis=0))  # (m,)
+        approach = np.sqrt(_squares(gap).min(axis=0))  # (m,)
         in_range = np.flatnonzero(distances <= st.interaction_range_m)
         self.saw_every_neighbour = len(in_range) <= self.n_slots
         order = in_range[np.argsort(approach[in_range], kind="stable")][: self.n_slots]
@@ -381,7 +391,7 @@ class PlaneBuilder:
             return order, paths[:, order], plan_ticks[order], has_plan[order]
         # the chosen ones' approaches to everyone, us included: (k, m+1)
         rel = scaled[:, None, :, :] - scaled[:, order + 1][:, :, None, :]
-        near = np.sqrt(np.add.reduce(rel * rel, axis=3).min(axis=0))
+        near = np.sqrt(_squares(rel).min(axis=0))
         near[np.arange(len(order)), order + 1] = np.inf  # itself
         closer = np.count_nonzero(near < near[:, :1], axis=1)
         cooperative = has_plan[order] & (closer < self.n_slots)
@@ -396,7 +406,7 @@ class PlaneBuilder:
         """
         points = np.vstack([ego_now[None, :], others_now])
         diff = points[None, :, :] - others_now[chosen][:, None, :]
-        d2 = np.add.reduce(diff * diff, axis=2)  # (k, m+1) squared distances: the same order, no roots
+        d2 = _squares(diff)  # (k, m+1) squared distances: the same order, no roots
         d2_us = d2[:, 0].copy()
         d2[np.arange(len(chosen)), chosen + 1] = np.inf  # itself
         closer = np.count_nonzero(d2 < d2_us[:, None], axis=1)
