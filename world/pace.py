@@ -175,7 +175,7 @@ class SpeedGovernor:
 
     def _set(self, next_tick: int, speed: float, why: str) -> str:
         self.speed = speed
-        self._window_from, self._flown, self._missed = next_tick, 0, 0
+        self._window_from, self._flown, self._missed, self._wall_s = next_tick, 0, 0, 0.0
         self.changes.append(SpeedChange(next_tick * self.control_dt_s, speed, why))
         return why
 
