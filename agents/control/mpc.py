@@ -533,14 +533,16 @@ class Mpc:
         self._steps_since_plan += self._advance
         age = self._steps_since_plan
         n = self.n
-        last_states, last_inputs = self._last_states, self._last_inputs
-        shifted = last_inputs is not None and last_states is not None and age < n and bool(np.isfinite(x0).all())
-        if planes is not None and np.isfinite(x0).all() and (
-                self._crosses(planes, last_states, age) if shifted and last_states is not None
-                else planes.active.any()):
+        finite = bool(np.isfinite(x0).all())
+        plan = None  # the last plan's (states, inputs), when it still reaches this tick
+        if self._last_states is not None and self._last_inputs is not None and age < n and finite:
+            plan = (self._last_states, self._last_inputs)
+        if planes is not None and finite and (
+                self._crosses(planes, plan[0], age) if plan is not None else planes.active.any()):
             # (the hold below flies to where the last plan ended, straight through whatever is in between)
             return self._brake(x0, status, t0, iterations, refactored)
-        if shifted and last_states is not None and last_inputs is not None:
+        if plan is not None:
+            last_states, last_inputs = plan
             # the plan's input for now, corrected by the LQR gain for how far the drone is off the plan:
             # open loop, an unstable attitude would drift off for the whole rest of the horizon
             du = last_inputs[age] - self.lqr.k @ (x0 - last_states[age])

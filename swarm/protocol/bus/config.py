@@ -38,7 +38,7 @@ MAX_QUEUE_BATCHES = 16
 # zenoh's own threads (its ZENOH_RUNTIME variable, RON; one set before a session opens wins, so a user's
 # stays): the receive and accept tasks run on the one application worker instead of waking threads of
 # their own for every message. A 16-drone bench (attitude@24, lockstep) ran at a median 1.08x the RTF
-# of zenoh's defaults over 7 alternating pairs (0.98-1.12x), with the world's CPU per tick ~7 % lower;
+# of zenoh's defaults over 7 alternating pairs (1.00-1.12x), with the world's CPU per tick ~7 % lower;
 # handing the send and network tasks over too was no better (0.86-1.08x).
 RUNTIME_ENV = "ZENOH_RUNTIME"
 RUNTIME_THREADS = "(rx: (handover: app), acc: (handover: app), app: (worker_threads: 1))"
